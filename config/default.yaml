@@ -1,0 +1,79 @@
+# smz-rover service configuration: the defaults, with the paper's Table 1 vehicle.
+# Every key is optional; unknown keys are an error. Frames: [north, east] metres,
+# headings in degrees clockwise from north (the autopilot's local frame).
+
+vehicle_id: rover1              # telemetry key space smz/<vehicle_id>/...
+
+vehicle:
+  wheel_radius_m: 0.1           # R
+  half_track_m: 0.25            # L (half the distance between the wheels)
+  wheel_speed_max_rad_s: 31.41592653589793  # w_max = 10 pi
+  footprint_radius_m: 0.3       # circle around the reference point that covers the body
+  motor_time_constant_s: 0.05   # simulator only: first-order wheel lag
+
+guidance:
+  rate_hz: 20                   # guidance tick, 1..50 Hz
+  cruise_speed_m_s: 2.0         # u_d, must be <= u_max (10)
+  k3: 3.5                       # heading gain, (10) and (18)
+  k_k: 1.0                      # virtual-target gain
+  k_delta: 1.0                  # approach-angle slope
+  theta_a_deg: 90               # asymptotic approach angle theta_A
+  k2: 1.0                       # K_2 of (17)-(18): gain of the unsaturated reference law
+  safety_margin_m: 0.5          # B_S: clearance wanted from the reference point
+  link_latency_s: 0.01          # measured link latency, part of T_lag
+  lag_s: null                   # T_lag override; null = sensor period + 1/rate_hz + latency
+  hysteresis_deg: 3             # cone hysteresis on leaving avoidance
+  brake_decel_m_s2: 1.0         # end-of-path slow-down
+  goal_tolerance_m: 0.3         # "reached" within this distance of the last waypoint
+  y_max_source: closed_loop     # closed_loop (simulated, 0.21 m here) or paper (eq 21)
+
+sensors:
+  lidar:                        # OBSTACLE_DISTANCE from a lidar bridge component
+    enabled: true
+    component_id: 158
+    sectors: 72
+    increment_deg: 5
+    angle_offset_deg: 0
+    min_range_m: 0.05
+    max_range_m: 12.0
+    rate_hz: 10
+    frame: auto                 # auto (as sent), body, north
+  rangefinders: []              # DISTANCE_SENSORs: [{orientation: 0..7, min_range_m, max_range_m, fov_deg, rate_hz}]
+  rangefinder_component_id: 1
+  noise_std_m: 0.0              # simulator only
+  dropout_prob: 0.0             # simulator only
+
+path:
+  source: local                 # local ([north, east] m), global ([lat, lon] deg), mission
+  waypoints: []
+  fillet_radius_m: 1.0
+  closed: false
+
+mavlink:
+  endpoint: udpin:127.0.0.1:14550   # udpin/udpout/tcpin/tcp:HOST:PORT or serial:DEVICE:BAUD
+  system_id: 1
+  component_id: 191             # MAV_COMP_ID_ONBOARD_COMPUTER
+  autopilot_system_id: 1
+  autopilot_component_id: 1
+  signing_key_file: null
+  require_signing: false
+  pose_rate_hz: 50
+
+service:
+  engage: wait                  # wait for the operator's GUIDED, or auto: set GUIDED at start
+  on_end: hold                  # at the end of the path: hold (switch to HOLD) or wait
+  failsafe_hold: false          # also switch to HOLD on a failsafe (a stop is always sent)
+  pose_timeout_s: 0.3
+  range_timeout_s: 0.5
+  link_timeout_s: 2.0
+  state_dir: /var/lib/smz-rover
+
+telemetry:
+  enabled: false
+  rate_hz: 10
+  mode: peer
+  connect: []
+  listen: []
+  scouting: false
+  config_file: null
+  queue_size: 64

@@ -1,0 +1,5 @@
+import sys
+
+from smz_rover.cli import main
+
+sys.exit(main())

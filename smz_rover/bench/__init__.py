@@ -1,0 +1,1 @@
+"""Benchmarks that print numbers: ``python -m smz_rover.bench NAME``."""

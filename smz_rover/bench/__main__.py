@@ -1,0 +1,24 @@
+"""``python -m smz_rover.bench NAME [ARGS]``: run one benchmark and print its numbers."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+BENCHES = {
+    "guidance": "smz_rover.bench.guidance",
+    "sim": "smz_rover.sim.bench",
+}
+
+
+def main() -> int:
+    if len(sys.argv) < 2 or sys.argv[1] not in BENCHES:
+        print(f"usage: python -m smz_rover.bench {{{','.join(BENCHES)}}} [ARGS]", file=sys.stderr)
+        return 2
+    module = importlib.import_module(BENCHES[sys.argv[1]])
+    result: int = module.main(sys.argv[2:])
+    return result
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,290 @@
+"""Service and scenario configuration: YAML in, validated models out.
+
+Validation uses pydantic (typed fields, ranges, unknown keys refused); every error
+is reported as one line naming the key, the value and the rule. The guidance's own
+admissibility conditions (10) and (18) are checked here too, with their numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path as FsPath
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from smz_rover.core.params import Gains, Vehicle
+
+
+class ConfigError(ValueError):
+    """A user mistake in a config or scenario file; ``str()`` is one line."""
+
+
+PosFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Port = Annotated[int, Field(ge=1, le=65535)]
+SysId = Annotated[int, Field(ge=1, le=255)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class VehicleConfig(_Strict):
+    wheel_radius_m: PosFloat = 0.1
+    half_track_m: PosFloat = 0.25
+    wheel_speed_max_rad_s: PosFloat = 10.0 * math.pi
+    footprint_radius_m: NonNegFloat = 0.3
+    motor_time_constant_s: NonNegFloat = 0.05  # used by the simulator's motor lag
+
+    def core(self) -> Vehicle:
+        return Vehicle(
+            self.wheel_radius_m,
+            self.half_track_m,
+            self.wheel_speed_max_rad_s,
+            self.footprint_radius_m,
+        )
+
+
+class GuidanceConfig(_Strict):
+    rate_hz: Annotated[float, Field(ge=1.0, le=50.0)] = 20.0
+    cruise_speed_m_s: PosFloat = 2.0
+    k3: PosFloat = 3.5
+    k_k: PosFloat = 1.0
+    k_delta: PosFloat = 1.0
+    theta_a_deg: Annotated[float, Field(gt=0.0, le=90.0)] = 90.0
+    k2: PosFloat = 1.0
+    safety_margin_m: PosFloat = 0.5
+    link_latency_s: NonNegFloat = 0.01
+    lag_s: NonNegFloat | None = None
+    hysteresis_deg: Annotated[float, Field(ge=0.0, le=30.0)] = 3.0
+    brake_decel_m_s2: PosFloat = 1.0
+    goal_tolerance_m: PosFloat = 0.3
+    y_max_source: Literal["closed_loop", "paper"] = "closed_loop"
+
+
+class LidarConfig(_Strict):
+    enabled: bool = True
+    component_id: SysId = 158
+    sectors: Annotated[int, Field(ge=1, le=72)] = 72
+    increment_deg: Annotated[float, Field(gt=0.0, le=360.0)] = 5.0
+    angle_offset_deg: Finite = 0.0
+    min_range_m: NonNegFloat = 0.05
+    max_range_m: PosFloat = 12.0
+    rate_hz: Annotated[float, Field(gt=0.0, le=100.0)] = 10.0
+    # How to read OBSTACLE_DISTANCE's frame: as sent ("auto"), always body, always north.
+    frame: Literal["auto", "body", "north"] = "auto"
+
+
+class RangefinderConfig(_Strict):
+    orientation: Annotated[int, Field(ge=0, le=7)]
+    min_range_m: NonNegFloat = 0.2
+    max_range_m: PosFloat = 7.0
+    fov_deg: Annotated[float, Field(ge=0.0, le=90.0)] = 0.0
+    rate_hz: Annotated[float, Field(gt=0.0, le=100.0)] = 10.0
+
+
+class SensorsConfig(_Strict):
+    lidar: LidarConfig = LidarConfig()
+    rangefinders: list[RangefinderConfig] = []
+    rangefinder_component_id: SysId = 1  # DISTANCE_SENSOR comes from the autopilot
+    noise_std_m: NonNegFloat = 0.0  # simulator only
+    dropout_prob: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0  # simulator only
+
+    @property
+    def period_s(self) -> float:
+        """The slowest sensor period, the sensing part of T_lag."""
+        rates = [r.rate_hz for r in self.rangefinders]
+        if self.lidar.enabled:
+            rates.append(self.lidar.rate_hz)
+        return 1.0 / min(rates) if rates else 0.0
+
+    @property
+    def max_range_m(self) -> float:
+        ranges = [r.max_range_m for r in self.rangefinders]
+        if self.lidar.enabled:
+            ranges.append(self.lidar.max_range_m)
+        return max(ranges) if ranges else 0.0
+
+    @model_validator(mode="after")
+    def _ranges(self) -> SensorsConfig:
+        if self.lidar.min_range_m >= self.lidar.max_range_m:
+            raise ValueError(
+                f"sensors.lidar.min_range_m = {self.lidar.min_range_m}: "
+                f"must be < max_range_m = {self.lidar.max_range_m}"
+            )
+        for i, rf in enumerate(self.rangefinders):
+            if rf.min_range_m >= rf.max_range_m:
+                raise ValueError(
+                    f"sensors.rangefinders[{i}].min_range_m = {rf.min_range_m}: "
+                    f"must be < max_range_m = {rf.max_range_m}"
+                )
+        return self
+
+
+class PathConfig(_Strict):
+    waypoints: list[tuple[Finite, Finite]] = Field(default_factory=list)
+    fillet_radius_m: PosFloat = 1.0
+    closed: bool = False
+    # "local": [north, east] metres; "global": [lat, lon] degrees, converted with the
+    # autopilot's GPS_GLOBAL_ORIGIN; "mission": download the autopilot's mission.
+    source: Literal["local", "global", "mission"] = "local"
+
+
+class MavlinkConfig(_Strict):
+    endpoint: str = "udpin:127.0.0.1:14550"
+    system_id: SysId = 1  # our own system id (a companion shares the vehicle's)
+    component_id: SysId = 191
+    autopilot_system_id: SysId = 1
+    autopilot_component_id: SysId = 1
+    signing_key_file: str | None = None
+    require_signing: bool = False
+    pose_rate_hz: Annotated[float, Field(gt=0.0, le=200.0)] = 50.0
+
+
+class ServiceConfig(_Strict):
+    engage: Literal["wait", "auto"] = "wait"  # wait for the operator's GUIDED, or set it
+    on_end: Literal["hold", "wait"] = "hold"
+    failsafe_hold: bool = False
+    pose_timeout_s: PosFloat = 0.3
+    range_timeout_s: PosFloat = 0.5
+    link_timeout_s: PosFloat = 2.0
+    state_dir: str = "/var/lib/smz-rover"
+
+
+class TelemetryConfig(_Strict):
+    enabled: bool = False
+    rate_hz: Annotated[float, Field(gt=0.0, le=50.0)] = 10.0
+    mode: Literal["peer", "client"] = "peer"
+    connect: list[str] = []
+    listen: list[str] = []
+    scouting: bool = False
+    config_file: str | None = None
+    queue_size: Annotated[int, Field(ge=1, le=10000)] = 64
+
+
+class Config(_Strict):
+    vehicle_id: Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")] = "rover1"
+    vehicle: VehicleConfig = VehicleConfig()
+    guidance: GuidanceConfig = GuidanceConfig()
+    sensors: SensorsConfig = SensorsConfig()
+    path: PathConfig = PathConfig()
+    mavlink: MavlinkConfig = MavlinkConfig()
+    service: ServiceConfig = ServiceConfig()
+    telemetry: TelemetryConfig = TelemetryConfig()
+
+    @property
+    def lag_s(self) -> float:
+        """T_lag = sensor period + control period + link latency (SPEC 4.5)."""
+        g = self.guidance
+        if g.lag_s is not None:
+            return g.lag_s
+        return self.sensors.period_s + 1.0 / g.rate_hz + g.link_latency_s
+
+    def gains(self) -> Gains:
+        g = self.guidance
+        return Gains(
+            k3=g.k3,
+            k_k=g.k_k,
+            k_delta=g.k_delta,
+            theta_a=math.radians(g.theta_a_deg),
+            k2=g.k2,
+            cruise_speed_m_s=g.cruise_speed_m_s,
+            safety_margin_m=g.safety_margin_m,
+            lag_s=self.lag_s,
+            hysteresis_rad=math.radians(g.hysteresis_deg),
+            brake_decel_m_s2=g.brake_decel_m_s2,
+            goal_tolerance_m=g.goal_tolerance_m,
+        )
+
+
+def check_admissible(vehicle: Vehicle, gains: Gains) -> None:
+    """Conditions (10) and (18), with the numbers, as one-line ConfigErrors."""
+    rad, lt, w = vehicle.wheel_radius_m, vehicle.half_track_m, vehicle.wheel_speed_max_rad_s
+    if w <= lt / (4.0 * rad):
+        raise ConfigError(
+            f"vehicle.wheel_speed_max_rad_s = {w:g}: (10) needs w_max > L/(4R) = {lt / (4 * rad):g}"
+        )
+    if gains.cruise_speed_m_s > vehicle.u_max:
+        raise ConfigError(
+            f"guidance.cruise_speed_m_s = {gains.cruise_speed_m_s:g}: (10) needs "
+            f"u_d <= u_max = (R w_max - L/4)/(1 + L/4) = {vehicle.u_max:.4g} m/s"
+        )
+    yaw_max = vehicle.yaw_rate_max
+    if gains.k3 + gains.k_k / 2.0 >= yaw_max:
+        raise ConfigError(
+            f"guidance.k3 = {gains.k3:g}: (10) needs k3 + k_k/2 = {gains.k3 + gains.k_k / 2:g} "
+            f"< (R/L) w_max = {yaw_max:.4g}"
+        )
+    k3_min = gains.k2 * (1.0 + math.pi**2 / 4.0)
+    if not k3_min < gains.k3 < yaw_max:
+        raise ConfigError(
+            f"guidance.k3 = {gains.k3:g}: (18) needs (R/L) w_max = {yaw_max:.4g} > k3 > "
+            f"K_2 (1 + pi^2/4) = {k3_min:.4g} (K_2 = guidance.k2 = {gains.k2:g})"
+        )
+
+
+def format_validation_error(err: ValidationError) -> str:
+    """First error of a pydantic ValidationError as 'key = value: rule'."""
+    e = err.errors()[0]
+    loc = ".".join(str(p) if not isinstance(p, int) else f"[{p}]" for p in e["loc"])
+    loc = loc.replace(".[", "[")
+    msg = e["msg"].removeprefix("Value error, ")
+    if e["type"] == "missing":
+        return f"{loc}: required key is missing"
+    if e["type"] == "extra_forbidden":
+        return f"{loc}: unknown key"
+    value = e.get("input")
+    if loc and not msg.startswith(loc):
+        return f"{loc} = {_short(value)}: {msg}"
+    return msg
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def read_yaml(path: str | FsPath) -> Any:
+    """Parse a YAML file; unreadable or malformed files become one-line ConfigErrors."""
+    try:
+        text = FsPath(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not UTF-8 text") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or "invalid YAML"
+        raise ConfigError(f"{path}:{where}: {problem}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: YAML nested too deeply") from None
+
+
+def parse_config(data: Any, source: str = "config") -> Config:
+    """Validate a parsed document as a service config (None = all defaults)."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: top level must be a mapping, got {type(data).__name__}")
+    try:
+        cfg = Config.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(f"{source}: {format_validation_error(exc)}") from None
+    try:
+        check_admissible(cfg.vehicle.core(), cfg.gains())
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    return cfg
+
+
+def load_config(path: str | FsPath | None = None) -> Config:
+    """Load a service config file (or the defaults with ``None``)."""
+    if path is None:
+        return parse_config({}, "defaults")
+    return parse_config(read_yaml(path), str(path))

@@ -1,0 +1,141 @@
+"""Choosing r_S (paper 3.3.2, SPEC 4.5): Y_max by closed-loop simulation, and the report.
+
+Y_max is the deepest intrusion into the SMZ circle when the avoidance law of
+SPEC 4.3 takes over on the circle, over incidence angles in [0, pi/2]. The paper
+reads it off Fig. 4 (eq 21 with K_2); we simulate the configured law and gains
+instead, and also report eq (21)'s bound for comparison.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import asdict, dataclass
+
+from smz_rover.core.angles import wrap
+from smz_rover.core.law import saturated_law
+from smz_rover.core.params import Gains, GuidanceParams, Vehicle
+
+_SIM_DT = 1e-3
+_INCIDENCES = 19  # 0, 5, ..., 90 deg
+
+
+@dataclass(frozen=True, slots=True)
+class DesignReport:
+    u_max_m_s: float
+    k2: float
+    k3: float
+    k3_min: float
+    k3_max: float
+    y_max_m: float  # the one r_S uses
+    y_max_source: str  # "closed_loop" or "paper"
+    y_max_closed_loop_m: float
+    y_max_paper_m: float  # eq (21) with K_2, worst incidence
+    worst_incidence_deg: float
+    safety_margin_m: float
+    lag_s: float
+    lag_margin_m: float  # u_d T_lag
+    intrusion_bound_m: float  # Y_max + u_d T_lag = r_S - B_S: the sampled-time certificate
+    r_s_m: float
+    sensor_range_needed_m: float
+    min_corridor_m: float
+    cruise_speed_m_s: float
+
+    def as_dict(self) -> dict[str, float | str]:
+        return asdict(self)
+
+
+def intrusion(vehicle: Vehicle, gains: Gains, r_s: float, incidence: float) -> float:
+    """Deepest intrusion into a circle of radius r_s, entered at ``incidence`` rad.
+
+    The robot starts on the circle (y1 = 0) heading ``incidence`` inwards from the
+    tangent, with the obstacle kept on its left (side +1); the law runs with the
+    SMZ target (s1 = 0, c = 1/r_S) in continuous time (fine Euler steps).
+    """
+    u_d = gains.cruise_speed_m_s
+    # Centre at the origin, robot at (r_s, 0): the CCW tangent is +y (psi = pi/2).
+    x, y = r_s, 0.0
+    psi = 0.5 * math.pi + incidence
+    c = 1.0 / r_s
+    deepest = 0.0
+    horizon = 4.0 * math.pi * r_s / max(u_d, 1e-6) + 2.0
+    steps = int(horizon / _SIM_DT)
+    for _ in range(steps):
+        dist = math.hypot(x, y)
+        phi = math.atan2(-y, -x)  # direction robot -> centre
+        y1 = r_s - dist
+        deepest = max(deepest, y1)
+        theta = wrap(psi - (phi - 0.5 * math.pi))
+        out = saturated_law(0.0, y1, theta, c, u_d, vehicle, gains)
+        if y1 < -0.05 * r_s or (y1 < deepest * 0.5 and abs(wrap(theta - out.delta)) < 1e-3):
+            break  # left the circle, or converged back onto it after the deepest point
+        x += out.u * math.cos(psi) * _SIM_DT
+        y += out.u * math.sin(psi) * _SIM_DT
+        psi += out.r * _SIM_DT
+    return deepest
+
+
+def paper_bound(gains: Gains) -> float:
+    """Eq (21) solved numerically at the worst incidence pi/2 (paper Fig. 4's method)."""
+    u_d, k2, kd = gains.cruise_speed_m_s, gains.k2, gains.k_delta
+    y1, deepest, t = 0.0, 0.0, 0.0
+    dt = 1e-4
+    th0 = 0.5 * math.pi
+    while t < 20.0 / k2:
+        a = th0 * math.exp(-k2 * t)
+        y1 += dt * u_d / math.sqrt(1.0 + (kd * y1) ** 2) * (math.sin(a) - math.cos(a) * kd * y1)
+        deepest = max(deepest, y1)
+        t += dt
+        if a < 1e-4 and y1 < deepest:
+            break
+    return deepest
+
+
+@functools.lru_cache(maxsize=64)
+def design(vehicle: Vehicle, gains: Gains, y_max_source: str = "closed_loop") -> DesignReport:
+    """r_S = Y_max + B_S + u_d T_lag, with Y_max at the r_S it produces (fixed point)."""
+    u_d = gains.cruise_speed_m_s
+    lag_margin = u_d * gains.lag_s
+    y_paper = paper_bound(gains)
+    r_s = y_paper + gains.safety_margin_m + lag_margin
+    y_loop, worst = 0.0, 0.0
+    for _ in range(8):  # the circle's curvature 1/r_S feeds back into the intrusion
+        y_loop, worst = 0.0, 0.0
+        for i in range(_INCIDENCES):
+            inc = 0.5 * math.pi * i / (_INCIDENCES - 1)
+            y = intrusion(vehicle, gains, r_s, inc)
+            if y > y_loop:
+                y_loop, worst = y, inc
+        y_used = y_loop if y_max_source == "closed_loop" else y_paper
+        new_r_s = y_used + gains.safety_margin_m + lag_margin
+        converged = abs(new_r_s - r_s) < 1e-4
+        r_s = new_r_s
+        if converged or y_max_source != "closed_loop":
+            break
+    y_used = y_loop if y_max_source == "closed_loop" else y_paper
+    return DesignReport(
+        u_max_m_s=vehicle.u_max,
+        k2=gains.k2,
+        k3=gains.k3,
+        k3_min=gains.k2 * (1.0 + math.pi**2 / 4.0),
+        k3_max=vehicle.yaw_rate_max,
+        y_max_m=y_used,
+        y_max_source=y_max_source,
+        y_max_closed_loop_m=y_loop,
+        y_max_paper_m=y_paper,
+        worst_incidence_deg=math.degrees(worst),
+        safety_margin_m=gains.safety_margin_m,
+        lag_s=gains.lag_s,
+        lag_margin_m=lag_margin,
+        intrusion_bound_m=y_used + lag_margin,
+        r_s_m=r_s,
+        sensor_range_needed_m=2.0 * r_s,
+        min_corridor_m=2.0 * r_s,
+        cruise_speed_m_s=u_d,
+    )
+
+
+def guidance_params(
+    vehicle: Vehicle, gains: Gains, y_max_source: str = "closed_loop"
+) -> GuidanceParams:
+    return GuidanceParams(vehicle, gains, design(vehicle, gains, y_max_source).r_s_m)

@@ -1,0 +1,200 @@
+"""One guidance step: state + pose + range readings + dt in, command out.
+
+Pure: no I/O, no clocks. Poses and readings are in the planar frame of SPEC
+section 1 (x east, y north, psi counter-clockwise from east; reading bearings
+relative to the heading, positive to the left). The service converts at its boundary.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from smz_rover.core.angles import wrap
+from smz_rover.core.law import saturated_law, wheel_speeds
+from smz_rover.core.params import GuidanceParams
+from smz_rover.core.path import Path
+from smz_rover.core.smz import (
+    SmzState,
+    avoidance_target,
+    confirm_impact,
+    engagement,
+    update_impact,
+)
+
+FloatArray = npt.NDArray[np.float64]
+
+TARGET_PATH = "path"
+TARGET_AVOID = "avoid"
+TARGET_NONE = "none"
+
+
+@dataclass(frozen=True, slots=True)
+class Pose:
+    x: float  # east, m
+    y: float  # north, m
+    psi: float  # rad, counter-clockwise from east
+
+
+@dataclass(frozen=True, slots=True)
+class GuidanceState:
+    s: float  # virtual target abscissa on the path
+    smz: SmzState = field(default_factory=SmzState)
+    reached: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """The setpoint and the diagnostics a dashboard wants (planar frame)."""
+
+    u: float
+    r: float
+    w_left: float
+    w_right: float
+    target: str  # TARGET_PATH, TARGET_AVOID, or TARGET_NONE once the end is reached
+    target_x: float
+    target_y: float
+    s: float
+    s1: float
+    y1: float
+    theta: float
+    delta: float
+    psi_pf: float  # path-following heading reference (6), unbounded
+    c_oa: tuple[float, float] | None
+    side: int
+    r_s: float
+    sigma_oa: bool
+    smz_distance: float  # |P - C_OA| (inf without a stored impact)
+    reached: bool
+
+
+def initial_state(path: Path, pose: Pose) -> GuidanceState:
+    """Start the virtual target at the path point closest to the robot."""
+    return GuidanceState(s=path.closest_s(pose.x, pose.y))
+
+
+def step(
+    params: GuidanceParams,
+    path: Path,
+    state: GuidanceState,
+    pose: Pose,
+    bearings: FloatArray,
+    distances: FloatArray,
+    dt: float,
+) -> tuple[GuidanceState, Command]:
+    """Advance the guidance by dt seconds. ``bearings``/``distances`` are the readings."""
+    vehicle, gains, r_s = params.vehicle, params.gains, params.r_s_m
+    x, y, psi = pose.x, pose.y, pose.psi
+
+    # Frenet errors w.r.t. the path target p(s) (SPEC 2).
+    p = path.point(state.s)
+    ct, st = math.cos(p.psi_f), math.sin(p.psi_f)
+    ex, ey = x - p.x, y - p.y
+    s1 = ex * ct + ey * st
+    y1 = -ex * st + ey * ct
+    theta = wrap(psi - p.psi_f)
+
+    # End of an open path: slow down to stop at the last waypoint (SPEC 3).
+    cruise = gains.cruise_speed_m_s
+    smz = state.smz
+    if not path.closed:
+        to_go = path.length - (state.s + s1)
+        end_x, end_y = path.point(path.length).x, path.point(path.length).y
+        if state.reached or math.hypot(x - end_x, y - end_y) <= gains.goal_tolerance_m:
+            return _stopped(state, p.x, p.y, s1, y1, theta, psi_pf=p.psi_f, r_s=r_s)
+        cruise = min(cruise, math.sqrt(2.0 * gains.brake_decel_m_s2 * max(to_go, 0.0)))
+
+    pf = saturated_law(s1, y1, theta, p.curvature, cruise, vehicle, gains)
+    psi_pf = p.psi_f + pf.delta  # (6)
+
+    # SMZ: closest impact (4.1), then the engagement test and side (4.2-4.4).
+    if distances.size:
+        k = int(np.argmin(distances))
+        smz = update_impact(smz, x, y, psi, float(bearings[k]), float(distances[k]))
+    smz = confirm_impact(
+        smz,
+        x,
+        y,
+        psi,
+        bearings,
+        distances,
+        dt,
+        r_s,
+        gains.impact_expiry_s,
+    )
+    smz, dist, phi = engagement(smz, x, y, psi_pf, p.psi_f, r_s, gains.hysteresis_rad)
+
+    if smz.engaged:
+        tgt = avoidance_target(smz, x, y, psi, dist, phi, r_s)
+        oa = saturated_law(0.0, tgt.y1, tgt.theta, tgt.curvature, cruise, vehicle, gains)
+        u, r = oa.u, oa.r
+        target, tx, ty = TARGET_AVOID, tgt.x, tgt.y
+    else:
+        u, r = pf.u, pf.r
+        target, tx, ty = TARGET_PATH, p.x, p.y
+
+    # The path's virtual target keeps moving meanwhile (paper Fig. 8c), eq (11).
+    s_next = state.s + (u * math.cos(theta) + pf.k4 * s1) * dt
+    if not path.closed:
+        s_next = min(max(s_next, 0.0), path.length)
+    w_left, w_right = wheel_speeds(u, r, vehicle)
+    command = Command(
+        u=u,
+        r=r,
+        w_left=w_left,
+        w_right=w_right,
+        target=target,
+        target_x=tx,
+        target_y=ty,
+        s=state.s,
+        s1=s1,
+        y1=y1,
+        theta=theta,
+        delta=pf.delta,
+        psi_pf=psi_pf,
+        c_oa=(smz.c_x, smz.c_y) if smz.has_impact else None,
+        side=smz.side,
+        r_s=r_s,
+        sigma_oa=smz.engaged,
+        smz_distance=dist,
+        reached=False,
+    )
+    return GuidanceState(s_next, smz, False), command
+
+
+def _stopped(
+    state: GuidanceState,
+    tx: float,
+    ty: float,
+    s1: float,
+    y1: float,
+    theta: float,
+    psi_pf: float,
+    r_s: float,
+) -> tuple[GuidanceState, Command]:
+    smz = state.smz
+    command = Command(
+        u=0.0,
+        r=0.0,
+        w_left=0.0,
+        w_right=0.0,
+        target=TARGET_NONE,
+        target_x=tx,
+        target_y=ty,
+        s=state.s,
+        s1=s1,
+        y1=y1,
+        theta=theta,
+        delta=0.0,
+        psi_pf=psi_pf,
+        c_oa=(smz.c_x, smz.c_y) if smz.has_impact else None,
+        side=0,
+        r_s=r_s,
+        sigma_oa=False,
+        smz_distance=math.inf,
+        reached=True,
+    )
+    return GuidanceState(state.s, smz, True), command

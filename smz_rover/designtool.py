@@ -1,0 +1,65 @@
+"""The design report as text and JSON (``smz-rover design`` and ``check-config``)."""
+
+from __future__ import annotations
+
+import json
+
+from smz_rover.config import Config
+from smz_rover.core.design import DesignReport, design
+
+
+def report_for(cfg: Config) -> DesignReport:
+    return design(cfg.vehicle.core(), cfg.gains(), cfg.guidance.y_max_source)
+
+
+def sensor_warnings(cfg: Config, report: DesignReport) -> list[str]:
+    """Problems that do not make the config invalid but that an integrator must know."""
+    out = []
+    if cfg.guidance.safety_margin_m < cfg.vehicle.footprint_radius_m:
+        out.append(
+            f"guidance.safety_margin_m = {cfg.guidance.safety_margin_m:g} m is below "
+            f"vehicle.footprint_radius_m = {cfg.vehicle.footprint_radius_m:g} m: "
+            "the clearance B_S would not cover the footprint"
+        )
+    if cfg.sensors.max_range_m < report.sensor_range_needed_m:
+        out.append(
+            f"sensors see {cfg.sensors.max_range_m:g} m but the SMZ needs "
+            f"2 r_S = {report.sensor_range_needed_m:.3f} m: the service will refuse to drive"
+        )
+    return out
+
+
+def as_json(cfg: Config, report: DesignReport) -> str:
+    data: dict[str, object] = dict(report.as_dict())
+    data["sensor_range_configured_m"] = cfg.sensors.max_range_m
+    data["warnings"] = sensor_warnings(cfg, report)
+    return json.dumps(data, indent=2, sort_keys=True)
+
+
+def as_text(cfg: Config, report: DesignReport) -> str:
+    r = report
+    source = (
+        "closed-loop simulation onto the SMZ circle"
+        if r.y_max_source == "closed_loop"
+        else "the paper's eq (21)"
+    )
+    lines = [
+        f"vehicle        R = {cfg.vehicle.wheel_radius_m:g} m, L = {cfg.vehicle.half_track_m:g} m, "
+        f"w_max = {cfg.vehicle.wheel_speed_max_rad_s:.4g} rad/s, "
+        f"footprint = {cfg.vehicle.footprint_radius_m:g} m",
+        f"u_max          {r.u_max_m_s:.3f} m/s   (10): (R w_max - L/4)/(1 + L/4); "
+        f"cruise u_d = {r.cruise_speed_m_s:g} m/s",
+        f"k3             {r.k3:g} in ({r.k3_min:.3f}, {r.k3_max:.3f})   "
+        f"(18): K_2 (1 + pi^2/4) < k3 < (R/L) w_max, K_2 = {r.k2:g}",
+        f"Y_max          {r.y_max_m:.3f} m   from {source}",
+        f"  closed loop  {r.y_max_closed_loop_m:.3f} m   (worst incidence "
+        f"{r.worst_incidence_deg:.0f} deg over [0, 90])",
+        f"  paper (21)   {r.y_max_paper_m:.3f} m   (K_2 = {r.k2:g}, theta0 = 90 deg)",
+        f"lag            T_lag = {r.lag_s:.3f} s -> u_d T_lag = {r.lag_margin_m:.3f} m",
+        f"r_S            {r.r_s_m:.3f} m = Y_max + B_S ({r.safety_margin_m:g}) + u_d T_lag",
+        f"sensor range   needed {r.sensor_range_needed_m:.3f} m (2 r_S), "
+        f"configured {cfg.sensors.max_range_m:g} m",
+        f"corridor       narrowest passable {r.min_corridor_m:.3f} m (2 r_S)",
+    ]
+    lines += [f"warning        {w}" for w in sensor_warnings(cfg, report)]
+    return "\n".join(lines)

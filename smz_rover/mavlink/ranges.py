@@ -1,0 +1,158 @@
+"""Decode DISTANCE_SENSOR and OBSTACLE_DISTANCE into range readings (pure, no I/O).
+
+A reading is ``(bearing, distance)``: bearing in radians relative to the vehicle
+heading, counter-clockwise positive (positive = left/port, SPEC section 1), wrapped
+to (-pi, pi]; distance in metres. MAVLink states angles clockwise, so every angle
+changes sign here, once.
+
+Messages come from other components and may be hostile or broken: the decoders
+never raise on message content and never return non-finite values. What they
+drop is counted by reason in an optional DecodeStats.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from smz_rover.mavlink.protocol import MAV_FRAME_BODY_FRD, UINT16_MAX
+
+FloatArray = npt.NDArray[np.float64]
+FrameOverride = Literal["body", "north"] | None
+
+_EMPTY = np.zeros(0, dtype=np.float64)
+_SECTOR_MAX_ORIENTATION = 7  # MAV_SENSOR_ROTATION_YAW_315; 24/25 (up/down) and others are ignored
+
+
+@dataclass
+class DecodeStats:
+    """Drop counts by reason: 'orientation', 'out_of_range', 'invalid_signal',
+    'non_finite', 'malformed', 'increment_zero'."""
+
+    dropped: Counter[str] = field(default_factory=Counter)
+
+    def drop(self, reason: str) -> None:
+        self.dropped[reason] += 1
+
+
+def _drop(stats: DecodeStats | None, reason: str) -> None:
+    if stats is not None:
+        stats.drop(reason)
+
+
+def _wrap(a: float) -> float:
+    """Map to (-pi, pi]."""
+    return math.pi - (math.pi - a) % (2.0 * math.pi)
+
+
+def _wrap_array(a: FloatArray) -> FloatArray:
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+
+def decode_distance_sensor(
+    msg: Any, stats: DecodeStats | None = None
+) -> tuple[float, float] | None:
+    """One DISTANCE_SENSOR -> ``(bearing_ccw_rad, distance_m)``, or None when unusable.
+
+    Orientation 0..7 is a yaw of 0, 45, ..., 315 degrees clockwise; anything else
+    (up, down, pitched, custom) is not a horizontal range and is ignored. Readings
+    outside [min_distance, max_distance] are out of range, and signal_quality 1
+    means "invalid signal" by the MAVLink definition.
+    """
+    try:
+        orientation = float(msg.orientation)
+        current = float(msg.current_distance)
+        lo = float(msg.min_distance)
+        hi = float(msg.max_distance)
+        quality = float(getattr(msg, "signal_quality", 0))
+    except Exception:  # hostile field types of any kind: count, never raise
+        _drop(stats, "malformed")
+        return None
+    if not all(math.isfinite(v) for v in (orientation, current, lo, hi, quality)):
+        _drop(stats, "non_finite")
+        return None
+    if orientation not in range(_SECTOR_MAX_ORIENTATION + 1):
+        _drop(stats, "orientation")
+        return None
+    # Also rejects every reading when max < min, which is the only safe reading of that.
+    if not lo <= current <= hi:
+        _drop(stats, "out_of_range")
+        return None
+    if quality == 1:
+        _drop(stats, "invalid_signal")
+        return None
+    bearing = _wrap(-math.radians(45.0 * orientation))
+    return bearing, current / 100.0
+
+
+def decode_obstacle_distance(
+    msg: Any,
+    vehicle_yaw_ned_rad: float,
+    frame_override: FrameOverride = None,
+    stats: DecodeStats | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """One OBSTACLE_DISTANCE -> ``(bearings_ccw_rad, distances_m)`` float64 arrays.
+
+    Sector i points at ``angle_offset + i * step`` degrees clockwise, where step is
+    increment_f if non-zero, else increment. Sectors holding UINT16_MAX (no data),
+    more than max_distance (max_distance + 1 = "nothing seen", i.e. free) or less
+    than min_distance carry no obstacle and are left out.
+
+    The message frame BODY_FRD (12) is body-relative; GLOBAL (0) and anything else
+    is north-aligned, so the vehicle yaw (NED, clockwise from north) is subtracted.
+    ``frame_override`` ("body" / "north") forces one reading: ArduPilot itself
+    treats every OBSTACLE_DISTANCE as body-relative, and many bridges leave frame 0.
+
+    Raises ValueError only for a bad ``frame_override`` (a configuration bug).
+    """
+    if frame_override not in (None, "body", "north"):
+        raise ValueError(f"frame_override must be None, 'body' or 'north', not {frame_override!r}")
+    try:
+        raw = np.asarray(msg.distances, dtype=np.float64).ravel()
+        increment_f = float(msg.increment_f)
+        increment = float(msg.increment)
+        offset = float(msg.angle_offset)
+        lo = float(msg.min_distance)
+        hi = float(msg.max_distance)
+        frame = msg.frame
+    except Exception:  # hostile field types of any kind: count, never raise
+        _drop(stats, "malformed")
+        return _EMPTY, _EMPTY
+    if not all(math.isfinite(v) for v in (increment_f, increment, offset, lo, hi)):
+        _drop(stats, "non_finite")
+        return _EMPTY, _EMPTY
+    step = increment_f if increment_f != 0.0 else increment
+    if step == 0.0:
+        _drop(stats, "increment_zero")
+        return _EMPTY, _EMPTY
+
+    if frame_override is not None:
+        north_aligned = frame_override == "north"
+    else:
+        north_aligned = frame != MAV_FRAME_BODY_FRD
+    yaw = 0.0
+    if north_aligned:
+        try:
+            yaw = float(vehicle_yaw_ned_rad)
+        except Exception:
+            yaw = math.nan
+        if not math.isfinite(yaw):
+            # Without a heading a north-aligned scan cannot be placed around the vehicle.
+            _drop(stats, "non_finite")
+            return _EMPTY, _EMPTY
+
+    with np.errstate(invalid="ignore", over="ignore"):
+        keep = np.isfinite(raw) & (raw != UINT16_MAX) & (raw >= lo) & (raw <= hi)
+        index = np.flatnonzero(keep)
+        # Clockwise degrees -> counter-clockwise radians relative to the heading.
+        bearings = _wrap_array(yaw - np.radians(offset + index * step))
+        distances = raw[index] / 100.0
+        finite = np.isfinite(bearings) & np.isfinite(distances)
+    if not finite.all():  # only reachable with absurd offsets/steps; stay finite anyway
+        bearings, distances = bearings[finite], distances[finite]
+    return bearings.astype(np.float64, copy=False), distances.astype(np.float64, copy=False)

@@ -1,0 +1,111 @@
+"""Config and scenario errors are one line naming the key, the value and the rule."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from smz_rover.config import Config, ConfigError, load_config, parse_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+MISTAKES = [
+    ({"guidance": {"k3": -1}}, "guidance.k3 = -1"),
+    ({"guidance": {"k3": "fast"}}, "guidance.k3 = 'fast'"),
+    ({"guidance": {"k3": 20}}, "(10)"),
+    ({"guidance": {"k3": 3.0}}, "(18)"),
+    ({"guidance": {"cruise_speed_m_s": 5}}, "u_max"),
+    ({"vehicel": {}}, "vehicel: unknown key"),
+    (
+        {"sensors": {"rangefinders": [{"orientation": 9}]}},
+        "sensors.rangefinders[0].orientation = 9",
+    ),
+    ({"sensors": {"rangefinders": [{"max_range_m": 3}]}}, "orientation: required"),
+    ({"guidance": {"rate_hz": 80}}, "guidance.rate_hz = 80"),
+    ({"mavlink": {"system_id": 0}}, "mavlink.system_id = 0"),
+    ({"vehicle_id": "rover one"}, "vehicle_id = 'rover one'"),
+    ({"guidance": {"theta_a_deg": float("nan")}}, "guidance.theta_a_deg"),
+    ({"service": {"engage": "sometimes"}}, "service.engage = 'sometimes'"),
+    ([1, 2], "top level must be a mapping"),
+]
+
+
+@pytest.mark.parametrize(("doc", "expected"), MISTAKES)
+def test_mistake_is_one_clear_line(doc: object, expected: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        parse_config(doc, "rover.yaml")
+    text = str(info.value)
+    assert "\n" not in text
+    assert text.startswith("rover.yaml: ")
+    assert expected in text
+
+
+def test_default_yaml_is_the_built_in_defaults() -> None:
+    assert load_config(ROOT / "config" / "default.yaml") == Config()
+
+
+def test_every_example_config_loads() -> None:
+    for path in sorted((ROOT / "config").glob("**/*.yaml")):
+        load_config(path)
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["guidance: {k3: [1, 2]}", "guidance: {k3: 1e999}", "a: [unclosed", "{", "\t- x"],
+)
+def test_check_config_exit_2_without_traceback(tmp_path: Path, text: str) -> None:
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(text)
+    proc = subprocess.run(
+        [sys.executable, "-m", "smz_rover", "check-config", str(cfg)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert str(cfg) in proc.stderr
+
+
+def test_missing_file_is_one_line(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "nope.yaml")
+
+
+def test_design_json_has_the_documented_keys() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "smz_rover", "design", "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    data = yaml.safe_load(proc.stdout)
+    for key in (
+        "u_max_m_s",
+        "k3_min",
+        "k3_max",
+        "y_max_m",
+        "r_s_m",
+        "sensor_range_needed_m",
+        "min_corridor_m",
+    ):
+        assert isinstance(data[key], float), key
+    assert data["sensor_range_needed_m"] == pytest.approx(2 * data["r_s_m"])
+    assert abs(data["u_max_m_s"] - 2.90) < 0.005
+
+
+def test_design_warns_when_sensors_are_too_short(tmp_path: Path) -> None:
+    cfg = tmp_path / "short.yaml"
+    cfg.write_text("sensors: {lidar: {max_range_m: 1.5}}\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "smz_rover", "design", "--config", str(cfg)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert "refuse to drive" in proc.stdout
