@@ -26,6 +26,8 @@ guidance:
   brake_decel_m_s2: 1.0         # end-of-path slow-down
   goal_tolerance_m: 0.3         # "reached" within this distance of the last waypoint
   y_max_source: closed_loop     # closed_loop (simulated, 0.21 m here) or paper (eq 21)
+  clearance_guard: true         # turn in place rather than drive towards a reading < B_S
+  impact_expiry_s: 1.0          # a stored C_OA with nothing seen within r_S expires
 
 sensors:
   lidar:                        # OBSTACLE_DISTANCE from a lidar bridge component
@@ -63,6 +65,7 @@ service:
   engage: wait                  # wait for the operator's GUIDED, or auto: set GUIDED at start
   on_end: hold                  # at the end of the path: hold (switch to HOLD) or wait
   failsafe_hold: false          # also switch to HOLD on a failsafe (a stop is always sent)
+  arm_at_start: false           # simulation only: arming a real rover is the operator's call
   pose_timeout_s: 0.3
   range_timeout_s: 0.5
   link_timeout_s: 2.0

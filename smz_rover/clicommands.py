@@ -1,4 +1,8 @@
-"""Registry of the subcommands that live with their packages (sim, run, scenario, ...)."""
+"""Registry of the subcommands that live with their packages (run, sim, ...).
+
+Each package's module is imported only when its subcommand is registered here,
+and everything heavy (zenoh, matplotlib) only inside the handlers.
+"""
 
 from __future__ import annotations
 
@@ -6,4 +10,14 @@ import argparse
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add each package's subcommands; the packages import lazily inside their handlers."""
+    from smz_rover.scenario.cli import add_scenario_parser
+    from smz_rover.scenario.demo import add_demo_parser
+    from smz_rover.service.cli import add_run_parser
+    from smz_rover.sim.cli import add_sim_parser, sim_command
+    from smz_rover.telemetry.dashboard import add_dashboard_parser
+
+    add_demo_parser(sub)
+    add_run_parser(sub)
+    add_sim_parser(sub).set_defaults(handler=sim_command)
+    add_scenario_parser(sub)
+    add_dashboard_parser(sub)

@@ -12,7 +12,14 @@ from pathlib import Path as FsPath
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_validator,
+)
 
 from smz_rover.core.params import Gains, Vehicle
 
@@ -30,6 +37,13 @@ SysId = Annotated[int, Field(ge=1, le=255)]
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _valid_endpoint(text: str) -> str:
+    from smz_rover.mavlink.endpoint import parse_endpoint
+
+    parse_endpoint(text)  # ValueError: one line naming the value and the accepted forms
+    return text
 
 
 class VehicleConfig(_Strict):
@@ -63,6 +77,8 @@ class GuidanceConfig(_Strict):
     brake_decel_m_s2: PosFloat = 1.0
     goal_tolerance_m: PosFloat = 0.3
     y_max_source: Literal["closed_loop", "paper"] = "closed_loop"
+    clearance_guard: bool = True
+    impact_expiry_s: PosFloat = 1.0
 
 
 class LidarConfig(_Strict):
@@ -134,7 +150,7 @@ class PathConfig(_Strict):
 
 
 class MavlinkConfig(_Strict):
-    endpoint: str = "udpin:127.0.0.1:14550"
+    endpoint: Annotated[str, AfterValidator(_valid_endpoint)] = "udpin:127.0.0.1:14550"
     system_id: SysId = 1  # our own system id (a companion shares the vehicle's)
     component_id: SysId = 191
     autopilot_system_id: SysId = 1
@@ -148,6 +164,9 @@ class ServiceConfig(_Strict):
     engage: Literal["wait", "auto"] = "wait"  # wait for the operator's GUIDED, or set it
     on_end: Literal["hold", "wait"] = "hold"
     failsafe_hold: bool = False
+    # Arm the vehicle at start-up. For simulation and the scenario runner: on a real
+    # rover arming is the operator's decision.
+    arm_at_start: bool = False
     pose_timeout_s: PosFloat = 0.3
     range_timeout_s: PosFloat = 0.5
     link_timeout_s: PosFloat = 2.0
@@ -197,6 +216,8 @@ class Config(_Strict):
             hysteresis_rad=math.radians(g.hysteresis_deg),
             brake_decel_m_s2=g.brake_decel_m_s2,
             goal_tolerance_m=g.goal_tolerance_m,
+            clearance_guard=g.clearance_guard,
+            impact_expiry_s=g.impact_expiry_s,
         )
 
 

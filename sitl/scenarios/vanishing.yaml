@@ -8,5 +8,5 @@ path:
 world:
   obstacles:
     - polygon: [[-1.2, 10.5], [-1.2, 13.5], [1.8, 13.5], [1.8, 10.5]]
-      vanish_s: 6.0
+      vanish_s: 7.0
 timeout_s: 60

@@ -69,6 +69,7 @@ class Command:
     sigma_oa: bool
     smz_distance: float  # |P - C_OA| (inf without a stored impact)
     reached: bool
+    guarded: bool = False  # the clearance guard held the rover (turning in place)
 
 
 def initial_state(path: Path, pose: Pose) -> GuidanceState:
@@ -135,6 +136,14 @@ def step(
     else:
         u, r = pf.u, pf.r
         target, tx, ty = TARGET_PATH, p.x, p.y
+    guarded = gains.clearance_guard and _too_close_ahead(bearings, distances, gains.safety_margin_m)
+    if guarded:
+        # Clutter can break the single-obstacle certificate; never move closer than B_S:
+        # turn in place (the same law at zero speed, so the wheels stay within limits).
+        if smz.engaged:
+            u, r = 0.0, saturated_law(0.0, tgt.y1, tgt.theta, tgt.curvature, 0.0, vehicle, gains).r
+        else:
+            u, r = 0.0, saturated_law(s1, y1, theta, p.curvature, 0.0, vehicle, gains).r
 
     # The path's virtual target keeps moving meanwhile (paper Fig. 8c), eq (11).
     s_next = state.s + (u * math.cos(theta) + pf.k4 * s1) * dt
@@ -161,8 +170,19 @@ def step(
         sigma_oa=smz.engaged,
         smz_distance=dist,
         reached=False,
+        guarded=guarded,
     )
     return GuidanceState(s_next, smz, False), command
+
+
+def _too_close_ahead(bearings: FloatArray, distances: FloatArray, limit: float) -> bool:
+    """A reading nearer than ``limit`` in the forward half-plane."""
+    if not distances.size:
+        return False
+    near = distances < limit
+    if not near.any():
+        return False
+    return bool((np.cos(bearings[near]) > 0.0).any())
 
 
 def _stopped(

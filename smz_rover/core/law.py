@@ -61,3 +61,20 @@ def wheel_speeds(u: float, r: float, vehicle: Vehicle) -> tuple[float, float]:
     """Actuation model (2): (w_left, w_right) in rad/s."""
     rad, lt = vehicle.wheel_radius_m, vehicle.half_track_m
     return (u - lt * r) / rad, (u + lt * r) / rad
+
+
+def within_wheel_limits(u: float, r: float, vehicle: Vehicle) -> tuple[float, float, bool]:
+    """A last guard before a setpoint leaves: finite, and both wheels within w_max.
+
+    The law respects (7) by construction; this catches what it cannot (a bug, a
+    hostile input). Non-finite -> (0, 0); too fast -> scaled down along the same
+    curvature. Returns (u, r, changed).
+    """
+    if not (math.isfinite(u) and math.isfinite(r)):
+        return 0.0, 0.0, True
+    w_left, w_right = wheel_speeds(u, r, vehicle)
+    worst = max(abs(w_left), abs(w_right))
+    if worst <= vehicle.wheel_speed_max_rad_s:
+        return u, r, False
+    k = vehicle.wheel_speed_max_rad_s / worst * (1.0 - 1e-12)
+    return u * k, r * k, True

@@ -44,6 +44,9 @@ class Gains:
     hysteresis_rad: float = math.radians(3.0)
     brake_decel_m_s2: float = 1.0
     goal_tolerance_m: float = 0.3
+    # Never drive towards a reading nearer than B_S (turn in place instead): clutter
+    # with passages narrower than 2 r_S can defeat the single-obstacle certificate.
+    clearance_guard: bool = True
     # A stored C_OA with no reading inside its SMZ circle for this long expires.
     impact_expiry_s: float = 1.0
 

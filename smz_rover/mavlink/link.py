@@ -409,19 +409,30 @@ class MavLink:
         self.mav.expected_length = ardupilotmega.HEADER_LEN_V1 + 2
         self.mav.have_prefix_error = False
 
-    def _feed(self, data: bytes) -> int:
-        """Parse received bytes; deliver good messages. Returns how many were good."""
+    def _feed(self, data: bytes, sender: Address = None) -> int:
+        """Parse received bytes; deliver good messages. Returns how many were good.
+
+        ``sender`` (udpin) becomes the peer before the first good message is
+        delivered, so that what ``on_message`` sends in reply reaches it.
+        """
         self.stats.rx_bytes += len(data)
         good = 0
         try:
             msg = self.mav.parse_char(data)
             while msg is not None:
+                if sender is not None and self._is_good(msg):
+                    self._adopt_peer(sender)
+                    sender = None
                 good += self._accept(msg)
                 msg = self.mav.parse_char(b"")
         except Exception as exc:  # robust parsing should not raise; never let it escape
             self._bad("parse_error", exc)
             self._reset_parser()
         return good
+
+    @staticmethod
+    def _is_good(msg: MAVLinkMessage) -> bool:
+        return not isinstance(msg, ardupilotmega.MAVLink_bad_data | ardupilotmega.MAVLink_unknown)
 
     def _accept(self, msg: MAVLinkMessage) -> bool:
         if isinstance(msg, ardupilotmega.MAVLink_bad_data):
@@ -472,16 +483,19 @@ class MavLink:
     def _datagram(self, proto: _DatagramProtocol, data: bytes, addr: Address) -> None:
         if proto is not self._udp_proto:
             return
-        good = self._feed(data)
         # udpin replies go to the last sender that spoke valid (and, if required,
         # signed) MAVLink, so stray or forged datagrams cannot redirect our replies.
-        if self.endpoint.kind == "udpin" and good and addr != self._peer:
-            if self._peer is None:
-                self._log.info("%s: peer %s", self.endpoint, addr)
-            else:
-                self._log.debug("%s: peer now %s", self.endpoint, addr)
-            self._peer = addr
-            self._set_up(True)
+        self._feed(data, addr if self.endpoint.kind == "udpin" else None)
+
+    def _adopt_peer(self, addr: Address) -> None:
+        if addr == self._peer:
+            return
+        if self._peer is None:
+            self._log.info("%s: peer %s", self.endpoint, addr)
+        else:
+            self._log.debug("%s: peer now %s", self.endpoint, addr)
+        self._peer = addr
+        self._set_up(True)
 
     def _datagram_lost(self, proto: _DatagramProtocol, exc: Exception | None) -> None:
         if proto is self._udp_proto and not self._closing:

@@ -20,6 +20,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from smz_rover.core.angles import wrap
 from smz_rover.mavlink.protocol import MAV_FRAME_BODY_FRD, UINT16_MAX
 
 FloatArray = npt.NDArray[np.float64]
@@ -43,11 +44,6 @@ class DecodeStats:
 def _drop(stats: DecodeStats | None, reason: str) -> None:
     if stats is not None:
         stats.drop(reason)
-
-
-def _wrap(a: float) -> float:
-    """Map to (-pi, pi]."""
-    return math.pi - (math.pi - a) % (2.0 * math.pi)
 
 
 def _wrap_array(a: FloatArray) -> FloatArray:
@@ -86,7 +82,7 @@ def decode_distance_sensor(
     if quality == 1:
         _drop(stats, "invalid_signal")
         return None
-    bearing = _wrap(-math.radians(45.0 * orientation))
+    bearing = wrap(-math.radians(45.0 * orientation))
     return bearing, current / 100.0
 
 

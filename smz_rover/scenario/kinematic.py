@@ -17,6 +17,7 @@ from smz_rover.core.angles import heading_ned_to_psi, psi_to_heading_ned
 from smz_rover.core.design import design
 from smz_rover.core.guidance import GuidanceState, Pose, initial_state, step
 from smz_rover.core.params import GuidanceParams
+from smz_rover.core.readings import relative, to_world
 from smz_rover.scenario.model import Scenario
 from smz_rover.sim.world import World
 
@@ -87,12 +88,10 @@ def run_kinematic(
             heading = psi_to_heading_ned(psi)
             d = world.raycast(y, x, heading - body, max_range, t)  # NED bearings: clockwise
             hit = np.isfinite(d)
-            ang = psi + body[hit]
-            points = np.stack([x + d[hit] * np.cos(ang), y + d[hit] * np.sin(ang)], axis=1)
-        rel = points - (x, y)
-        distances = np.hypot(rel[:, 0], rel[:, 1])
-        bearings = np.arctan2(rel[:, 1], rel[:, 0]) - psi
-        state, cmd = step(params, path, state, Pose(x, y, psi), bearings, distances, dt)
+            points = to_world(Pose(x, y, psi), body[hit], d[hit])
+        pose = Pose(x, y, psi)
+        bearings, distances = relative(points, pose)
+        state, cmd = step(params, path, state, pose, bearings, distances, dt)
         max_ratio = max(max_ratio, abs(cmd.w_left) / w_max, abs(cmd.w_right) / w_max)
         if cmd.sigma_oa:
             avoid_ticks += 1

@@ -108,15 +108,22 @@ class Scenario(_Strict):
     sensors: SensorsConfig = SensorsConfig()
 
     def config(self, base: Config | None = None) -> Config:
-        """A service config with this scenario's vehicle, guidance and sensor blocks."""
-        base = base or Config()
-        return base.model_copy(
-            update={
-                "vehicle": self.vehicle,
-                "guidance": self.guidance,
-                "sensors": self.sensors,
-                "path": self.path,
-            }
+        """A service config: ``base`` (or the defaults), with this scenario's path, and the
+        keys this file sets in its vehicle, guidance and sensors blocks on top."""
+        data = (base or Config()).model_dump()
+        for block in ("vehicle", "guidance", "sensors"):
+            data[block] = _merge(data[block], getattr(self, block).model_dump(exclude_unset=True))
+        data["path"] = self.path.model_dump()
+        return Config.model_validate(data)
+
+    def effective(self, base: Config | None) -> Scenario:
+        """This scenario with the blocks of ``config(base)``, so that the simulator
+        models the same vehicle and sensors the service is configured for."""
+        if base is None:
+            return self
+        cfg = self.config(base)
+        return self.model_copy(
+            update={"vehicle": cfg.vehicle, "guidance": cfg.guidance, "sensors": cfg.sensors}
         )
 
     def build_path(self) -> Path:

@@ -1,0 +1,232 @@
+"""Run many scenarios in parallel processes and tabulate them (results.csv, results.md)."""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import csv
+import logging
+import math
+import os
+import sys
+import time
+import traceback
+from collections.abc import Iterable
+from pathlib import Path as FsPath
+from typing import Any
+
+from smz_rover.config import ConfigError, load_config
+from smz_rover.scenario import barn
+from smz_rover.scenario.model import load_scenario
+from smz_rover.scenario.runner import run_scenario, write_outputs
+
+COLUMNS = (
+    "scenario",
+    "outcome",
+    "duration_s",
+    "min_clearance_m",
+    "max_wheel_ratio",
+    "path_length_m",
+    "barn_score",
+    "r_s_m",
+    "wall_time_s",
+)
+
+
+def scenario_files(items: Iterable[str]) -> list[FsPath]:
+    """Files and directories (their *.yaml, sorted) in the order given."""
+    out: list[FsPath] = []
+    for item in items:
+        p = FsPath(item)
+        if p.is_dir():
+            out.extend(sorted(q for q in p.glob("*.yaml") if q.is_file()))
+        elif p.is_file():
+            out.append(p)
+        else:
+            raise ConfigError(f"{item}: no such scenario file or directory")
+    if not out:
+        raise ConfigError("no scenario files given")
+    return out
+
+
+def run_one(
+    file: str,
+    out_dir: str | None,
+    *,
+    config_file: str | None = None,
+    seed: int | None = None,
+    rate_hz: float | None = None,
+    plot: bool = True,
+) -> dict[str, Any]:
+    """Run one scenario file (in this process) and return its summary with BARN fields."""
+    logging.getLogger("smz_rover").setLevel(logging.WARNING)
+    path = FsPath(file)
+    scenario = load_scenario(path)
+    base = load_config(config_file) if config_file else None
+    result = asyncio.run(run_scenario(scenario, seed=seed, rate_hz=rate_hz, base_config=base))
+    ref = barn.reference_for(path)
+    if ref is not None:
+        result.barn = barn.score(result.outcome == "reached", result.duration_s, ref)
+    if out_dir is not None:
+        write_outputs(result, scenario, FsPath(out_dir), plot=plot)
+    summary = result.summary()
+    summary["file"] = str(path)
+    return summary
+
+
+def _worker(args: tuple[str, str, str | None, int | None, float | None, bool]) -> dict[str, Any]:
+    file, out_dir, config_file, seed, rate_hz, plot = args
+    try:
+        return run_one(
+            file, out_dir, config_file=config_file, seed=seed, rate_hz=rate_hz, plot=plot
+        )
+    except ConfigError as exc:
+        return {"name": FsPath(file).stem, "file": file, "outcome": "error", "error": str(exc)}
+    except Exception:
+        return {
+            "name": FsPath(file).stem,
+            "file": file,
+            "outcome": "crash",
+            "error": traceback.format_exc(limit=5),
+        }
+
+
+def run_batch(
+    files: list[FsPath],
+    out: FsPath,
+    *,
+    jobs: int,
+    config_file: str | None = None,
+    seed: int | None = None,
+    rate_hz: float | None = None,
+    plot: bool = True,
+) -> list[dict[str, Any]]:
+    out.mkdir(parents=True, exist_ok=True)
+    names = _unique_names(files)
+    tasks = [
+        (str(f), str(out / name), config_file, seed, rate_hz, plot)
+        for f, name in zip(files, names, strict=True)
+    ]
+    results: list[dict[str, Any]] = [{} for _ in tasks]
+    t0 = time.perf_counter()
+    done = 0
+    with concurrent.futures.ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = {pool.submit(_worker, t): i for i, t in enumerate(tasks)}
+        for fut in concurrent.futures.as_completed(futures):
+            i = futures[fut]
+            results[i] = fut.result()
+            results[i]["name"] = names[i]
+            done += 1
+            _progress(done, len(tasks), results[i], time.perf_counter() - t0)
+    sys.stderr.write("\n")
+    write_tables(results, out)
+    return results
+
+
+def _unique_names(files: list[FsPath]) -> list[str]:
+    seen: dict[str, int] = {}
+    names = []
+    for f in files:
+        n = seen.get(f.stem, 0)
+        seen[f.stem] = n + 1
+        names.append(f.stem if n == 0 else f"{f.stem}-{n}")
+    return names
+
+
+def _progress(done: int, total: int, res: dict[str, Any], elapsed: float) -> None:
+    width = 30
+    filled = int(width * done / total)
+    line = (
+        f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} "
+        f"{elapsed:6.1f} s  last: {res.get('name', '?')} {res.get('outcome', '?')}"
+    )
+    sys.stderr.write(line[:120].ljust(120) if sys.stderr.isatty() else line.strip() + "\n")
+    sys.stderr.flush()
+
+
+def totals(results: list[dict[str, Any]]) -> dict[str, Any]:
+    n = len(results)
+    outcomes = [r.get("outcome") for r in results]
+    scores = [r["barn"]["score"] for r in results if r.get("barn")]
+    clearances = [r["min_clearance_m"] for r in results if r.get("min_clearance_m") is not None]
+    return {
+        "runs": n,
+        "success_rate": outcomes.count("reached") / n if n else 0.0,
+        "collision_rate": outcomes.count("collision") / n if n else 0.0,
+        "timeout_rate": (outcomes.count("timeout") + outcomes.count("stopped")) / n if n else 0.0,
+        "stopped": outcomes.count("stopped"),
+        "crashed": outcomes.count("crash") + outcomes.count("error"),
+        "mean_barn_score": sum(scores) / len(scores) if scores else None,
+        "min_clearance_m": min(clearances) if clearances else None,
+    }
+
+
+def _row(r: dict[str, Any]) -> list[str]:
+    def num(key: str, fmt: str = "{:.3f}") -> str:
+        v = r.get(key)
+        return fmt.format(v) if isinstance(v, int | float) and math.isfinite(v) else ""
+
+    score = r["barn"]["score"] if r.get("barn") else None
+    return [
+        r.get("name", ""),
+        r.get("outcome", ""),
+        num("duration_s", "{:.2f}"),
+        num("min_clearance_m"),
+        num("max_wheel_ratio"),
+        num("path_length_m", "{:.2f}"),
+        "" if score is None else f"{score:.4f}",
+        num("r_s_m"),
+        num("wall_time_s", "{:.2f}"),
+    ]
+
+
+def write_tables(results: list[dict[str, Any]], out: FsPath) -> None:
+    tot = totals(results)
+    with open(out / "results.csv", "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(COLUMNS)
+        for r in results:
+            w.writerow(_row(r))
+        w.writerow(
+            [
+                "TOTAL",
+                f"success {tot['success_rate']:.3f} collision {tot['collision_rate']:.3f} "
+                f"timeout {tot['timeout_rate']:.3f}",
+                "",
+                "" if tot["min_clearance_m"] is None else f"{tot['min_clearance_m']:.3f}",
+                "",
+                "",
+                "" if tot["mean_barn_score"] is None else f"{tot['mean_barn_score']:.4f}",
+                "",
+                "",
+            ]
+        )
+    lines = [
+        "| " + " | ".join(COLUMNS) + " |",
+        "|" + "---|" * len(COLUMNS),
+    ]
+    lines += ["| " + " | ".join(_row(r)) + " |" for r in results]
+    score = (
+        "" if tot["mean_barn_score"] is None else f" mean BARN score {tot['mean_barn_score']:.4f},"
+    )
+    lines += [
+        "",
+        f"**Totals** ({tot['runs']} runs): success {tot['success_rate']:.3f}, "
+        f"collision {tot['collision_rate']:.3f}, timeout {tot['timeout_rate']:.3f} "
+        f"({tot['stopped']} stopped),{score} crashed {tot['crashed']}.",
+    ]
+    errors = [r for r in results if r.get("outcome") in ("crash", "error")]
+    for r in errors:
+        lines += [
+            "",
+            f"`{r['name']}` {r['outcome']}:",
+            "",
+            "```",
+            str(r.get("error", "")).strip(),
+            "```",
+        ]
+    (out / "results.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def default_jobs() -> int:
+    return max(1, os.cpu_count() or 1)

@@ -1,0 +1,84 @@
+"""trajectory.png: the world, the path, the trajectory coloured by mode, the SMZ circles."""
+
+from __future__ import annotations
+
+from pathlib import Path as FsPath
+from typing import TYPE_CHECKING
+
+import matplotlib
+
+matplotlib.use("Agg")  # no display on a companion computer or in CI
+import itertools
+
+import matplotlib.pyplot as plt
+from matplotlib.collections import LineCollection
+from matplotlib.patches import Circle, Polygon
+
+from smz_rover.scenario.model import Scenario
+
+if TYPE_CHECKING:
+    from smz_rover.scenario.runner import RunResult
+
+FOLLOW = "#1f77b4"
+AVOID = "#d62728"
+
+
+def plot_run(scenario: Scenario, result: RunResult, path: FsPath) -> None:
+    fig, ax = plt.subplots(figsize=(9, 6), dpi=110)
+    # Axes: east to the right, north up, as a map.
+    for ob in scenario.world.obstacles:
+        if ob.circle is not None:
+            (n, e), rad = ob.circle.center, ob.circle.radius
+            ax.add_patch(Circle((e, n), rad, color="0.25", zorder=2))
+        elif ob.polygon is not None:
+            ax.add_patch(Polygon([(e, n) for n, e in ob.polygon], color="0.25", zorder=2))
+        elif ob.wall is not None:
+            ax.plot([e for _, e in ob.wall], [n for n, _ in ob.wall], color="0.1", lw=2, zorder=2)
+        if ob.vanish_s < float("inf") or ob.appear_s > 0 or any(ob.velocity):
+            ax.annotate("timed/moving", xy=_anchor(ob), fontsize=7, color="0.4")
+    line = scenario.build_path().polyline_ne(0.1)
+    ax.plot([e for _, e in line], [n for n, _ in line], "--", color="0.55", lw=1, label="path")
+    rows = result.rows
+    if len(rows) > 1:
+        segs = [[(a.east, a.north), (b.east, b.north)] for a, b in itertools.pairwise(rows)]
+        colours = [AVOID if a.avoiding else FOLLOW for a in rows[:-1]]
+        ax.add_collection(LineCollection(segs, colors=colours, linewidths=2, zorder=3))
+        ax.plot([], [], color=FOLLOW, lw=2, label="path following")
+        ax.plot([], [], color=AVOID, lw=2, label="avoiding (SMZ)")
+    for eng in result.engagements:
+        ax.add_patch(
+            Circle(
+                (eng["east"], eng["north"]),
+                result.r_s_m,
+                fill=False,
+                ls=":",
+                color=AVOID,
+                alpha=0.6,
+                zorder=1,
+            )
+        )
+    start = scenario.start
+    ax.plot(start.east, start.north, "o", color="green", ms=8, label="start", zorder=4)
+    if rows:
+        ax.plot(rows[-1].east, rows[-1].north, "s", color="black", ms=7, label="end", zorder=4)
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.grid(alpha=0.3)
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(
+        f"{result.name}: {result.outcome} in {result.duration_s:.1f} s, "
+        f"min clearance {result.min_clearance_m:.2f} m, r_S {result.r_s_m:.2f} m"
+    )
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _anchor(ob: object) -> tuple[float, float]:
+    circle = getattr(ob, "circle", None)
+    if circle is not None:
+        return (circle.center[1], circle.center[0])
+    pts = getattr(ob, "polygon", None) or getattr(ob, "wall", None) or [(0.0, 0.0)]
+    return (pts[0][1], pts[0][0])

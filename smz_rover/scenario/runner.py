@@ -1,0 +1,308 @@
+"""Run one scenario: the simulator and the service together, in lockstep, over UDP.
+
+The same code as production: the service's MAVLink goes through a real loopback
+socket to the simulator; only the clock differs (the service follows the
+simulator's time). Both run in one asyncio loop of one process, which keeps a
+run reproducible and lets the runner read the simulator's ground truth at every
+guidance tick (the simulator is paused, waiting for the tick's TIMESYNC reply).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import itertools
+import json
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path as FsPath
+from typing import Any
+
+from smz_rover.config import Config
+from smz_rover.core.guidance import TARGET_NONE, Command
+from smz_rover.mavlink.protocol import mode_name
+from smz_rover.scenario.model import Scenario
+from smz_rover.service.daemon import Service
+from smz_rover.service.supervisor import Action, Decision
+from smz_rover.sim.autopilot import Autopilot
+from smz_rover.sim.run import run_sim
+
+log = logging.getLogger(__name__)
+
+TRAJECTORY_FIELDS = (
+    "t",
+    "north",
+    "east",
+    "heading_deg",
+    "u",
+    "r",
+    "w_left",
+    "w_right",
+    "avoiding",
+    "clearance",
+    "action",
+    "mode",
+    "target",
+    "side",
+    "c_oa_north",
+    "c_oa_east",
+    "smz_distance",
+    "cross_track",
+    "s",
+)
+STILL_SPEED_M_S = 0.02
+STILL_FOR_S = 10.0
+
+
+@dataclass
+class TickRow:
+    t: float
+    north: float
+    east: float
+    heading_deg: float
+    u: float  # actual forward speed from the wheels (simulator)
+    r: float  # actual yaw rate, rad/s, counter-clockwise positive
+    w_left: float  # actual wheel speeds (simulator)
+    w_right: float
+    avoiding: bool
+    clearance: float
+    action: str
+    mode: str
+    target: str
+    side: int
+    c_oa_north: float | None
+    c_oa_east: float | None
+    smz_distance: float | None
+    cross_track: float | None
+    s: float | None
+
+
+@dataclass
+class RunResult:
+    name: str
+    outcome: str  # reached | collision | timeout | stopped
+    duration_s: float
+    min_clearance_m: float
+    max_wheel_ratio: float
+    r_s_m: float
+    y_max_m: float
+    intrusion_bound_m: float
+    max_intrusion_m: float
+    path_length_m: float  # travelled
+    avoid_fraction: float
+    ticks: int
+    late_ticks: int
+    setpoints: int
+    seed: int
+    sim_time_s: float
+    wall_time_s: float
+    real_time_factor: float
+    engagements: list[dict[str, float]] = field(default_factory=list)
+    barn: dict[str, Any] | None = None
+    rows: list[TickRow] = field(default_factory=list, repr=False)
+
+    def summary(self) -> dict[str, Any]:
+        data = asdict(self)
+        data.pop("rows")
+        return data
+
+
+Progress = Callable[[float, float], None]  # (sim time, timeout)
+
+
+def run_config(scenario: Scenario, rate_hz: float | None, base: Config | None) -> Config:
+    """The service config a scenario run uses: the scenario's blocks, engaged at once."""
+    cfg = scenario.config(base)
+    service = cfg.service.model_copy(
+        update={"engage": "auto", "arm_at_start": True, "on_end": "hold", "state_dir": "."}
+    )
+    guidance = cfg.guidance
+    if rate_hz is not None:
+        guidance = guidance.model_copy(update={"rate_hz": rate_hz})
+    return cfg.model_copy(update={"service": service, "guidance": guidance})
+
+
+async def run_scenario(
+    scenario: Scenario,
+    *,
+    seed: int | None = None,
+    rate_hz: float | None = None,
+    base_config: Config | None = None,
+    progress: Progress | None = None,
+) -> RunResult:
+    scenario = scenario.effective(base_config)
+    cfg = run_config(scenario, rate_hz, base_config)
+    period = 1.0 / cfg.guidance.rate_hz
+    stop = asyncio.Event()
+    ready: asyncio.Future[tuple[Autopilot, int]] = asyncio.get_running_loop().create_future()
+
+    def on_ready(ap: Autopilot, link: Any) -> None:
+        addr = link.local_address
+        ready.set_result((ap, addr[1]))
+
+    wall0 = time.perf_counter()
+    sim_task = asyncio.create_task(
+        run_sim(
+            scenario,
+            "udpin:127.0.0.1:0",
+            seed=seed,
+            lockstep_period_s=period,
+            duration_s=scenario.timeout_s + 2 * period,
+            stop=stop,
+            on_ready=on_ready,
+        )
+    )
+    ap, port = await ready
+    cfg = cfg.model_copy(
+        update={"mavlink": cfg.mavlink.model_copy(update={"endpoint": f"udpout:127.0.0.1:{port}"})}
+    )
+    rows: list[TickRow] = []
+    engagements: list[dict[str, float]] = []
+    ended: list[str] = []
+    still_since: list[float] = [math.inf]
+
+    def on_tick(now: float, decision: Decision, cmd: Command | None) -> None:
+        v = ap.vehicle
+        clearance = ap.world.clearance(v.north, v.east, now)
+        avoiding = bool(cmd is not None and cmd.sigma_oa)
+        newly = avoiding and (not rows or not rows[-1].avoiding)
+        if newly and cmd is not None and cmd.c_oa is not None:
+            engagements.append({"t": now, "north": cmd.c_oa[1], "east": cmd.c_oa[0]})
+        speed = v.speed
+        rows.append(
+            TickRow(
+                t=now,
+                north=v.north,
+                east=v.east,
+                heading_deg=math.degrees(v.heading) % 360.0,
+                u=speed,
+                r=v.yaw_rate,
+                w_left=v.w_left,
+                w_right=v.w_right,
+                avoiding=avoiding,
+                clearance=clearance,
+                action=decision.action.value,
+                mode=mode_name(ap.mode),
+                target=cmd.target if cmd is not None else TARGET_NONE,
+                side=cmd.side if cmd is not None else 0,
+                c_oa_north=cmd.c_oa[1] if cmd is not None and cmd.c_oa else None,
+                c_oa_east=cmd.c_oa[0] if cmd is not None and cmd.c_oa else None,
+                smz_distance=cmd.smz_distance if cmd is not None and cmd.sigma_oa else None,
+                cross_track=cmd.y1 if cmd is not None else None,
+                s=cmd.s if cmd is not None else None,
+            )
+        )
+        if progress is not None:
+            progress(now, scenario.timeout_s)
+        moving = abs(speed) > STILL_SPEED_M_S or decision.action is Action.IDLE
+        still_since[0] = math.inf if moving else min(still_since[0], now)
+        if ended:
+            return
+        if ap.collision is not None:
+            ended.append("collision")
+        elif service.reached:
+            ended.append("reached")
+        elif now >= scenario.timeout_s:
+            stuck = now - still_since[0] >= STILL_FOR_S
+            ended.append("stopped" if stuck else "timeout")
+        if ended:
+            stop.set()
+            service.request_stop()
+
+    service = Service(cfg, lockstep=True, on_tick=on_tick, logger=log.getChild(scenario.name))
+    svc_task = asyncio.create_task(service.run())
+    try:
+        await sim_task
+    finally:
+        service.request_stop()
+        await svc_task
+    wall = time.perf_counter() - wall0
+    outcome = ended[0] if ended else ("collision" if ap.collision else "timeout")
+    return _result(scenario, cfg, service, ap, rows, engagements, outcome, wall, seed)
+
+
+def _result(
+    scenario: Scenario,
+    cfg: Config,
+    service: Service,
+    ap: Autopilot,
+    rows: list[TickRow],
+    engagements: list[dict[str, float]],
+    outcome: str,
+    wall: float,
+    seed: int | None,
+) -> RunResult:
+    design = service.design
+    w_max = cfg.vehicle.wheel_speed_max_rad_s
+    travelled = 0.0
+    for a, b in itertools.pairwise(rows):
+        travelled += math.hypot(b.north - a.north, b.east - a.east)
+    intrusions = [design.r_s_m - r.smz_distance for r in rows if r.smz_distance is not None]
+    sim_time = ap.now
+    return RunResult(
+        name=scenario.name,
+        outcome=outcome,
+        duration_s=rows[-1].t if rows else 0.0,
+        min_clearance_m=min((r.clearance for r in rows), default=math.inf),
+        max_wheel_ratio=max(
+            (max(abs(r.w_left), abs(r.w_right)) / w_max for r in rows), default=0.0
+        ),
+        r_s_m=design.r_s_m,
+        y_max_m=design.y_max_m,
+        intrusion_bound_m=design.intrusion_bound_m,
+        max_intrusion_m=max(intrusions, default=0.0),
+        path_length_m=travelled,
+        avoid_fraction=sum(r.avoiding for r in rows) / max(len(rows), 1),
+        ticks=service.counters.ticks,
+        late_ticks=service.counters.late_ticks,
+        setpoints=service.counters.setpoints,
+        seed=scenario.seed if seed is None else seed,
+        sim_time_s=sim_time,
+        wall_time_s=wall,
+        real_time_factor=sim_time / wall if wall > 0 else math.inf,
+        engagements=engagements,
+        rows=rows,
+    )
+
+
+def write_outputs(
+    result: RunResult, scenario: Scenario, out_dir: FsPath, plot: bool = True
+) -> None:
+    """summary.json, trajectory.csv and (with matplotlib) trajectory.png."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "summary.json").write_text(
+        json.dumps(_finite(result.summary()), indent=2) + "\n", encoding="utf-8"
+    )
+    with open(out_dir / "trajectory.csv", "w", newline="", encoding="utf-8") as fh:
+        out = csv.writer(fh)
+        out.writerow(TRAJECTORY_FIELDS)
+        for row in result.rows:
+            out.writerow([_cell(getattr(row, name)) for name in TRAJECTORY_FIELDS])
+    if plot:
+        from smz_rover.scenario.plots import plot_run
+
+        plot_run(scenario, result, out_dir / "trajectory.png")
+
+
+def _cell(value: object) -> object:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return int(value)
+    if isinstance(value, float):
+        return repr(value)  # full precision: the summary's minimum must match the column
+    return value
+
+
+def _finite(value: Any) -> Any:
+    """JSON has no infinity: non-finite numbers become null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    return value

@@ -1,0 +1,62 @@
+"""``smz-rover run``: the service as a process (journald-friendly logs on stderr)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import sys
+
+from smz_rover.config import ConfigError, load_config
+from smz_rover.service.daemon import Service, Telemetry, fault_hang_after_ticks
+from smz_rover.service.notify import Notifier
+
+
+def setup_logging(level: str) -> None:
+    # journald stamps each line itself; a terminal gets the time from us.
+    fmt = "%(levelname)s %(name)s: %(message)s"
+    if sys.stderr.isatty():
+        fmt = "%(asctime)s " + fmt
+    logging.basicConfig(level=level.upper(), format=fmt, stream=sys.stderr)
+
+
+def make_telemetry(cfg_enabled: bool, cfg: object, vehicle_id: str) -> Telemetry | None:
+    if not cfg_enabled:
+        return None
+    try:
+        from smz_rover.telemetry.publisher import TelemetryPublisher
+    except ImportError as exc:  # eclipse-zenoh not installed: guidance carries on
+        logging.getLogger("smz_rover.service").warning("telemetry off: %s", exc)
+        return None
+    publisher: Telemetry = TelemetryPublisher(cfg, vehicle_id)  # type: ignore[arg-type]
+    return publisher
+
+
+def run_command(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config)
+    setup_logging(args.log_level)
+    try:
+        # Service() checks what the schema cannot (the endpoint, the signing key file)
+        # before anything is opened; name the file, as load_config does.
+        service = Service(
+            cfg,
+            lockstep=args.lockstep,
+            notifier=Notifier(),
+            hang_after_ticks=fault_hang_after_ticks(),
+        )
+    except ConfigError as exc:
+        raise ConfigError(f"{args.config}: {exc}") from None
+    service.telemetry = make_telemetry(cfg.telemetry.enabled, cfg.telemetry, cfg.vehicle_id)
+    return asyncio.run(service.run())
+
+
+def add_run_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("run", help="run the guidance service against an autopilot")
+    p.add_argument("--config", required=True, help="service config YAML")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="follow the simulator's clock (scenario runner only; never on a rover)",
+    )
+    p.set_defaults(handler=run_command)

@@ -1,0 +1,939 @@
+"""The guidance service: one MAVLink link, a pose-synchronised fixed-rate loop, failsafes.
+
+Imperative shell around the pure core. Everything runs on the asyncio event loop
+and every wait goes through the clock (monotonic in production, the simulator's
+in lockstep), so the same code runs a rover and a reproducible scenario.
+
+The loop keeps a fixed schedule of tick instants b_k = b_0 + k T. Tick k runs at
+the first complete pose (LOCAL_POSITION_NED + ATTITUDE) that arrives in
+[b_k - T/4, b_k + T/4], or at b_k + T/4 without one (then the failsafes decide).
+A slow phase lock (gain 0.1) keeps the schedule just behind the autopilot's pose
+stream, so the setpoint leaves a fraction of a millisecond after the pose it
+uses, without drift and without bunching: a late tick is counted, run once, and
+the schedule moves on.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import os
+import signal
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path as FsPath
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from smz_rover import __version__
+from smz_rover.config import Config, ConfigError
+from smz_rover.core.design import DesignReport, design
+from smz_rover.core.guidance import (
+    TARGET_NONE,
+    Command,
+    GuidanceState,
+    initial_state,
+    step,
+)
+from smz_rover.core.law import within_wheel_limits
+from smz_rover.core.params import GuidanceParams
+from smz_rover.core.path import Path
+from smz_rover.core.readings import relative
+from smz_rover.mavlink.endpoint import Endpoint, parse_endpoint
+from smz_rover.mavlink.link import MavLink
+from smz_rover.mavlink.protocol import (
+    MAV_FRAME_BODY_NED,
+    TYPE_MASK_VELOCITY_YAW_RATE,
+    RoverMode,
+    is_armed,
+    is_autopilot_heartbeat,
+    mode_name,
+    mode_of,
+)
+from smz_rover.service.clock import Clock, LockstepClock, MonotonicClock, Timer
+from smz_rover.service.mission import MissionDownload
+from smz_rover.service.notify import Notifier
+from smz_rover.service.sensing import PoseTracker, RangeTracker
+from smz_rover.service.supervisor import REASON_END, Action, Decision, Inputs, decide
+
+SEV_CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
+SEV_WARNING = mavlink.MAV_SEVERITY_WARNING
+SEV_NOTICE = mavlink.MAV_SEVERITY_NOTICE
+SEV_INFO = mavlink.MAV_SEVERITY_INFO
+
+_PHASE_GAIN = 0.1
+_STREAM_RETRY_S = 1.0
+_STREAM_MAX_TRIES = 5
+_RATE_WINDOW_S = 5.0
+# time_boot_ms going back by more than this means the autopilot restarted (a new
+# boot, or a new simulator on the same endpoint). Small steps back are reordering.
+_REBOOT_STEP_BACK_MS = 1000
+
+
+class Telemetry(Protocol):
+    """What the service needs of a telemetry publisher (smz_rover.telemetry)."""
+
+    def start(self) -> bool: ...
+    def offer_state(self, state: dict[str, Any]) -> None: ...
+    def offer_ranges(self, points_ne: Any) -> None: ...
+    def publish_path(self, polyline_ne: list[tuple[float, float]], closed: bool) -> None: ...
+    def event(self, kind: str, text: str, **fields: Any) -> None: ...
+    def set_status_provider(self, fn: Callable[[], dict[str, Any]]) -> None: ...
+    def close(self) -> None: ...
+
+
+@dataclass
+class StreamRequest:
+    msg_id: int
+    rate_hz: float
+    acked: bool = False
+    result: int | None = None
+    tries: int = 0
+
+
+@dataclass
+class Counters:
+    ticks: int = 0
+    late_ticks: int = 0
+    deadline_ticks: int = 0
+    setpoints: int = 0
+    stops: int = 0
+    clipped_setpoints: int = 0
+    guidance_faults: int = 0
+    ignored: Counter[str] = field(default_factory=Counter)  # reason -> count
+    rx: Counter[str] = field(default_factory=Counter)  # message type -> count
+
+
+@dataclass
+class LoopStats:
+    """Timing of the loop, for benchmarks: tick intervals and pose-to-setpoint latency."""
+
+    intervals_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
+    latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=20000))
+
+
+class Service:
+    def __init__(
+        self,
+        cfg: Config,
+        *,
+        lockstep: bool = False,
+        logger: logging.Logger | None = None,
+        notifier: Notifier | None = None,
+        telemetry: Telemetry | None = None,
+        hang_after_ticks: int | None = None,
+        on_tick: Callable[[float, Decision, Command | None], None] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.log = logger or logging.getLogger("smz_rover.service")
+        self.lockstep = lockstep
+        self.notifier = notifier or Notifier({})
+        self.telemetry = telemetry
+        self._hang_after = hang_after_ticks
+        self._on_tick = on_tick  # an observer (the scenario runner records each tick)
+        vehicle, gains = cfg.vehicle.core(), cfg.gains()
+        self.design: DesignReport = design(vehicle, gains, cfg.guidance.y_max_source)
+        self.params = GuidanceParams(vehicle, gains, self.design.r_s_m)
+        self.period = 1.0 / cfg.guidance.rate_hz
+        self.counters = Counters()
+        self.loop_stats = LoopStats()
+        self.pose = PoseTracker()
+        self.ranges = RangeTracker(cfg.sensors)
+        self.sensors_reach = cfg.sensors.max_range_m >= self.design.sensor_range_needed_m
+        self.clock: Clock = LockstepClock()
+        self.link: MavLink | None = None
+        # Config mistakes found here are one-line ConfigErrors (exit code 2), raised
+        # before anything is opened, like the ones load_config finds.
+        try:
+            self.endpoint: Endpoint = parse_endpoint(cfg.mavlink.endpoint)
+        except ValueError as exc:
+            raise ConfigError(f"mavlink.endpoint: {exc}") from None
+        self._key = self._signing_key()
+
+        # Autopilot state.
+        self.ap_heartbeat_t = -math.inf
+        self.ap_mode: int | None = None
+        self.ap_armed = False
+        self.link_up = False
+        self._ready_sent = False
+        self._boot_t = 0.0
+
+        # Path and guidance state.
+        self.path: Path | None = None
+        self.gstate: GuidanceState | None = None
+        self.reached = False
+        self.last_command: Command | None = None
+        self._guidance_fault: str | None = None
+        self._decision = Decision(Action.IDLE, "starting")
+        self._hold_requested_for: str | None = None
+        self._auto_guided_done = False
+        self._armed_once = False
+        self._last_boot_ms: int | None = None
+        self._stopping = False  # set by _shutdown: no tick may send after the final stop
+        self._mission: MissionDownload | None = None
+        self._pending_global_path: list[tuple[float, float]] | None = None
+
+        # Loop schedule.
+        self._next_tick: float | None = None
+        self._deadline: Timer | None = None
+        self._last_tick_t: float | None = None
+        self._pose_new_position = False
+        self._pose_new_attitude = False
+        self._pose_complete_perf: float | None = None
+        self._pose_complete_t: float | None = None
+        self._last_watchdog_t = -math.inf
+
+        # Streams we ask for, and how many of each we actually receive.
+        rate = cfg.guidance.rate_hz
+        self.streams = {
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: StreamRequest(
+                mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate
+            ),
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: StreamRequest(mavlink.MAVLINK_MSG_ID_ATTITUDE, rate),
+            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: StreamRequest(
+                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0
+            ),
+        }
+        self._rate_counts: Counter[int] = Counter()
+        self._rate_window_t = 0.0
+        self.measured_rates: dict[str, float] = {}
+
+        self._stop_event: asyncio.Event | None = None
+        self._exit_code = 0
+
+    # -- lifecycle -------------------------------------------------------------------
+
+    async def run(self) -> int:
+        """Run until SIGTERM/SIGINT or ``request_stop``; returns the exit code."""
+        loop = asyncio.get_running_loop()
+        self._stop_event = asyncio.Event()
+        if not self.lockstep:
+            self.clock = MonotonicClock(loop)
+        self._boot_t = self.clock.now()
+        self._rate_window_t = self._boot_t  # measured rates count from here
+        handled: list[signal.Signals] = []
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                loop.add_signal_handler(sig, self.request_stop)
+                handled.append(sig)
+            except (NotImplementedError, RuntimeError):
+                pass  # not the main thread (tests): request_stop() is used instead
+        try:
+            return await self._run()
+        finally:
+            # Whoever owns the loop (a test, the scenario runner) gets its signals back.
+            for sig in handled:
+                loop.remove_signal_handler(sig)
+
+    async def _run(self) -> int:
+        assert self._stop_event is not None
+        self._load_configured_path()
+        self.link = MavLink(
+            self.endpoint,
+            source_system=self.cfg.mavlink.system_id,
+            source_component=self.cfg.mavlink.component_id,
+            on_message=self._on_message,
+            signing_key=self._key,
+            require_signing=self.cfg.mavlink.require_signing,
+            on_state=self._on_transport_state,
+            logger=self.log.getChild("link"),
+        )
+        if self.telemetry is not None:
+            self.telemetry.set_status_provider(self.status)
+            self.telemetry.start()
+            if self.path is not None:
+                self.telemetry.publish_path(self.path.polyline_ne(), self.path.closed)
+        self.log.info(
+            "smz-rover %s: %s, r_S = %.3f m, %.0f Hz, link %s",
+            __version__,
+            self.cfg.vehicle_id,
+            self.design.r_s_m,
+            self.cfg.guidance.rate_hz,
+            self.cfg.mavlink.endpoint,
+        )
+        if not self.sensors_reach:
+            self.log.error(
+                "sensors see %.2f m but the SMZ needs 2 r_S = %.2f m: will not drive",
+                self.cfg.sensors.max_range_m,
+                self.design.sensor_range_needed_m,
+            )
+        self.notifier.notify("STATUS=waiting for the autopilot link")
+        await self.link.start()
+        self._heartbeat()  # udpout/tcp: let the autopilot (or a lockstep simulator) hear us
+        self._every(1.0, self._heartbeat)
+        self._every(1.0, self._housekeeping)
+        self._schedule_from(self.clock.now() + self.period)
+        await self._stop_event.wait()
+        await self._shutdown()
+        return self._exit_code
+
+    def request_stop(self) -> None:
+        if self._stop_event is not None and not self._stop_event.is_set():
+            self.log.info("stop requested: sending a stop setpoint, then exiting")
+            self._stop_event.set()
+
+    async def _shutdown(self) -> None:
+        # From here on no tick runs: link.close() awaits, and a pose arriving or a
+        # deadline firing meanwhile would otherwise send a motion setpoint after the
+        # stop, leaving the rover driving until GUID_TIMEOUT.
+        self._stopping = True
+        if self._deadline is not None:
+            self._deadline.cancel()
+        self.notifier.notify("STOPPING=1", "STATUS=stopping")
+        if self.link is not None:
+            if self.link.connected and self._decision.action is not Action.IDLE:
+                self._send_setpoint(0.0, 0.0)
+                self._statustext(SEV_NOTICE, "smz-rover: stopping, rover stopped")
+            await self.link.close()
+        if self.telemetry is not None:
+            self.telemetry.close()
+        self.notifier.close()
+
+    def _signing_key(self) -> bytes | None:
+        path = self.cfg.mavlink.signing_key_file
+        if path is None:
+            return None
+        try:
+            raw = FsPath(path).read_bytes()
+        except OSError as exc:
+            raise ConfigError(
+                f"mavlink.signing_key_file = {path!r}: cannot read: {exc.strerror}"
+            ) from None
+        text = raw.strip()
+        try:
+            key = bytes.fromhex(text.decode()) if len(text) == 64 else raw
+        except (UnicodeDecodeError, ValueError):
+            key = raw
+        if len(key) != 32:
+            raise ConfigError(
+                f"mavlink.signing_key_file = {path!r}: needs 32 bytes (or 64 hex digits), "
+                f"got {len(key)}"
+            )
+        return key
+
+    def _every(self, period: float, fn: Callable[[], None]) -> None:
+        def fire() -> None:
+            try:
+                fn()
+            except Exception:  # a periodic chore must never kill the service
+                self.log.exception("periodic task %s failed", fn.__name__)
+            self.clock.call_at(self.clock.now() + period, fire)
+
+        self.clock.call_at(self.clock.now() + period, fire)
+
+    # -- path ------------------------------------------------------------------------
+
+    def _load_configured_path(self) -> None:
+        pc = self.cfg.path
+        if pc.source == "local" and pc.waypoints:
+            self.set_path(Path(pc.waypoints, pc.fillet_radius_m, pc.closed), "config")
+        elif pc.source == "global" and pc.waypoints:
+            self._pending_global_path = [(float(a), float(b)) for a, b in pc.waypoints]
+
+    def set_path(self, path: Path, source: str) -> None:
+        self.path = path
+        self.gstate = None  # re-initialised at the closest point on the next drive
+        self.reached = False
+        self._hold_requested_for = None
+        self._event("path", f"path from {source}: {path.length:.1f} m", SEV_INFO)
+        if self.telemetry is not None:
+            self.telemetry.publish_path(path.polyline_ne(), path.closed)
+
+    def _latlon_path(self, points: list[tuple[float, float]], source: str) -> None:
+        origin = self.pose.origin
+        if origin is None:
+            self._pending_global_path = points
+            return
+        ne = [origin.to_north_east(lat, lon) for lat, lon in points]
+        try:
+            self.set_path(Path(ne, self.cfg.path.fillet_radius_m, self.cfg.path.closed), source)
+        except ValueError as exc:
+            self._event("path", f"path from {source} refused: {exc}", SEV_WARNING)
+        self._pending_global_path = None
+
+    def _start_mission_download(self) -> None:
+        if self.link is None:
+            return
+        target = (self.cfg.mavlink.autopilot_system_id, self.cfg.mavlink.autopilot_component_id)
+
+        def done(points: list[tuple[float, float]] | None, text: str) -> None:
+            self._mission = None
+            self.log.info("%s", text)
+            if points:
+                self._latlon_path(points, "the autopilot's mission")
+
+        self._mission = MissionDownload(
+            self.link.send, self.link.mav, self.clock, target, done, self.log
+        )
+        self._mission.start()
+
+    # -- messages --------------------------------------------------------------------
+
+    def _on_transport_state(self, up: bool) -> None:
+        self.log.info("transport %s", "up" if up else "down")
+
+    def _on_message(self, msg: Any) -> None:
+        kind = msg.get_type()
+        src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
+        mcfg = self.cfg.mavlink
+        if src_sys != mcfg.autopilot_system_id:
+            self.counters.ignored["other_system"] += 1
+            return
+        now = self.clock.now()
+        self.counters.rx[kind] += 1
+        if kind in ("OBSTACLE_DISTANCE", "DISTANCE_SENSOR"):
+            self._on_range(msg, kind, src_comp, now)
+            return
+        if src_comp != mcfg.autopilot_component_id:
+            if kind != "HEARTBEAT":
+                self.counters.ignored["other_component"] += 1
+            return
+        handler = self._handlers.get(kind)
+        if handler is not None:
+            handler(self, msg, now)
+
+    def _on_heartbeat(self, msg: Any, now: float) -> None:
+        if not is_autopilot_heartbeat(msg):
+            self.counters.ignored["not_an_autopilot"] += 1
+            return
+        mode, armed = mode_of(msg), is_armed(msg)
+        if mode != self.ap_mode or armed != self.ap_armed:
+            self.log.info("autopilot: %s, %s", mode_name(mode), "armed" if armed else "disarmed")
+        self.ap_mode, self.ap_armed = mode, armed
+        self.ap_heartbeat_t = now
+        if not self.link_up:
+            self._link_came_up()
+
+    def _on_local_position(self, msg: Any, now: float) -> None:
+        self._observe_boot_time(msg.time_boot_ms)
+        now = self.clock.now()
+        if self.pose.on_local_position(msg, now):
+            self._pose_new_position = True
+            self._rate_counts[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED] += 1
+            self._pose_arrived(now)
+
+    def _on_attitude(self, msg: Any, now: float) -> None:
+        self._observe_boot_time(msg.time_boot_ms)
+        now = self.clock.now()
+        if self.pose.on_attitude(msg, now):
+            self._pose_new_attitude = True
+            self._rate_counts[mavlink.MAVLINK_MSG_ID_ATTITUDE] += 1
+            self._pose_arrived(now)
+
+    def _on_global_position(self, msg: Any, now: float) -> None:
+        self._rate_counts[mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] += 1
+        if (
+            self.pose.on_global_position(msg, now)
+            and now - self.pose.local_t > self.cfg.service.pose_timeout_s
+        ):
+            self._pose_new_position = True  # local position absent: global drives the loop
+            self._pose_arrived(now)
+
+    def _on_origin(self, msg: Any, now: float) -> None:
+        first = self.pose.origin is None
+        self.pose.on_origin(msg)
+        if first and self.pose.origin is not None:
+            self.log.info("origin %.7f, %.7f", self.pose.origin.lat_deg, self.pose.origin.lon_deg)
+            if self._pending_global_path is not None:
+                self._latlon_path(self._pending_global_path, "config (lat/lon)")
+
+    def _on_command_ack(self, msg: Any, now: float) -> None:
+        mcfg = self.cfg.mavlink
+        # ArduPilot addresses each ACK to the sender of the command: one meant for a
+        # ground station (its own SET_MESSAGE_INTERVAL, say) must not count as ours.
+        target = (int(getattr(msg, "target_system", 0)), int(getattr(msg, "target_component", 0)))
+        if target[0] not in (0, mcfg.system_id) or target[1] not in (0, mcfg.component_id):
+            self.counters.ignored["ack_for_another"] += 1
+            return
+        if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            # The ACK does not say which message; mark the oldest unacked request.
+            for req in self.streams.values():
+                if req.tries and not req.acked:
+                    req.acked, req.result = True, int(msg.result)
+                    if msg.result != mavlink.MAV_RESULT_ACCEPTED:
+                        self.log.warning("stream %d refused: result %d", req.msg_id, msg.result)
+                    break
+        elif (
+            msg.command == mavlink.MAV_CMD_DO_SET_MODE and msg.result != mavlink.MAV_RESULT_ACCEPTED
+        ):
+            self.log.warning("mode change refused: result %d", msg.result)
+
+    def _on_timesync(self, msg: Any, now: float) -> None:
+        if msg.tc1 != 0:
+            return  # a reply to someone else's request
+        self.clock.observe_timesync(msg.ts1 / 1e9)
+        self._maybe_tick()
+        if self.link is not None:
+            # tc1 = 0 would read as a request: at t = 0 exactly, say 1 ns.
+            now_ns = max(int(self.clock.now() * 1e9), 1)
+            self.link.send(self.link.mav.timesync_encode(now_ns, msg.ts1))
+
+    def _on_mission(self, msg: Any, now: float) -> None:
+        if self._mission is not None:
+            self._mission.on_message(msg)
+
+    def _on_statustext(self, msg: Any, now: float) -> None:
+        self.log.info("autopilot says: %s", str(msg.text).rstrip("\0"))
+
+    _handlers: ClassVar[dict[str, Callable[[Service, Any, float], None]]] = {
+        "HEARTBEAT": _on_heartbeat,
+        "LOCAL_POSITION_NED": _on_local_position,
+        "ATTITUDE": _on_attitude,
+        "GLOBAL_POSITION_INT": _on_global_position,
+        "GPS_GLOBAL_ORIGIN": _on_origin,
+        "COMMAND_ACK": _on_command_ack,
+        "TIMESYNC": _on_timesync,
+        "MISSION_COUNT": _on_mission,
+        "MISSION_ITEM_INT": _on_mission,
+        "STATUSTEXT": _on_statustext,
+    }
+
+    def _observe_boot_time(self, time_boot_ms: int) -> None:
+        last, self._last_boot_ms = self._last_boot_ms, int(time_boot_ms)
+        if last is not None and time_boot_ms + _REBOOT_STEP_BACK_MS < last:
+            self._autopilot_restarted(last, int(time_boot_ms))
+        if self.lockstep:
+            self.clock.observe_timesync(time_boot_ms / 1000.0)
+
+    def _autopilot_restarted(self, last_ms: int, now_ms: int) -> None:
+        """A new boot of the autopilot: what we set up on the old one is gone.
+
+        A reboot can be quicker than link_timeout_s, so the link may never look
+        down: without this the streams would stay at the autopilot's defaults.
+        Start-up actions (arm_at_start, engage: auto) apply again, as to a fresh
+        start, but only once a heartbeat of the new boot tells us its state: the
+        mode and arming we knew belong to the old boot.
+        """
+        self._event(
+            "link",
+            f"autopilot restarted (boot time {last_ms / 1e3:.1f} s -> {now_ms / 1e3:.1f} s)",
+            SEV_WARNING,
+        )
+        self.ap_mode, self.ap_armed = None, False
+        self._armed_once = False
+        self._auto_guided_done = False
+        self._hold_requested_for = None
+        self.reached = False
+        self.gstate = None
+        if self.link_up:
+            self._start_session()
+
+    def _on_range(self, msg: Any, kind: str, src_comp: int, now: float) -> None:
+        sensors = self.cfg.sensors
+        pose = self.pose.planar(now)
+        if kind == "OBSTACLE_DISTANCE":
+            if not sensors.lidar.enabled or src_comp != sensors.lidar.component_id:
+                self.counters.ignored["range_component"] += 1
+                return
+            self.ranges.on_obstacle_distance(msg, pose, self.pose.yaw, now)
+        else:
+            if src_comp != sensors.rangefinder_component_id:
+                self.counters.ignored["range_component"] += 1
+                return
+            self.ranges.on_distance_sensor(msg, pose, now)
+
+    def _link_came_up(self) -> None:
+        self.link_up = True
+        self._heartbeat()  # announce ourselves at once (a lockstep simulator waits for it)
+        self._event("link", "autopilot link up", SEV_INFO)
+        if not self._ready_sent:
+            self.notifier.notify("READY=1", "STATUS=autopilot link up")
+            self._ready_sent = True
+        self._start_session()
+
+    def _start_session(self) -> None:
+        """Ask a (new or restarted) autopilot for what the service needs."""
+        for req in self.streams.values():
+            req.acked, req.tries = False, 0
+        self._request_streams()
+        self._request_message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        if self.cfg.path.source == "mission" and self.path is None and self._mission is None:
+            self._start_mission_download()
+
+    # -- commands to the autopilot ----------------------------------------------------
+
+    def _command(self, command: int, *params: float) -> None:
+        if self.link is None:
+            return
+        p = list(params) + [0.0] * (7 - len(params))
+        mcfg = self.cfg.mavlink
+        self.link.send(
+            self.link.mav.command_long_encode(
+                mcfg.autopilot_system_id, mcfg.autopilot_component_id, command, 0, *p
+            )
+        )
+
+    def _request_streams(self) -> None:
+        for req in self.streams.values():
+            if req.acked or req.tries >= _STREAM_MAX_TRIES:
+                continue
+            req.tries += 1
+            self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, req.msg_id, 1e6 / req.rate_hz)
+
+    def _request_message(self, msg_id: int) -> None:
+        self._command(mavlink.MAV_CMD_REQUEST_MESSAGE, msg_id)
+
+    def _set_mode(self, mode: RoverMode) -> None:
+        self._command(
+            mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(mode)
+        )
+
+    def _statustext(self, severity: int, text: str) -> None:
+        if self.link is not None:
+            self.link.send(self.link.mav.statustext_encode(severity, text.encode()[:50]))
+
+    def _send_setpoint(self, u: float, r: float) -> None:
+        """Forward speed u (m/s) and yaw rate r (rad/s, counter-clockwise) as SPEC 5 says."""
+        if self.link is None:
+            return
+        mcfg = self.cfg.mavlink
+        boot_ms = int((self.clock.now() - self._boot_t) * 1000) & 0xFFFFFFFF
+        msg = self.link.mav.set_position_target_local_ned_encode(
+            boot_ms,
+            mcfg.autopilot_system_id,
+            mcfg.autopilot_component_id,
+            MAV_FRAME_BODY_NED,
+            TYPE_MASK_VELOCITY_YAW_RATE,
+            0.0,
+            0.0,
+            0.0,
+            u,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            -r,  # NED yaw rate is clockwise positive
+        )
+        self.link.send(msg)
+
+    def _event(self, kind: str, text: str, severity: int) -> None:
+        level = logging.WARNING if severity <= SEV_WARNING else logging.INFO
+        self.log.log(level, "%s", text)
+        self._statustext(severity, f"smz: {text}")
+        if self.telemetry is not None:
+            self.telemetry.event(kind, text)
+
+    # -- periodic chores ---------------------------------------------------------------
+
+    def _heartbeat(self) -> None:
+        if self.link is None:
+            return
+        status = (
+            mavlink.MAV_STATE_ACTIVE
+            if self._decision.action is Action.DRIVE
+            else mavlink.MAV_STATE_STANDBY
+        )
+        self.link.send(
+            self.link.mav.heartbeat_encode(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, status
+            )
+        )
+
+    def _housekeeping(self) -> None:
+        now = self.clock.now()
+        if self.link_up and now - self.ap_heartbeat_t > self.cfg.service.link_timeout_s:
+            self.link_up = False
+            self._event("link", "autopilot link lost", SEV_CRITICAL)
+            self.notifier.notify("STATUS=autopilot link lost")
+        if self.link_up:
+            self._request_streams()
+            if self.pose.origin is None:
+                self._request_message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        if now - self._rate_window_t >= _RATE_WINDOW_S:
+            span = now - self._rate_window_t
+            for msg_id, req in self.streams.items():
+                got = self._rate_counts[msg_id] / span
+                name = mavlink.mavlink_map[msg_id].msgname
+                self.measured_rates[name] = round(got, 2)
+                if self.link_up and req.acked and got < 0.8 * req.rate_hz:
+                    self.log.warning(
+                        "%s arrives at %.1f Hz, asked for %.1f Hz", name, got, req.rate_hz
+                    )
+            self._rate_counts.clear()
+            self._rate_window_t = now
+        # ap_mode is None until a heartbeat (of this boot) says what the autopilot does.
+        known = self.link_up and self.ap_mode is not None
+        if self.cfg.service.arm_at_start and known and not self.ap_armed and not self._armed_once:
+            self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            self.log.info("arm_at_start: asking to arm")
+        self._armed_once = self._armed_once or self.ap_armed
+        if self.cfg.service.engage == "auto" and self.link_up and not self._auto_guided_done:
+            if self.ap_mode is not None and self.ap_mode != RoverMode.GUIDED:
+                self._set_mode(RoverMode.GUIDED)
+                self.log.info("engage: auto: asking for GUIDED")
+            self._auto_guided_done = self.ap_mode == RoverMode.GUIDED
+        self.notifier.notify(f"STATUS={self._status_line()}")
+
+    def _status_line(self) -> str:
+        d = self._decision
+        mode = mode_name(self.ap_mode) if self.ap_mode is not None else "?"
+        what = {Action.DRIVE: "driving", Action.STOP: "stopped", Action.IDLE: "idle"}[d.action]
+        return f"{what}{': ' + d.reason if d.reason else ''} ({mode})"
+
+    # -- the loop ------------------------------------------------------------------------
+
+    def _schedule_from(self, t: float) -> None:
+        self._next_tick = t
+        self._arm_deadline()
+
+    def _arm_deadline(self) -> None:
+        if self._deadline is not None:
+            self._deadline.cancel()
+        assert self._next_tick is not None
+        self._deadline = self.clock.call_at(self._next_tick + self.period / 4, self._on_deadline)
+
+    def _pose_arrived(self, now: float) -> None:
+        if self._pose_new_position and self._pose_new_attitude:
+            self._pose_complete_t = now
+            self._pose_complete_perf = time.perf_counter()
+        self._maybe_tick()
+
+    def _on_deadline(self) -> None:
+        if self._stopping:
+            return
+        self.counters.deadline_ticks += 1
+        self._run_tick(deadline=True)
+
+    def _maybe_tick(self) -> None:
+        if self._stopping or self._next_tick is None or self._pose_complete_t is None:
+            return
+        now = self.clock.now()
+        if now >= self._next_tick - self.period / 4:
+            self._run_tick(deadline=False)
+
+    def _run_tick(self, *, deadline: bool) -> None:
+        assert self._next_tick is not None
+        now = self.clock.now()
+        nominal = self._next_tick
+        if not deadline and self._pose_complete_t is not None:
+            # Phase lock: move the schedule a little towards the pose stream.
+            error = self._pose_complete_t - nominal
+            error = max(-self.period / 10, min(self.period / 10, error))
+            nominal += _PHASE_GAIN * error
+        late = now > nominal + self.period
+        if late:
+            self.counters.late_ticks += 1
+            if self.counters.late_ticks in (1, 10, 100) or self.counters.late_ticks % 1000 == 0:
+                self.log.warning(
+                    "late tick (%.1f ms); %d so far",
+                    (now - nominal) * 1e3,
+                    self.counters.late_ticks,
+                )
+            nominal = now  # never bunch: restart the schedule from now
+        if self._last_tick_t is not None:
+            self.loop_stats.intervals_s.append(now - self._last_tick_t)
+        self._last_tick_t = now
+        self._next_tick = nominal + self.period
+        self._arm_deadline()
+        pose_perf = self._pose_complete_perf if not deadline else None
+        self._pose_new_position = self._pose_new_attitude = False
+        self._pose_complete_t = None
+        self._pose_complete_perf = None
+        self._tick(now)
+        if pose_perf is not None:
+            self.loop_stats.latency_s.append(time.perf_counter() - pose_perf)
+
+    def _tick(self, now: float) -> None:
+        self.counters.ticks += 1
+        if self._hang_after is not None and self.counters.ticks > self._hang_after:
+            self.log.error("fault injection: the guidance loop hangs now")
+            while True:
+                time.sleep(3600)
+        timeout = self.cfg.service.range_timeout_s
+        inputs = Inputs(
+            link_up=self.link_up,
+            guided=self.ap_mode == RoverMode.GUIDED,
+            armed=self.ap_armed,
+            pose_age_s=self.pose.age(now),
+            pose_timeout_s=self.cfg.service.pose_timeout_s,
+            stale_ranges=tuple(self.ranges.stale_sources(now, timeout)),
+            sensors_reach=self.sensors_reach,
+            path_ready=self.path is not None,
+            reached=self.reached,
+            guidance_fault=self._guidance_fault,
+        )
+        decision = decide(inputs)
+        self._guidance_fault = None
+        if decision != self._decision:
+            self._transition(self._decision, decision)
+            self._decision = decision
+        cmd = None
+        if decision.action is Action.DRIVE:
+            cmd = self._drive(now, timeout)
+        elif decision.action is Action.STOP:
+            self._send_setpoint(0.0, 0.0)
+            self.counters.stops += 1
+            self._publish_state(now, None)
+        else:
+            self._publish_state(now, None)
+        self._watchdog(now)
+        if self._on_tick is not None:
+            self._on_tick(now, decision, cmd)
+
+    def _drive(self, now: float, range_timeout: float) -> Command | None:
+        assert self.path is not None
+        pose = self.pose.planar(now)
+        points = self.ranges.world_points(now, range_timeout)
+        if self.gstate is None:
+            self.gstate = initial_state(self.path, pose)
+        try:
+            bearings, distances = relative(points, pose)
+            self.gstate, cmd = step(
+                self.params, self.path, self.gstate, pose, bearings, distances, self.period
+            )
+        except Exception as exc:  # a fault in the guidance: stop now, retry next tick
+            self.counters.guidance_faults += 1
+            self._guidance_fault = type(exc).__name__
+            self.log.exception("guidance fault")
+            self._send_setpoint(0.0, 0.0)
+            self.counters.stops += 1
+            return None
+        u, r, clipped = within_wheel_limits(cmd.u, cmd.r, self.params.vehicle)
+        if clipped:
+            self.counters.clipped_setpoints += 1
+        if cmd.reached or cmd.target == TARGET_NONE:
+            self.reached = True
+            u = r = 0.0
+        self._send_setpoint(u, r)
+        self.counters.setpoints += 1
+        self.last_command = cmd
+        self._publish_state(now, cmd, points)
+        return cmd
+
+    def _transition(self, old: Decision, new: Decision) -> None:
+        if new.action is Action.DRIVE:
+            if old.action is Action.IDLE:
+                # Engaged fresh (operator's GUIDED, or arming): start the target afresh.
+                self.gstate = None
+            self._event("engage", "driving", SEV_INFO)
+            self._hold_requested_for = None
+            return
+        if new.action is Action.STOP:
+            severity = SEV_INFO if new.reason == REASON_END else SEV_WARNING
+            self._event("failsafe" if new.is_failsafe else "end", f"stop: {new.reason}", severity)
+            hold = (new.reason == REASON_END and self.cfg.service.on_end == "hold") or (
+                new.is_failsafe and self.cfg.service.failsafe_hold
+            )
+            if hold and self._hold_requested_for != new.reason:
+                self._set_mode(RoverMode.HOLD)
+                self._hold_requested_for = new.reason
+            return
+        # IDLE: not ours to drive any more; say why once.
+        if old.action is not Action.IDLE:
+            self._event("disengage", f"idle: {new.reason}", SEV_NOTICE)
+
+    def _watchdog(self, now: float) -> None:
+        wd = self.notifier.watchdog_s
+        if wd is None:
+            return
+        wall = time.monotonic()
+        # Aim at a ping every wd/4, and never more than wd/4 + T/2 apart: with a plain
+        # ">= wd/4" and wd/4 close to the tick period T, a tick that comes a little
+        # early skips a whole period (2T apart), and one jittery tick more crosses
+        # systemd's own "ping at least every WATCHDOG_USEC/2" advice.
+        if wall - self._last_watchdog_t >= max(wd / 4 - self.period / 2, 0.0):
+            self.notifier.notify("WATCHDOG=1")
+            self._last_watchdog_t = wall
+
+    # -- telemetry and status ----------------------------------------------------------
+
+    def _publish_state(self, now: float, cmd: Command | None, points: Any = None) -> None:
+        if self.telemetry is None:
+            return
+        (north, east), yaw, _ = self.pose.position_and_heading(now)
+        state: dict[str, Any] = {
+            "t": now,
+            "north": north,
+            "east": east,
+            "heading_deg": math.degrees(yaw) % 360.0,
+            "mode": mode_name(self.ap_mode) if self.ap_mode is not None else None,
+            "armed": self.ap_armed,
+            "engaged": self._decision.action is Action.DRIVE,
+            "link": "up" if self.link_up else "down",
+            "failsafe": self._decision.reason if self._decision.is_failsafe else None,
+            "w_max": self.params.vehicle.wheel_speed_max_rad_s,
+            "r_s": self.params.r_s_m,
+        }
+        if cmd is None:
+            state.update(
+                u=0.0,
+                r=0.0,
+                w_left=0.0,
+                w_right=0.0,
+                avoiding=False,
+                target="none",
+                target_ne=None,
+                c_oa_ne=None,
+                side=0,
+                s=None,
+                cross_track_m=None,
+            )
+        else:
+            state.update(
+                u=cmd.u,
+                r=-cmd.r,
+                w_left=cmd.w_left,
+                w_right=cmd.w_right,
+                avoiding=cmd.sigma_oa,
+                target=cmd.target,
+                target_ne=[cmd.target_y, cmd.target_x],
+                c_oa_ne=[cmd.c_oa[1], cmd.c_oa[0]] if cmd.c_oa is not None else None,
+                side=cmd.side,
+                s=cmd.s,
+                cross_track_m=cmd.y1,
+            )
+        self.telemetry.offer_state(state)
+        if points is not None:
+            self.telemetry.offer_ranges(np.asarray(points)[:, ::-1])  # planar (x, y) -> (n, e)
+
+    def status(self) -> dict[str, Any]:
+        """A summary for ground tools and telemetry's status queryable."""
+        c = self.counters
+        link = self.link
+        return {
+            "version": __version__,
+            "vehicle_id": self.cfg.vehicle_id,
+            "decision": self._decision.action.value,
+            "reason": self._decision.reason,
+            "mode": mode_name(self.ap_mode) if self.ap_mode is not None else None,
+            "armed": self.ap_armed,
+            "link_up": self.link_up,
+            "endpoint": self.cfg.mavlink.endpoint,
+            "rate_hz": self.cfg.guidance.rate_hz,
+            "r_s_m": self.design.r_s_m,
+            "y_max_m": self.design.y_max_m,
+            "cruise_speed_m_s": self.cfg.guidance.cruise_speed_m_s,
+            "path_m": self.path.length if self.path is not None else None,
+            "reached": self.reached,
+            "measured_rates_hz": dict(self.measured_rates),
+            "counters": {
+                "ticks": c.ticks,
+                "late_ticks": c.late_ticks,
+                "deadline_ticks": c.deadline_ticks,
+                "setpoints": c.setpoints,
+                "stops": c.stops,
+                "clipped_setpoints": c.clipped_setpoints,
+                "guidance_faults": c.guidance_faults,
+                "ignored": dict(c.ignored),
+                "range_dropped": dict(self.ranges.decode.dropped),
+                "pose_dropped": dict(self.pose.dropped),
+                "rx_bad": dict(link.stats.rx_bad) if link else {},
+                "tx_dropped": link.stats.tx_dropped if link else 0,
+                "reconnects": link.stats.reconnects if link else 0,
+            },
+        }
+
+
+def fault_hang_after_ticks(environ: dict[str, str] | None = None) -> int | None:
+    """Fault injection for the systemd watchdog test: SMZ_ROVER_FAULT=hang-tick:N."""
+    value = (environ if environ is not None else dict(os.environ)).get("SMZ_ROVER_FAULT", "")
+    if value.startswith("hang-tick:") and value[10:].isdigit():
+        return int(value[10:])
+    return None

@@ -1,0 +1,170 @@
+"""Simulated range sensors: a lidar bridge (OBSTACLE_DISTANCE) and single rangefinders
+(DISTANCE_SENSOR), cast against the world with ``World.raycast``.
+
+Sensor yaws are clockwise from the nose, so a ray's absolute bearing is the vehicle
+heading (NED, clockwise) plus the sensor yaw.
+
+Out-of-range conventions, as ArduPilot and MAVLink use them:
+
+- OBSTACLE_DISTANCE (MAVLink definition): ``max_distance + 1`` = nothing seen in that
+  sector, ``UINT16_MAX`` = no data (sectors past ``sectors``).
+- DISTANCE_SENSOR: ArduPilot forwards ``distance_cm()`` unclamped
+  (``GCS_MAVLINK::send_distance_sensor``), and its drivers report "nothing within
+  range" as ``max_distance + 1 m`` (``BENEWAKE_OUT_OF_RANGE_ADD_CM``, the Benewake
+  and TFMini drivers); we do the same, with ``signal_quality`` 0 (unknown). Readings
+  nearer than ``min_distance`` are sent as measured (below the minimum), which a
+  receiver drops as out of range, as ArduPilot's ``OutOfRangeLow`` status does.
+
+Noise (gaussian, ``noise_std_m``) is added to every ray; a dropout (``dropout_prob``)
+suppresses a whole message. Both draw from one seeded generator in a fixed order,
+so a run is reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from smz_rover.config import RangefinderConfig, SensorsConfig
+from smz_rover.sim.world import World
+
+FloatArray = npt.NDArray[np.float64]
+MAVLinkMessage = Any
+
+UINT16_MAX = 0xFFFF
+OUT_OF_RANGE_ADD_CM = 100  # ArduPilot's BENEWAKE_OUT_OF_RANGE_ADD_CM
+OBSTACLE_SECTORS = 72  # the fixed array length of OBSTACLE_DISTANCE
+_FOV_RAY_SPACING_DEG = 5.0
+
+
+def _cm(m: float) -> int:
+    return min(max(round(m * 100.0), 0), UINT16_MAX - 1)
+
+
+def fov_offsets(fov_deg: float) -> FloatArray:
+    """Ray yaws (rad, relative to the sensor axis) across a field of view: one ray for
+    a zero fov, else at least 3 rays no more than 5 degrees apart, edges included."""
+    if fov_deg <= 0.0:
+        return np.zeros(1)
+    n = max(3, math.ceil(fov_deg / _FOV_RAY_SPACING_DEG) + 1)
+    return np.radians(np.linspace(-fov_deg / 2.0, fov_deg / 2.0, n))
+
+
+class RangeSensors:
+    """Builds the sensor messages for a pose; knows nothing of rates or transport."""
+
+    def __init__(self, cfg: SensorsConfig, world: World, seed: int) -> None:
+        self.cfg = cfg
+        self.world = world
+        self._rng = np.random.default_rng(seed)
+        lidar = cfg.lidar
+        self.lidar_enabled = lidar.enabled
+        self._lidar_yaw = np.radians(
+            lidar.angle_offset_deg + lidar.increment_deg * np.arange(lidar.sectors)
+        )
+        self._lidar_min_cm = _cm(lidar.min_range_m)
+        self._lidar_max_cm = _cm(lidar.max_range_m)
+        self._lidar_increment = min(max(round(lidar.increment_deg), 1), 255)
+        self._unused = [UINT16_MAX] * (OBSTACLE_SECTORS - lidar.sectors)
+        self._rf: list[RangefinderConfig] = list(cfg.rangefinders)
+        self._rf_yaw = [
+            math.radians(45.0 * rf.orientation) + fov_offsets(rf.fov_deg) for rf in self._rf
+        ]
+
+    # --------------------------------------------------------------- geometry
+
+    def _cast(
+        self,
+        north: float,
+        east: float,
+        heading: float,
+        yaws: FloatArray,
+        max_range: float,
+        t: float,
+    ) -> FloatArray:
+        d = self.world.raycast(north, east, heading + yaws, max_range, t)
+        if self.cfg.noise_std_m > 0.0:
+            # inf stays inf: a ray that saw nothing has nothing to be noisy about.
+            d = np.maximum(d + self._rng.normal(0.0, self.cfg.noise_std_m, d.shape[0]), 0.0)
+        return d
+
+    def _dropped(self) -> bool:
+        return self.cfg.dropout_prob > 0.0 and bool(self._rng.random() < self.cfg.dropout_prob)
+
+    # --------------------------------------------------------------- messages
+
+    def obstacle_distance(
+        self, time_usec: int, north: float, east: float, heading: float, t: float
+    ) -> MAVLinkMessage | None:
+        """One OBSTACLE_DISTANCE (frame BODY_FRD), or None for a dropout."""
+        if self._dropped():
+            return None
+        lidar = self.cfg.lidar
+        d = self._cast(north, east, heading, self._lidar_yaw, lidar.max_range_m, t)
+        nothing = self._lidar_max_cm + 1
+        cm = np.where(np.isfinite(d) & (d <= lidar.max_range_m), np.round(d * 100.0), nothing)
+        distances = cm.astype(np.int64).tolist() + self._unused
+        return mavlink.MAVLink_obstacle_distance_message(
+            time_usec,
+            mavlink.MAV_DISTANCE_SENSOR_LASER,
+            distances,
+            self._lidar_increment,
+            self._lidar_min_cm,
+            self._lidar_max_cm,
+            float(lidar.increment_deg),
+            float(lidar.angle_offset_deg),
+            mavlink.MAV_FRAME_BODY_FRD,
+        )
+
+    @property
+    def rangefinder_count(self) -> int:
+        return len(self._rf)
+
+    def distance_sensors(
+        self,
+        indices: list[int],
+        time_boot_ms: int,
+        north: float,
+        east: float,
+        heading: float,
+        t: float,
+    ) -> list[MAVLinkMessage]:
+        """DISTANCE_SENSOR messages for the given rangefinders (one raycast for all)."""
+        keep = [i for i in indices if not self._dropped()]
+        if not keep:
+            return []
+        yaws = np.concatenate([self._rf_yaw[i] for i in keep])
+        d = self._cast(north, east, heading, yaws, max(self._rf[i].max_range_m for i in keep), t)
+        out = []
+        start = 0
+        for i in keep:
+            rf = self._rf[i]
+            n = self._rf_yaw[i].shape[0]
+            nearest = float(d[start : start + n].min())
+            start += n
+            max_cm = _cm(rf.max_range_m)
+            if math.isfinite(nearest) and nearest <= rf.max_range_m:
+                current = _cm(nearest)
+            else:
+                current = min(max_cm + OUT_OF_RANGE_ADD_CM, UINT16_MAX)
+            out.append(
+                mavlink.MAVLink_distance_sensor_message(
+                    time_boot_ms,
+                    _cm(rf.min_range_m),
+                    max_cm,
+                    current,
+                    mavlink.MAV_DISTANCE_SENSOR_LASER,
+                    i,
+                    rf.orientation,
+                    0,  # covariance: 0 = unknown, as ArduPilot sends it
+                    math.radians(rf.fov_deg),
+                    math.radians(rf.fov_deg),
+                    [0.0, 0.0, 0.0, 0.0],
+                    0,
+                )
+            )
+        return out

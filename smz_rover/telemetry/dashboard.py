@@ -1,0 +1,127 @@
+"""``smz-rover dashboard``: subscribe to ``smz/**`` and serve the live page on localhost.
+
+aiohttp and zenoh are imported only when the command runs, so the CLI works
+without the ``dashboard`` extra installed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from smz_rover.config import ConfigError, TelemetryConfig
+
+DEFAULT_HTTP = "127.0.0.1:8765"
+
+
+def parse_host_port(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ConfigError(f"--listen {text!r}: expected HOST:PORT, e.g. {DEFAULT_HTTP}")
+    return host.strip("[]"), int(port)
+
+
+async def serve_dashboard(
+    connect: Sequence[str],
+    listen_host: str = "127.0.0.1",
+    listen_port: int = 8765,
+    *,
+    mode: str = "peer",
+    zenoh_listen: Sequence[str] = (),
+    scouting: bool = False,
+    zenoh_config_file: str | None = None,
+    on_ready: Callable[[str], None] | None = None,
+    stop: asyncio.Event | None = None,
+) -> None:
+    """Serve until ``stop`` is set or the task is cancelled; ``on_ready(url)`` once up."""
+    from smz_rover.telemetry.webapp import Dashboard
+
+    zcfg = TelemetryConfig.model_validate(
+        {
+            "mode": mode,
+            "connect": list(connect),
+            "listen": list(zenoh_listen),
+            "scouting": scouting,
+            "config_file": zenoh_config_file,
+        }
+    )
+    dash = Dashboard(zcfg, listen_host, listen_port)
+    try:
+        url = await dash.start()
+        (on_ready or print)(url)
+        await (stop or asyncio.Event()).wait()
+    finally:
+        await dash.close()
+
+
+def _run(args: argparse.Namespace) -> int:
+    host, port = parse_host_port(args.listen)
+    try:
+        import aiohttp  # noqa: F401
+        import zenoh
+    except ImportError as exc:
+        print(
+            f"smz-rover: error: dashboard needs the 'dashboard' extra ({exc.name} missing)",
+            file=sys.stderr,
+        )
+        return 1
+
+    def ready(url: str) -> None:
+        print(f"smz-rover dashboard: {url}", flush=True)
+
+    try:
+        asyncio.run(
+            serve_dashboard(
+                args.connect,
+                host,
+                port,
+                mode=args.mode,
+                zenoh_listen=args.zenoh_listen,
+                scouting=args.scouting,
+                zenoh_config_file=args.zenoh_config,
+                on_ready=ready,
+            )
+        )
+    except OSError as exc:  # the HTTP port is taken, mostly
+        print(f"smz-rover: error: dashboard: {exc}", file=sys.stderr)
+        return 1
+    except zenoh.ZError as exc:  # a bad endpoint, an unreachable router
+        print(f"smz-rover: error: dashboard: zenoh: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def add_dashboard_parser(subparsers: argparse._SubParsersAction[Any]) -> argparse.ArgumentParser:
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "dashboard",
+        help="live web page of the rovers' zenoh telemetry",
+        description="Subscribe to smz/** over zenoh and serve one live page on HTTP.",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    p.add_argument(
+        "--listen",
+        default=DEFAULT_HTTP,
+        metavar="HOST:PORT",
+        help=f"HTTP address of the page (default {DEFAULT_HTTP})",
+    )
+    p.add_argument("--mode", choices=["peer", "client"], default="peer", help="zenoh mode")
+    p.add_argument(
+        "--zenoh-listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="zenoh endpoint to listen on, for rovers that connect to us (repeatable)",
+    )
+    p.add_argument("--scouting", action="store_true", help="enable zenoh multicast scouting")
+    p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config (replaces the above)")
+    p.set_defaults(handler=_run)
+    return p
