@@ -8,7 +8,9 @@
 #
 # Why these gains: r_S = Y_max + B_S + u_d T_lag sets the narrowest passage. B_S must
 # cover the footprint (0.334 m) plus a little; T_lag = 1/40 + 1/50 + 0.01 = 0.055 s;
-# cruise 1.0 m/s keeps Y_max and the lag term small.
+# cruise 0.5 m/s keeps Y_max and the lag term small: r_S = 0.463 m, 2 r_S = 0.93 m.
+# B_S = 0.37 m = footprint + 0.036 m; the clearance guard never lets the rover drive
+# towards a reading nearer than B_S, so a collision needs more than u_d T_lag overshoot.
 vehicle:
   wheel_radius_m: 0.098
   half_track_m: 0.185
@@ -17,12 +19,12 @@ vehicle:
   motor_time_constant_s: 0.05
 guidance:
   rate_hz: 50
-  cruise_speed_m_s: 1.0
+  cruise_speed_m_s: 0.5
   k3: 3.5
   k_k: 1.0
   k_delta: 1.0
   k2: 1.0
-  safety_margin_m: 0.36
+  safety_margin_m: 0.37
   link_latency_s: 0.01
   hysteresis_deg: 3
   goal_tolerance_m: 0.5

@@ -8,6 +8,8 @@ import sys
 BENCHES = {
     "guidance": "smz_rover.bench.guidance",
     "sim": "smz_rover.sim.bench",
+    "telemetry": "smz_rover.bench.telemetry",
+    "service": "smz_rover.bench.service",
 }
 
 

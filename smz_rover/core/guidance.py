@@ -136,14 +136,17 @@ def step(
     else:
         u, r = pf.u, pf.r
         target, tx, ty = TARGET_PATH, p.x, p.y
-    guarded = gains.clearance_guard and _too_close_ahead(bearings, distances, gains.safety_margin_m)
-    if guarded:
+    near = (
+        _nearest_ahead(bearings, distances, gains.safety_margin_m)
+        if gains.clearance_guard
+        else None
+    )
+    guarded = near is not None
+    if near is not None:
         # Clutter can break the single-obstacle certificate; never move closer than B_S:
-        # turn in place (the same law at zero speed, so the wheels stay within limits).
-        if smz.engaged:
-            u, r = 0.0, saturated_law(0.0, tgt.y1, tgt.theta, tgt.curvature, 0.0, vehicle, gains).r
-        else:
-            u, r = 0.0, saturated_law(s1, y1, theta, p.curvature, 0.0, vehicle, gains).r
+        # turn in place, away from the nearest reading ahead (|r| = k3 tanh(1) is within
+        # the wheel limits by (10)), until the half-plane ahead is clear again.
+        u, r = 0.0, -math.copysign(gains.k3 * math.tanh(1.0), math.sin(near))
 
     # The path's virtual target keeps moving meanwhile (paper Fig. 8c), eq (11).
     s_next = state.s + (u * math.cos(theta) + pf.k4 * s1) * dt
@@ -173,16 +176,6 @@ def step(
         guarded=guarded,
     )
     return GuidanceState(s_next, smz, False), command
-
-
-def _too_close_ahead(bearings: FloatArray, distances: FloatArray, limit: float) -> bool:
-    """A reading nearer than ``limit`` in the forward half-plane."""
-    if not distances.size:
-        return False
-    near = distances < limit
-    if not near.any():
-        return False
-    return bool((np.cos(bearings[near]) > 0.0).any())
 
 
 def _stopped(
@@ -218,3 +211,16 @@ def _stopped(
         reached=True,
     )
     return GuidanceState(state.s, smz, True), command
+
+
+def _nearest_ahead(bearings: FloatArray, distances: FloatArray, limit: float) -> float | None:
+    """Bearing of the nearest reading closer than ``limit`` in the forward half-plane."""
+    if not distances.size:
+        return None
+    near = np.flatnonzero(distances < limit)
+    if not near.size:
+        return None
+    ahead = near[np.cos(bearings[near]) > 0.0]
+    if not ahead.size:
+        return None
+    return float(bearings[ahead[np.argmin(distances[ahead])]])

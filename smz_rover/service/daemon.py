@@ -168,6 +168,7 @@ class Service:
         self.gstate: GuidanceState | None = None
         self.reached = False
         self.last_command: Command | None = None
+        self._avoiding = False
         self._guidance_fault: str | None = None
         self._decision = Decision(Action.IDLE, "starting")
         self._hold_requested_for: str | None = None
@@ -245,9 +246,7 @@ class Service:
         )
         if self.telemetry is not None:
             self.telemetry.set_status_provider(self.status)
-            self.telemetry.start()
-            if self.path is not None:
-                self.telemetry.publish_path(self.path.polyline_ne(), self.path.closed)
+            self.telemetry.start()  # the path set before is already held by the publisher
         self.log.info(
             "smz-rover %s: %s, r_S = %.3f m, %.0f Hz, link %s",
             __version__,
@@ -525,12 +524,13 @@ class Service:
 
     def _on_range(self, msg: Any, kind: str, src_comp: int, now: float) -> None:
         sensors = self.cfg.sensors
-        pose = self.pose.planar(now)
+        pose = self.pose.planar_at(now)
         if kind == "OBSTACLE_DISTANCE":
             if not sensors.lidar.enabled or src_comp != sensors.lidar.component_id:
                 self.counters.ignored["range_component"] += 1
                 return
-            self.ranges.on_obstacle_distance(msg, pose, self.pose.yaw, now)
+            yaw_ned = math.pi / 2 - pose.psi  # north-aligned scans need the same heading
+            self.ranges.on_obstacle_distance(msg, pose, yaw_ned, now)
         else:
             if src_comp != sensors.rangefinder_component_id:
                 self.counters.ignored["range_component"] += 1
@@ -693,7 +693,24 @@ class Service:
         if self._pose_new_position and self._pose_new_attitude:
             self._pose_complete_t = now
             self._pose_complete_perf = time.perf_counter()
+            self._lock_phase(now)
         self._maybe_tick()
+
+    def _lock_phase(self, pose_t: float) -> None:
+        """Move the schedule a little towards the pose stream, from any phase.
+
+        The error is taken against the nearest tick instant, so a schedule that
+        starts half a period off still converges (5 % of a period per pose at most),
+        and the transport's jitter is filtered by the small gain.
+        """
+        if self._next_tick is None:
+            return
+        error = pose_t - self._next_tick
+        error -= self.period * round(error / self.period)
+        step = max(-self.period / 20, min(self.period / 20, _PHASE_GAIN * error))
+        if step:
+            self._next_tick += step
+            self._arm_deadline()
 
     def _on_deadline(self) -> None:
         if self._stopping:
@@ -712,11 +729,6 @@ class Service:
         assert self._next_tick is not None
         now = self.clock.now()
         nominal = self._next_tick
-        if not deadline and self._pose_complete_t is not None:
-            # Phase lock: move the schedule a little towards the pose stream.
-            error = self._pose_complete_t - nominal
-            error = max(-self.period / 10, min(self.period / 10, error))
-            nominal += _PHASE_GAIN * error
         late = now > nominal + self.period
         if late:
             self.counters.late_ticks += 1
@@ -762,8 +774,10 @@ class Service:
         decision = decide(inputs)
         self._guidance_fault = None
         if decision != self._decision:
-            self._transition(self._decision, decision)
-            self._decision = decision
+            # The new decision first: the status queryable (another thread) may be
+            # asked about it as soon as the transition's event is out.
+            old, self._decision = self._decision, decision
+            self._transition(old, decision)
         cmd = None
         if decision.action is Action.DRIVE:
             cmd = self._drive(now, timeout)
@@ -804,6 +818,14 @@ class Service:
         self._send_setpoint(u, r)
         self.counters.setpoints += 1
         self.last_command = cmd
+        if cmd.sigma_oa != self._avoiding:
+            self._avoiding = cmd.sigma_oa
+            if self.telemetry is not None:
+                if cmd.sigma_oa and cmd.c_oa is not None:
+                    c_oa_ne = [cmd.c_oa[1], cmd.c_oa[0]]
+                    self.telemetry.event("avoid_on", "SMZ engaged", c_oa_ne=c_oa_ne, side=cmd.side)
+                else:
+                    self.telemetry.event("avoid_off", "SMZ released; back on the path")
         self._publish_state(now, cmd, points)
         return cmd
 
@@ -845,8 +867,8 @@ class Service:
     # -- telemetry and status ----------------------------------------------------------
 
     def _publish_state(self, now: float, cmd: Command | None, points: Any = None) -> None:
-        if self.telemetry is None:
-            return
+        if self.telemetry is None or not math.isfinite(self.pose.age(now)):
+            return  # nothing to say before the first pose: (0, 0) would be a lie
         (north, east), yaw, _ = self.pose.position_and_heading(now)
         state: dict[str, Any] = {
             "t": now,

@@ -54,6 +54,8 @@ class PoseTracker:
     def __init__(self) -> None:
         self.north = self.east = 0.0
         self.yaw = 0.0  # NED, rad
+        self.v_north = self.v_east = 0.0  # m/s, from LOCAL_POSITION_NED
+        self.yaw_rate = 0.0  # rad/s clockwise, from ATTITUDE
         self.local_t = -math.inf
         self.attitude_t = -math.inf
         self.global_t = -math.inf
@@ -69,6 +71,8 @@ class PoseTracker:
             self.dropped["non_finite"] += 1
             return False
         self.north, self.east, self.local_t = x, y, now
+        vn, ve = float(msg.vx), float(msg.vy)
+        self.v_north, self.v_east = (vn, ve) if _finite(vn, ve) else (0.0, 0.0)
         return True
 
     def on_attitude(self, msg: Any, now: float) -> bool:
@@ -77,6 +81,8 @@ class PoseTracker:
             self.dropped["non_finite"] += 1
             return False
         self.yaw, self.attitude_t = yaw, now
+        rate = float(msg.yawspeed)
+        self.yaw_rate = rate if _finite(rate) else 0.0
         return True
 
     def on_origin(self, msg: Any) -> None:
@@ -114,6 +120,20 @@ class PoseTracker:
     def planar(self, now: float) -> Pose:
         (north, east), yaw, _ = self.position_and_heading(now)
         return Pose(east, north, heading_ned_to_psi(yaw))
+
+    def planar_at(self, now: float, limit_s: float = 0.2) -> Pose:
+        """The pose dead-reckoned to ``now`` with the last velocity and yaw rate.
+
+        Range messages arrive between poses; at 2 m/s and 1 rad/s, 50 ms of staleness
+        would misplace an impact 3 m away by 0.25 m. Extrapolation removes most of it.
+        """
+        dt_pos = min(max(now - self.local_t, 0.0), limit_s)
+        dt_yaw = min(max(now - self.attitude_t, 0.0), limit_s)
+        (north, east), yaw, _ = self.position_and_heading(now)
+        if self.local_t >= self.global_t:
+            north += self.v_north * dt_pos
+            east += self.v_east * dt_pos
+        return Pose(east, north, heading_ned_to_psi(yaw + self.yaw_rate * dt_yaw))
 
 
 class RangeTracker:

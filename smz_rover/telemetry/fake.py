@@ -17,6 +17,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from smz_rover import __version__
 from smz_rover.config import TelemetryConfig
 from smz_rover.telemetry.publisher import TelemetryPublisher
 
@@ -49,13 +50,46 @@ class FakeServiceDriver:
         self.w_max = w_max
         self.path_ne = [(north_offset, 0.0), (north_offset, length)]
         self.ticks = 0
+        self.rate_hz = 20.0  # as run() is told
         self._prev: tuple[float, float] | None = None  # (t, heading rad)
         self._avoiding = False
         self._lap = -1.0
         publisher.set_status_provider(self.status)
 
     def status(self) -> dict[str, Any]:
-        return {"link": {"mavlink": "up"}, "ticks": self.ticks, "mode": "GUIDED"}
+        """The shape of ``Service.status()`` (docs/telemetry.md), with made-up values."""
+        return {
+            "version": __version__,
+            "vehicle_id": self.pub.vehicle_id,
+            "decision": "drive",
+            "reason": "",
+            "mode": "GUIDED",
+            "armed": True,
+            "link_up": True,
+            "endpoint": "fake",
+            "rate_hz": self.rate_hz,
+            "r_s_m": 1.6,
+            "y_max_m": BUMP_HEIGHT_M,
+            "cruise_speed_m_s": self.speed,
+            "path_m": self.length,
+            "reached": False,
+            "measured_rates_hz": {},
+            "counters": {
+                "ticks": self.ticks,
+                "late_ticks": 0,
+                "deadline_ticks": 0,
+                "setpoints": self.ticks,
+                "stops": 0,
+                "clipped_setpoints": 0,
+                "guidance_faults": 0,
+                "ignored": {},
+                "range_dropped": {},
+                "pose_dropped": {},
+                "rx_bad": {},
+                "tx_dropped": 0,
+                "reconnects": 0,
+            },
+        }
 
     def _lateral(self, d: float) -> tuple[float, float]:
         """Offset north of the path and its slope d(north)/d(east) at d = east - obstacle."""
@@ -72,10 +106,10 @@ class FakeServiceDriver:
         lap, along = divmod(self.speed * t, self.length)
         if lap != self._lap:
             if self._lap >= 0:
-                self.pub.event("end_of_path", "end of path reached; holding", lap=int(self._lap))
+                self.pub.event("end", "stop: end of path", lap=int(self._lap))
             self._lap = lap
             self.pub.publish_path(self.path_ne, closed=False)
-            self.pub.event("engage", "GUIDED: service commanding motion")
+            self.pub.event("engage", "driving")
             self._prev = None
         d = along - self.obstacle_ne[1]
         lat, slope = self._lateral(d)
@@ -138,6 +172,7 @@ class FakeServiceDriver:
 
     def run(self, rate_hz: float, stop: threading.Event) -> None:
         """Tick at rate_hz until stop is set (stop.wait paces the loop)."""
+        self.rate_hz = rate_hz
         t0 = time.monotonic()
         while not stop.is_set():
             self.tick(time.monotonic() - t0)

@@ -49,7 +49,7 @@ def test_each_kind_arrives_as_json(remote_capture: dict[str, Any]) -> None:
     assert status["telemetry"]["rate_hz"] == 20.0
     assert status["counters"]["published"] > 0 and status["counters"]["errors"] == 0
     assert status["zenoh"]["peers"] >= 1
-    assert status["service"]["link"] == {"mavlink": "up"}
+    assert status["service"]["link_up"] is True and status["service"]["vehicle_id"] == "r1"
 
 
 # ---- docs/telemetry.md ----------------------------------------------------------------

@@ -1,0 +1,121 @@
+"""The service in real time against the simulator in another process.
+
+Prints, for each guidance rate: pose-to-setpoint latency (arrival of the pose a tick
+uses to the setpoint leaving the socket) median and p99, loop jitter p99
+(|tick interval - T|), and the service's CPU use in % of one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import platform
+import resource
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from smz_rover.scenario.model import load_scenario
+from smz_rover.scenario.runner import run_config
+from smz_rover.service.daemon import Service
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENARIO = ROOT / "sitl" / "scenarios" / "long-mission.yaml"
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+async def _measure(rate_hz: float, seconds: float, scenario_file: Path) -> dict[str, float]:
+    scenario = load_scenario(scenario_file)
+    port = _free_udp_port()
+    cfg = run_config(scenario, rate_hz, None)
+    cfg = cfg.model_copy(
+        update={"mavlink": cfg.mavlink.model_copy(update={"endpoint": f"udpin:127.0.0.1:{port}"})}
+    )
+    sim = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "smz_rover",
+            "sim",
+            "--scenario",
+            str(scenario_file),
+            "--connect",
+            f"udpout:127.0.0.1:{port}",
+            "--duration",
+            str(seconds + 5),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    service = Service(cfg)
+    task = asyncio.create_task(service.run())
+    try:
+        # Warm up until driving, then measure a window of `seconds`.
+        deadline = time.monotonic() + 15
+        while service.counters.setpoints < 5 and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+        service.loop_stats.intervals_s.clear()
+        service.loop_stats.latency_s.clear()
+        cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+        wall0 = time.monotonic()
+        await asyncio.sleep(seconds)
+        cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+        wall = time.monotonic() - wall0
+    finally:
+        service.request_stop()
+        await task
+        sim.terminate()
+        sim.wait(timeout=5)
+    cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+    lat = np.array(service.loop_stats.latency_s) * 1e3
+    intervals = np.array(service.loop_stats.intervals_s)
+    jitter = np.abs(intervals - 1.0 / rate_hz) * 1e3
+    return {
+        "rate_hz": rate_hz,
+        "ticks": float(intervals.size + 1),
+        "latency_median_ms": float(np.median(lat)) if lat.size else float("nan"),
+        "latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else float("nan"),
+        "jitter_p99_ms": float(np.percentile(jitter, 99)) if jitter.size else float("nan"),
+        "jitter_max_ms": float(jitter.max()) if jitter.size else float("nan"),
+        "cpu_percent": 100.0 * cpu / wall,
+        "late_ticks": float(service.counters.late_ticks),
+        "deadline_ticks": float(service.counters.deadline_ticks),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m smz_rover.bench service")
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--rates", type=float, nargs="+", default=[20.0, 50.0])
+    parser.add_argument("--scenario", type=Path, default=SCENARIO)
+    args = parser.parse_args(argv)
+    print(
+        f"service vs simulator (separate process, UDP loopback), {args.seconds:.0f} s per rate, "
+        f"{platform.python_implementation()} {platform.python_version()}, "
+        f"{os.cpu_count()} CPUs, {platform.machine()}"
+    )
+    print(
+        f"{'rate':>6} {'ticks':>6} {'lat p50':>8} {'lat p99':>8} {'jit p99':>8} "
+        f"{'jit max':>8} {'CPU %':>6} {'late':>5} {'deadl.':>6}"
+    )
+    for rate in args.rates:
+        r = asyncio.run(_measure(rate, args.seconds, args.scenario))
+        print(
+            f"{r['rate_hz']:>4.0f}Hz {r['ticks']:>6.0f} {r['latency_median_ms']:>6.3f}ms "
+            f"{r['latency_p99_ms']:>6.3f}ms {r['jitter_p99_ms']:>6.3f}ms "
+            f"{r['jitter_max_ms']:>6.2f}ms "
+            f"{r['cpu_percent']:>6.2f} {r['late_ticks']:>5.0f} {r['deadline_ticks']:>6.0f}"
+        )
+    print("goals: latency p99 <= 2 ms, jitter p99 <= 2 ms, CPU <= 5 % of one core at 20 Hz")
+    return 0
