@@ -102,10 +102,15 @@ def step(
     cruise = gains.cruise_speed_m_s
     smz = state.smz
     if not path.closed:
-        to_go = path.length - (state.s + s1)
-        end_x, end_y = path.point(path.length).x, path.point(path.length).y
-        if state.reached or math.hypot(x - end_x, y - end_y) <= gains.goal_tolerance_m:
+        end = path.point(path.length)
+        tol = gains.goal_tolerance_m
+        # Reached: at the last waypoint, or level with it and within r_S of it once the
+        # virtual target is there (beside it, e.g. after avoiding something at the goal:
+        # the brake below would otherwise hold the rover still for ever, never "reached").
+        level = state.s >= path.length and s1 >= -tol and abs(y1) <= r_s
+        if state.reached or level or math.hypot(x - end.x, y - end.y) <= tol:
             return _stopped(state, p.x, p.y, s1, y1, theta, psi_pf=p.psi_f, r_s=r_s)
+        to_go = path.length - (state.s + s1)
         cruise = min(cruise, math.sqrt(2.0 * gains.brake_decel_m_s2 * max(to_go, 0.0)))
 
     pf = saturated_law(s1, y1, theta, p.curvature, cruise, vehicle, gains)

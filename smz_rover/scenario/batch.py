@@ -28,6 +28,7 @@ COLUMNS = (
     "max_wheel_ratio",
     "path_length_m",
     "barn_score",
+    "barn_passage_m",
     "r_s_m",
     "wall_time_s",
 )
@@ -67,6 +68,14 @@ def run_one(
     ref = barn.reference_for(path)
     if ref is not None:
         result.barn = barn.score(result.outcome == "reached", result.duration_s, ref)
+        circles = [
+            (ob.circle.center[0], ob.circle.center[1], ob.circle.radius)
+            for ob in scenario.world.obstacles
+            if ob.circle is not None
+        ]
+        goal = scenario.path.waypoints[-1]
+        start = (scenario.start.north, scenario.start.east)
+        result.barn["passage_m"] = barn.widest_passage_m(circles, start, (goal[0], goal[1]))
     if out_dir is not None:
         write_outputs(result, scenario, FsPath(out_dir), plot=plot)
     summary = result.summary()
@@ -158,6 +167,27 @@ def totals(results: list[dict[str, Any]]) -> dict[str, Any]:
         "crashed": outcomes.count("crash") + outcomes.count("error"),
         "mean_barn_score": sum(scores) / len(scores) if scores else None,
         "min_clearance_m": min(clearances) if clearances else None,
+        **_by_passage(results),
+    }
+
+
+def _by_passage(results: list[dict[str, Any]]) -> dict[str, Any]:
+    """BARN: success where the widest passage is >= 2 r_S (the SMZ's own condition)
+    and where it is narrower."""
+    rows = [r for r in results if r.get("barn") and r["barn"].get("passage_m") is not None]
+    if not rows:
+        return {}
+    wide = [r for r in rows if r["barn"]["passage_m"] >= 2.0 * r["r_s_m"]]
+    narrow = [r for r in rows if r["barn"]["passage_m"] < 2.0 * r["r_s_m"]]
+
+    def rate(group: list[dict[str, Any]]) -> float | None:
+        return sum(r["outcome"] == "reached" for r in group) / len(group) if group else None
+
+    return {
+        "barn_worlds_passage_ge_2rs": len(wide),
+        "barn_success_passage_ge_2rs": rate(wide),
+        "barn_worlds_passage_lt_2rs": len(narrow),
+        "barn_success_passage_lt_2rs": rate(narrow),
     }
 
 
@@ -167,6 +197,7 @@ def _row(r: dict[str, Any]) -> list[str]:
         return fmt.format(v) if isinstance(v, int | float) and math.isfinite(v) else ""
 
     score = r["barn"]["score"] if r.get("barn") else None
+    passage = r["barn"].get("passage_m") if r.get("barn") else None
     return [
         r.get("name", ""),
         r.get("outcome", ""),
@@ -175,6 +206,7 @@ def _row(r: dict[str, Any]) -> list[str]:
         num("max_wheel_ratio"),
         num("path_length_m", "{:.2f}"),
         "" if score is None else f"{score:.4f}",
+        "" if passage is None else f"{passage:.2f}",
         num("r_s_m"),
         num("wall_time_s", "{:.2f}"),
     ]
@@ -199,6 +231,7 @@ def write_tables(results: list[dict[str, Any]], out: FsPath) -> None:
                 "" if tot["mean_barn_score"] is None else f"{tot['mean_barn_score']:.4f}",
                 "",
                 "",
+                "",
             ]
         )
     lines = [
@@ -215,6 +248,18 @@ def write_tables(results: list[dict[str, Any]], out: FsPath) -> None:
         f"collision {tot['collision_rate']:.3f}, timeout {tot['timeout_rate']:.3f} "
         f"({tot['stopped']} stopped),{score} crashed {tot['crashed']}.",
     ]
+    if "barn_worlds_passage_ge_2rs" in tot:
+
+        def pct(v: float | None) -> str:
+            return "n/a" if v is None else f"{v:.3f}"
+
+        lines += [
+            "",
+            f"BARN worlds whose widest passage is >= 2 r_S: {tot['barn_worlds_passage_ge_2rs']}, "
+            f"success {pct(tot['barn_success_passage_ge_2rs'])}; narrower: "
+            f"{tot['barn_worlds_passage_lt_2rs']}, success "
+            f"{pct(tot['barn_success_passage_lt_2rs'])}.",
+        ]
     errors = [r for r in results if r.get("outcome") in ("crash", "error")]
     for r in errors:
         lines += [

@@ -30,6 +30,7 @@ from smz_rover.config import (
     VehicleConfig,
     check_admissible,
     format_validation_error,
+    parse_config,
     read_yaml,
 )
 from smz_rover.core.path import Path
@@ -114,7 +115,7 @@ class Scenario(_Strict):
         for block in ("vehicle", "guidance", "sensors"):
             data[block] = _merge(data[block], getattr(self, block).model_dump(exclude_unset=True))
         data["path"] = self.path.model_dump()
-        return Config.model_validate(data)
+        return parse_config(data, f"scenario {self.name}")
 
     def effective(self, base: Config | None) -> Scenario:
         """This scenario with the blocks of ``config(base)``, so that the simulator

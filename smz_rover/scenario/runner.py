@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
 
-from smz_rover.config import Config
+from smz_rover.config import Config, parse_config
 from smz_rover.core.guidance import TARGET_NONE, Command
 from smz_rover.mavlink.protocol import mode_name
 from smz_rover.scenario.model import Scenario
@@ -119,10 +119,11 @@ def run_config(scenario: Scenario, rate_hz: float | None, base: Config | None) -
     service = cfg.service.model_copy(
         update={"engage": "auto", "arm_at_start": True, "on_end": "hold", "state_dir": "."}
     )
-    guidance = cfg.guidance
+    data = cfg.model_dump()
+    data["service"] = service.model_dump()
     if rate_hz is not None:
-        guidance = guidance.model_copy(update={"rate_hz": rate_hz})
-    return cfg.model_copy(update={"service": service, "guidance": guidance})
+        data["guidance"]["rate_hz"] = rate_hz
+    return parse_config(data, f"scenario {scenario.name}")  # validated, (10)/(18) too
 
 
 async def run_scenario(
@@ -155,7 +156,11 @@ async def run_scenario(
             on_ready=on_ready,
         )
     )
-    ap, port = await ready
+    waiting: set[asyncio.Future[Any]] = {ready, sim_task}
+    await asyncio.wait(waiting, return_when=asyncio.FIRST_COMPLETED)
+    if not ready.done():
+        sim_task.result()  # the simulator failed before it was ready: raise its error
+    ap, port = ready.result()
     cfg = cfg.model_copy(
         update={"mavlink": cfg.mavlink.model_copy(update={"endpoint": f"udpout:127.0.0.1:{port}"})}
     )

@@ -31,16 +31,16 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from smz_rover import __version__
-from smz_rover.config import Config, ConfigError
+from smz_rover.config import Config, ConfigError, check_admissible
+from smz_rover.core.angles import psi_to_heading_ned
 from smz_rover.core.design import DesignReport, design
 from smz_rover.core.guidance import (
-    TARGET_NONE,
     Command,
     GuidanceState,
     initial_state,
     step,
 )
-from smz_rover.core.law import within_wheel_limits
+from smz_rover.core.law import wheel_speeds, within_wheel_limits
 from smz_rover.core.params import GuidanceParams
 from smz_rover.core.path import Path
 from smz_rover.core.readings import relative
@@ -68,6 +68,7 @@ SEV_INFO = mavlink.MAV_SEVERITY_INFO
 
 _PHASE_GAIN = 0.1
 _STREAM_RETRY_S = 1.0
+_FAULT_HOLDOFF_S = 1.0  # a guidance fault stops the rover for at least this long
 _STREAM_MAX_TRIES = 5
 _RATE_WINDOW_S = 5.0
 # time_boot_ms going back by more than this means the autopilot restarted (a new
@@ -137,6 +138,7 @@ class Service:
         self._hang_after = hang_after_ticks
         self._on_tick = on_tick  # an observer (the scenario runner records each tick)
         vehicle, gains = cfg.vehicle.core(), cfg.gains()
+        check_admissible(vehicle, gains)  # (10) and (18), whoever built the config
         self.design: DesignReport = design(vehicle, gains, cfg.guidance.y_max_source)
         self.params = GuidanceParams(vehicle, gains, self.design.r_s_m)
         self.period = 1.0 / cfg.guidance.rate_hz
@@ -170,6 +172,7 @@ class Service:
         self.last_command: Command | None = None
         self._avoiding = False
         self._guidance_fault: str | None = None
+        self._fault_until = -math.inf
         self._decision = Decision(Action.IDLE, "starting")
         self._hold_requested_for: str | None = None
         self._auto_guided_done = False
@@ -246,7 +249,9 @@ class Service:
         )
         if self.telemetry is not None:
             self.telemetry.set_status_provider(self.status)
-            self.telemetry.start()  # the path set before is already held by the publisher
+            # zenoh.open can take a while: not on the loop. The path set before is
+            # already held by the publisher.
+            await asyncio.to_thread(self.telemetry.start)
         self.log.info(
             "smz-rover %s: %s, r_S = %.3f m, %.0f Hz, link %s",
             __version__,
@@ -290,7 +295,7 @@ class Service:
                 self._statustext(SEV_NOTICE, "smz-rover: stopping, rover stopped")
             await self.link.close()
         if self.telemetry is not None:
-            self.telemetry.close()
+            await asyncio.to_thread(self.telemetry.close)  # joins its worker thread
         self.notifier.close()
 
     def _signing_key(self) -> bytes | None:
@@ -524,13 +529,18 @@ class Service:
 
     def _on_range(self, msg: Any, kind: str, src_comp: int, now: float) -> None:
         sensors = self.cfg.sensors
+        if self.pose.age(now) > self.cfg.service.pose_timeout_s:
+            # Without a fresh pose a scan cannot be placed in the world: a point put at
+            # the wrong place would outlive the outage as a phantom (or hide an obstacle).
+            self.counters.ignored["range_without_pose"] += 1
+            return
         pose = self.pose.planar_at(now)
         if kind == "OBSTACLE_DISTANCE":
             if not sensors.lidar.enabled or src_comp != sensors.lidar.component_id:
                 self.counters.ignored["range_component"] += 1
                 return
-            yaw_ned = math.pi / 2 - pose.psi  # north-aligned scans need the same heading
-            self.ranges.on_obstacle_distance(msg, pose, yaw_ned, now)
+            # North-aligned scans are placed with the same (dead-reckoned) heading.
+            self.ranges.on_obstacle_distance(msg, pose, psi_to_heading_ned(pose.psi), now)
         else:
             if src_comp != sensors.rangefinder_component_id:
                 self.counters.ignored["range_component"] += 1
@@ -636,12 +646,17 @@ class Service:
             )
         )
 
-    def _housekeeping(self) -> None:
-        now = self.clock.now()
+    def _check_link(self, now: float) -> None:
+        """Declare the link lost once the autopilot's heartbeat is older than the limit
+        (checked every tick, so the stop follows within one tick)."""
         if self.link_up and now - self.ap_heartbeat_t > self.cfg.service.link_timeout_s:
             self.link_up = False
             self._event("link", "autopilot link lost", SEV_CRITICAL)
             self.notifier.notify("STATUS=autopilot link lost")
+
+    def _housekeeping(self) -> None:
+        now = self.clock.now()
+        self._check_link(now)
         if self.link_up:
             self._request_streams()
             if self.pose.origin is None:
@@ -759,6 +774,7 @@ class Service:
             while True:
                 time.sleep(3600)
         timeout = self.cfg.service.range_timeout_s
+        self._check_link(now)
         inputs = Inputs(
             link_up=self.link_up,
             guided=self.ap_mode == RoverMode.GUIDED,
@@ -769,10 +785,9 @@ class Service:
             sensors_reach=self.sensors_reach,
             path_ready=self.path is not None,
             reached=self.reached,
-            guidance_fault=self._guidance_fault,
+            guidance_fault=self._guidance_fault if now < self._fault_until else None,
         )
         decision = decide(inputs)
-        self._guidance_fault = None
         if decision != self._decision:
             # The new decision first: the status queryable (another thread) may be
             # asked about it as soon as the transition's event is out.
@@ -802,9 +817,11 @@ class Service:
             self.gstate, cmd = step(
                 self.params, self.path, self.gstate, pose, bearings, distances, self.period
             )
-        except Exception as exc:  # a fault in the guidance: stop now, retry next tick
+        except Exception as exc:  # a fault in the guidance: stop now, retry in a second
             self.counters.guidance_faults += 1
             self._guidance_fault = type(exc).__name__
+            self._fault_until = now + _FAULT_HOLDOFF_S  # latched: no stop/go chatter
+            self.gstate = None  # restart the guidance afresh, not from the state that failed
             self.log.exception("guidance fault")
             self._send_setpoint(0.0, 0.0)
             self.counters.stops += 1
@@ -812,9 +829,8 @@ class Service:
         u, r, clipped = within_wheel_limits(cmd.u, cmd.r, self.params.vehicle)
         if clipped:
             self.counters.clipped_setpoints += 1
-        if cmd.reached or cmd.target == TARGET_NONE:
-            self.reached = True
-            u = r = 0.0
+        if cmd.reached:
+            self.reached = True  # the core already commands zero
         self._send_setpoint(u, r)
         self.counters.setpoints += 1
         self.last_command = cmd
@@ -826,7 +842,7 @@ class Service:
                     self.telemetry.event("avoid_on", "SMZ engaged", c_oa_ne=c_oa_ne, side=cmd.side)
                 else:
                     self.telemetry.event("avoid_off", "SMZ released; back on the path")
-        self._publish_state(now, cmd, points)
+        self._publish_state(now, cmd, points, sent=(u, r))
         return cmd
 
     def _transition(self, old: Decision, new: Decision) -> None:
@@ -850,6 +866,10 @@ class Service:
         # IDLE: not ours to drive any more; say why once.
         if old.action is not Action.IDLE:
             self._event("disengage", f"idle: {new.reason}", SEV_NOTICE)
+            if not self.link_up:
+                # Heartbeats lost, but the uplink may still work: one stop is worth a
+                # try rather than waiting for the autopilot's GUID_TIMEOUT.
+                self._send_setpoint(0.0, 0.0)
 
     def _watchdog(self, now: float) -> None:
         wd = self.notifier.watchdog_s
@@ -866,7 +886,14 @@ class Service:
 
     # -- telemetry and status ----------------------------------------------------------
 
-    def _publish_state(self, now: float, cmd: Command | None, points: Any = None) -> None:
+    def _publish_state(
+        self,
+        now: float,
+        cmd: Command | None,
+        points: Any = None,
+        sent: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        """``sent``: the (u, r) that left, after the last guard, for the wheel speeds."""
         if self.telemetry is None or not math.isfinite(self.pose.age(now)):
             return  # nothing to say before the first pose: (0, 0) would be a lie
         (north, east), yaw, _ = self.pose.position_and_heading(now)
@@ -898,11 +925,12 @@ class Service:
                 cross_track_m=None,
             )
         else:
+            w_left, w_right = wheel_speeds(sent[0], sent[1], self.params.vehicle)
             state.update(
-                u=cmd.u,
-                r=-cmd.r,
-                w_left=cmd.w_left,
-                w_right=cmd.w_right,
+                u=sent[0],
+                r=-sent[1],
+                w_left=w_left,
+                w_right=w_right,
                 avoiding=cmd.sigma_oa,
                 target=cmd.target,
                 target_ne=[cmd.target_y, cmd.target_x],

@@ -21,6 +21,7 @@ from smz_rover.config import SensorsConfig
 from smz_rover.core.angles import heading_ned_to_psi
 from smz_rover.core.guidance import Pose
 from smz_rover.core.readings import to_world
+from smz_rover.mavlink.protocol import UINT16_MAX
 from smz_rover.mavlink.ranges import DecodeStats, decode_distance_sensor, decode_obstacle_distance
 
 FloatArray = npt.NDArray[np.float64]
@@ -151,22 +152,35 @@ class RangeTracker:
         self._frame = None if frame == "auto" else frame
 
     def on_obstacle_distance(self, msg: Any, pose: Pose, yaw_ned: float, now: float) -> None:
+        """Store a scan. Only a usable one refreshes the lidar's age: a dropped message
+        (bad increment, non-finite fields) or one with no data in any sector says
+        nothing about what is ahead, and must not keep the rover driving."""
+        dropped = sum(self.decode.dropped.values())
         bearings, distances = decode_obstacle_distance(msg, yaw_ned, self._frame, self.decode)
+        if sum(self.decode.dropped.values()) > dropped:
+            return
+        if not _has_data(msg):
+            self.decode.drop("no_data")
+            return
         self.lidar_points = to_world(pose, bearings, distances)
         self.lidar_t = now
 
     def on_distance_sensor(self, msg: Any, pose: Pose, now: float) -> None:
+        """Store a reading. The sensor's age is refreshed by a reading in range or by a
+        clean "nothing within max_distance"; invalid or malformed ones do not count."""
         orientation = int(msg.orientation) if msg.orientation in range(8) else -1
-        reading = decode_distance_sensor(msg, self.decode)
         if orientation not in self.configured_orientations:
             self.decode.drop("unconfigured_orientation")
             return
-        self.rangefinder_t[orientation] = now  # a message: the sensor is alive
+        reading = decode_distance_sensor(msg, self.decode)
         if reading is None:
+            if not _nothing_seen(msg):
+                return
             self.rangefinder_points[orientation] = _EMPTY
         else:
             b, d = reading
             self.rangefinder_points[orientation] = to_world(pose, np.array([b]), np.array([d]))
+        self.rangefinder_t[orientation] = now
 
     def stale_sources(self, now: float, timeout: float) -> list[str]:
         """Configured sensors whose last message is older than ``timeout``."""
@@ -188,3 +202,21 @@ class RangeTracker:
         if not parts:
             return _EMPTY
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+def _has_data(msg: Any) -> bool:
+    """Some sector of an OBSTACLE_DISTANCE holds a measurement (UINT16_MAX = no data)."""
+    try:
+        return any(int(d) != UINT16_MAX for d in msg.distances)
+    except (TypeError, ValueError):
+        return False
+
+
+def _nothing_seen(msg: Any) -> bool:
+    """A DISTANCE_SENSOR beyond its max_distance with a valid signal: free ahead."""
+    try:
+        current, hi = float(msg.current_distance), float(msg.max_distance)
+        quality = int(getattr(msg, "signal_quality", 0))
+    except (TypeError, ValueError):
+        return False
+    return math.isfinite(current) and current > hi and quality != 1

@@ -67,3 +67,22 @@ def test_converges_from_random_poses(name: str) -> None:
         assert float(np.mean(errs[settled:])) < 0.05
         worst_track = max(worst_track, track)
     print(f"{name}: worst |y1| while tracking {worst_track:.4f} m")
+
+
+def test_beside_the_end_is_reached_not_a_stall() -> None:
+    """Level with the last waypoint but off to its side (after avoiding something at
+    the goal, say): the end-of-path brake must not hold the rover still for ever."""
+    path = Path([[0, 0], [0, 10]])
+    params = guidance_params(Vehicle(), Gains())
+    x, y, psi = 9.8, 0.6, 0.0
+    state = initial_state(path, Pose(x, y, psi))
+    dt = 1.0 / RATE_HZ
+    for _ in range(400):
+        state, cmd = step(params, path, state, Pose(x, y, psi), NO_READINGS, NO_READINGS, dt)
+        if cmd.reached:
+            break
+        x += cmd.u * dt * math.cos(psi)
+        y += cmd.u * dt * math.sin(psi)
+        psi += cmd.r * dt
+    assert cmd.reached and cmd.u == 0.0 and cmd.r == 0.0
+    assert math.hypot(x - 10.0, y) < 1.0

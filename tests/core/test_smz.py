@@ -132,7 +132,9 @@ def test_clearance_guard_never_drives_towards_a_close_reading() -> None:
         b, d = np.array([bearing, 2.0]), np.array([0.45, 3.0])  # 0.45 m < B_S = 0.5 m
         _, cmd = step(params, path, state, pose, b, d, 0.05)
         assert cmd.guarded and cmd.u == 0.0
-        assert cmd.r * bearing <= 0.0  # turning away (or straight for a reading dead ahead)
+        assert cmd.r != 0.0  # turning in place ...
+        if bearing:
+            assert cmd.r * bearing < 0.0  # ... away from the reading
         assert max(abs(cmd.w_left), abs(cmd.w_right)) <= params.vehicle.wheel_speed_max_rad_s
     # Behind, or farther than B_S: the guard stays out of the way.
     for b, d in ((np.array([2.5]), np.array([0.45])), (np.array([0.2]), np.array([0.55]))):

@@ -54,7 +54,6 @@ def _goal(scenario: Scenario) -> tuple[float, float]:
 
 @pytest.fixture(scope="module")
 def box_outputs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Scenario, RunResult, Path]:
-    pytest.importorskip("matplotlib")
     scenario = load_scenario(SCENARIOS / "box.yaml")
     result = _run(scenario)
     out = tmp_path_factory.mktemp("box")

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import signal
-import time
 from pathlib import Path
 
 from svc_harness import (
@@ -225,9 +224,7 @@ def test_sigterm_stops_the_rover_and_exits_zero(tmp_path: Path) -> None:
             await sim.start()
             t_sig_f = sim.when(_driving, lambda ap: proc.send_signal(signal.SIGTERM))
             t_sig = await within(t_sig_f, 20.0, "the rover driving")
-            wall0 = time.monotonic()
             rc = await within(proc.wait(), 1.0, "the service exiting within 1 s of SIGTERM")
-            took = time.monotonic() - wall0
             assert rc == 0, tail(log)
             # The final datagram may still sit in the socket: wait for the simulator to
             # read it, then give it half a second more to show nothing follows.
@@ -249,7 +246,6 @@ def test_sigterm_stops_the_rover_and_exits_zero(tmp_path: Path) -> None:
             if proc.returncode is None:
                 proc.kill()
                 await proc.wait()
-        assert took < 1.0
         assert len(sim.setpoints) == n, "setpoints after the stop"
         last = sim.setpoints[-1]
         assert not last.motion and last.t >= t_sig

@@ -344,7 +344,6 @@ def test_pymavlink_mavutil_sees_a_rover_and_its_modes() -> None:
     assert seen["GUIDED"] and seen["HOLD"] and ap.mode == HOLD
 
 
-@pytest.mark.skipif(shutil.which("mavproxy.py") is None, reason="MAVProxy not installed")
 def test_mavproxy_sets_guided_and_arms(tmp_path: Path) -> None:
     """MAVProxy as an operator uses it. Its --cmd runs before the first HEARTBEAT (too
     early for mode names), so commands go to its console once it reports the vehicle."""
@@ -416,7 +415,6 @@ def test_cli_errors_are_one_line(tmp_path: Path) -> None:
 SCENARIO = Path(__file__).resolve().parents[2] / "sitl" / "scenarios" / "box.yaml"
 
 
-@pytest.mark.skipif(not SCENARIO.exists(), reason="scenario library missing")
 def test_cli_runs_for_a_duration_and_writes_truth(tmp_path: Path) -> None:
     csv = tmp_path / "truth.csv"
     port = free_udp_port()

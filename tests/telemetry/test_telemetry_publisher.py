@@ -85,19 +85,38 @@ def test_event_queue_drops_oldest_and_counts() -> None:
     assert [e["i"] for e in pub._events] == [6, 7, 8, 9]
 
 
-def test_offers_are_cheap_and_never_block(endpoint: str) -> None:
-    # Started (a listening peer nobody reaches): the tick-side calls stay microseconds.
+def test_offers_never_publish_on_the_callers_thread(endpoint: str) -> None:
+    """offer_state/offer_ranges only hand over a reference: every zenoh put happens on
+    the publisher's own thread, never on the guidance tick's (how fast it is, is the
+    telemetry benchmark's business)."""
+    import threading
+
     pub = TelemetryPublisher(TelemetryConfig(listen=[endpoint], rate_hz=50), "r1")
     assert pub.start()
+    threads: set[int] = set()
+    published = threading.Event()
     try:
-        states = [{"t": float(i), "north": 0.0} for i in range(20000)]
-        t0 = time.perf_counter()
-        for s in states:
-            pub.offer_state(s)
-        per_call = (time.perf_counter() - t0) / len(states)
-        assert per_call < 20e-6, per_call
+        for leaf, zpub in list(pub._publishers.items()):
+
+            class Spy:
+                def __init__(self, inner: Any) -> None:
+                    self.inner = inner
+
+                def put(self, payload: Any) -> None:
+                    threads.add(threading.get_ident())
+                    published.set()
+                    self.inner.put(payload)
+
+                def undeclare(self) -> None:
+                    self.inner.undeclare()
+
+            pub._publishers[leaf] = Spy(zpub)
+        for i in range(200):
+            pub.offer_state({"t": float(i), "north": 0.0})
+            pub.offer_ranges([(1.0, 2.0)])
+        assert published.wait(5.0)
+        assert threading.get_ident() not in threads
     finally:
-        pub.close()
         pub.close()
 
 
