@@ -59,7 +59,6 @@ mavlink:
   autopilot_component_id: 1
   signing_key_file: null
   require_signing: false
-  pose_rate_hz: 50
 
 service:
   engage: wait                  # wait for the operator's GUIDED, or auto: set GUIDED at start

@@ -157,7 +157,6 @@ class MavlinkConfig(_Strict):
     autopilot_component_id: SysId = 1
     signing_key_file: str | None = None
     require_signing: bool = False
-    pose_rate_hz: Annotated[float, Field(gt=0.0, le=200.0)] = 50.0
 
 
 class ServiceConfig(_Strict):

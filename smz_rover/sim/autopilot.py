@@ -38,6 +38,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from smz_rover.core.angles import wrap
 from smz_rover.scenario.model import Scenario
 from smz_rover.sim.clearance import StaticClearance, is_static
 from smz_rover.sim.geo import FlatEarth
@@ -87,11 +88,6 @@ _BRAKE_DECEL = 1.0  # m/s^2 when arriving at a waypoint
 _FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | 255  # 4.5.0 official
 
 log = logging.getLogger(__name__)
-
-
-def wrap_pi(a: float) -> float:
-    """Map to (-pi, pi]."""
-    return math.pi - (math.pi - a) % (2.0 * math.pi)
 
 
 @dataclass(slots=True)
@@ -371,7 +367,7 @@ class Autopilot:
 
     def _turn_towards(self, heading_ned: float) -> float:
         """CCW yaw rate that turns the vehicle to a NED heading."""
-        return -_HEADING_GAIN * wrap_pi(heading_ned - self.vehicle.heading)
+        return -_HEADING_GAIN * wrap(heading_ned - self.vehicle.heading)
 
     def _goto(self, point: tuple[float, float], stop_there: bool) -> tuple[float, float] | None:
         """Drive to a point at WP_SPEED; None once within WP_RADIUS (arrived)."""
@@ -380,7 +376,7 @@ class Autopilot:
         dist = math.hypot(dn, de)
         if dist <= self.params["WP_RADIUS"] * (0.25 if stop_there else 1.0):
             return None
-        err = wrap_pi(math.atan2(de, dn) - v.heading)
+        err = wrap(math.atan2(de, dn) - v.heading)
         u = self.params["WP_SPEED"] * max(0.0, math.cos(err))
         if stop_there:
             u = min(u, math.sqrt(2.0 * _BRAKE_DECEL * dist))
@@ -584,7 +580,7 @@ class Autopilot:
     def _attitude(self) -> MAVLinkMessage:
         v = self.vehicle
         return M.MAVLink_attitude_message(
-            self.time_boot_ms, 0.0, 0.0, wrap_pi(v.heading), 0.0, 0.0, -v.yaw_rate
+            self.time_boot_ms, 0.0, 0.0, wrap(v.heading), 0.0, 0.0, -v.yaw_rate
         )
 
     def _global_position(self) -> MAVLinkMessage:
