@@ -12,8 +12,12 @@ from __future__ import annotations
 import asyncio
 import heapq
 import itertools
+import math
 from collections.abc import Callable
 from typing import Protocol
+
+# Lockstep steps are one guidance period; anything beyond this is a discontinuity.
+MAX_STEP_S = 10.0
 
 
 class Timer(Protocol):
@@ -81,10 +85,27 @@ class LockstepClock:
         self.advance_to(sender_time_s)
 
     def advance_to(self, t: float) -> None:
-        """Move time forward to ``t``, firing due timers in time order."""
+        """Move time forward to ``t``, firing due timers in time order.
+
+        A step longer than ``MAX_STEP_S`` is a discontinuity, not a stretch of time to
+        replay (a hostile or broken time source): the clock jumps, and each due timer
+        fires once, at the new time, instead of once per period it skipped.
+        """
         if self._started and t < self._now:
             return  # the simulator never goes back; a stale duplicate is ignored
+        if not math.isfinite(t):
+            return
+        jump = self._started and t - self._now > MAX_STEP_S
         self._started = True
+        if jump:
+            self._now = t
+            due = []
+            while self._queue and self._queue[0][0] <= t:
+                due.append(heapq.heappop(self._queue))
+            for _, _, timer, callback in due:
+                if not timer.cancelled:
+                    callback()
+            return
         while self._queue and self._queue[0][0] <= t:
             when, _, timer, callback = heapq.heappop(self._queue)
             if timer.cancelled:

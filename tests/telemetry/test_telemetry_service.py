@@ -357,8 +357,9 @@ def test_states_follow_the_simulator(capture: Capture) -> None:
         # The pose the tick used is the last LOCAL_POSITION_NED: at most a tick old.
         err = math.hypot(s["north"] - tick.north, s["east"] - tick.east)
         assert err <= speed * period + 0.01, (s["t"], err)
+        # Heading likewise: at most a tick's turn old (the state's own yaw rate r).
         dh = (s["heading_deg"] - tick.heading_deg + 180.0) % 360.0 - 180.0
-        assert abs(dh) <= 3.0, (s["t"], dh)
+        assert abs(dh) <= math.degrees(abs(s["r"]) * period) + 1.0, (s["t"], dh, s["r"])
         assert abs(s["w_left"]) <= w_max + 1e-9 and abs(s["w_right"]) <= w_max + 1e-9
         assert s["w_max"] == w_max and s["r_s"] == pytest.approx(capture.r_s_m)
         assert s["failsafe"] is None
