@@ -124,6 +124,31 @@ class SensorsConfig(_Strict):
             ranges.append(self.lidar.max_range_m)
         return max(ranges) if ranges else 0.0
 
+    def blind_ahead(self, range_needed_m: float) -> list[float]:
+        """Directions ahead (clockwise degrees: 0, 45, 315) that no sensor reaching
+        ``range_needed_m`` looks at. The SMZ needs 2 r_S of sight where it is going;
+        a long sensor pointing backwards does not count."""
+        looks: list[tuple[float, float]] = []  # (centre, half width), clockwise degrees
+        lidar = self.lidar
+        if lidar.enabled and lidar.max_range_m >= range_needed_m:
+            looks += [
+                (lidar.angle_offset_deg + i * lidar.increment_deg, lidar.increment_deg / 2)
+                for i in range(lidar.sectors)
+            ]
+        looks += [
+            (45.0 * rf.orientation, max(rf.fov_deg / 2, 2.5))
+            for rf in self.rangefinders
+            if rf.max_range_m >= range_needed_m
+        ]
+
+        def seen(direction: float) -> bool:
+            return any(
+                abs((direction - centre + 180.0) % 360.0 - 180.0) <= half + 1e-9
+                for centre, half in looks
+            )
+
+        return [d for d in (0.0, 45.0, 315.0) if not seen(d)]
+
     @model_validator(mode="after")
     def _ranges(self) -> SensorsConfig:
         if self.lidar.min_range_m >= self.lidar.max_range_m:

@@ -21,10 +21,12 @@ def sensor_warnings(cfg: Config, report: DesignReport) -> list[str]:
             f"vehicle.footprint_radius_m = {cfg.vehicle.footprint_radius_m:g} m: "
             "the clearance B_S would not cover the footprint"
         )
-    if cfg.sensors.max_range_m < report.sensor_range_needed_m:
+    blind = cfg.sensors.blind_ahead(report.sensor_range_needed_m)
+    if blind:
         out.append(
-            f"sensors see {cfg.sensors.max_range_m:g} m but the SMZ needs "
-            f"2 r_S = {report.sensor_range_needed_m:.3f} m: the service will refuse to drive"
+            f"no sensor sees 2 r_S = {report.sensor_range_needed_m:.3f} m towards "
+            f"{', '.join(f'{d:g}' for d in blind)} deg (longest sensor "
+            f"{cfg.sensors.max_range_m:g} m): the service will refuse to drive"
         )
     return out
 

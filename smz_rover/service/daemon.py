@@ -146,7 +146,8 @@ class Service:
         self.loop_stats = LoopStats()
         self.pose = PoseTracker()
         self.ranges = RangeTracker(cfg.sensors)
-        self.sensors_reach = cfg.sensors.max_range_m >= self.design.sensor_range_needed_m
+        self.blind_ahead = cfg.sensors.blind_ahead(self.design.sensor_range_needed_m)
+        self.sensors_reach = not self.blind_ahead
         self.clock: Clock = LockstepClock()
         self.link: MavLink | None = None
         # Config mistakes found here are one-line ConfigErrors (exit code 2), raised
@@ -262,9 +263,10 @@ class Service:
         )
         if not self.sensors_reach:
             self.log.error(
-                "sensors see %.2f m but the SMZ needs 2 r_S = %.2f m: will not drive",
-                self.cfg.sensors.max_range_m,
+                "no sensor sees 2 r_S = %.2f m towards %s deg (clockwise from the nose): "
+                "will not drive",
                 self.design.sensor_range_needed_m,
+                ", ".join(f"{d:g}" for d in self.blind_ahead),
             )
         self.notifier.notify("STATUS=waiting for the autopilot link")
         await self.link.start()

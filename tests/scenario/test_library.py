@@ -102,16 +102,19 @@ def test_long_mission_is_long_with_corners() -> None:
 
 
 def test_moving_crossing_is_a_collision_course() -> None:
-    """Blind (one lidar sector looking backwards) the rover hits the moving pillar."""
+    """Driving blind down its path at cruise speed (from when the run starts moving),
+    the rover would meet the moving pillar: the avoidance is what saves it."""
     scenario = _load("moving-crossing")
     (ob,) = scenario.world.obstacles
     assert ob.circle is not None and math.hypot(*ob.velocity) > 0
-    blind = load_scenario(
-        SCENARIOS / "moving-crossing.yaml",
-        overrides={"sensors": {"lidar": {"sectors": 1, "angle_offset_deg": 180.0}}},
+    result = asyncio.run(run_scenario(scenario))
+    assert result.outcome == "reached", result
+    t0 = next(r.t for r in result.rows if r.u > 0.1)  # engagement: arming, GUIDED
+    u_d = scenario.config().guidance.cruise_speed_m_s
+    footprint = scenario.config().vehicle.footprint_radius_m
+    (n0, e0), radius = ob.circle.center, ob.circle.radius
+    closest = min(
+        math.hypot(n0 + ob.velocity[0] * t, e0 + ob.velocity[1] * t - u_d * (t - t0))
+        for t in (t0 + k * 0.01 for k in range(3000))
     )
-    result = asyncio.run(run_scenario(blind))
-    assert result.outcome == "collision", result
-    # It was hit near where the pillar crosses the path, not somewhere else.
-    last = result.rows[-1]
-    assert abs(last.north) < 0.1 and abs(last.east - ob.circle.center[1]) < 1.5
+    assert closest - radius < footprint, closest

@@ -111,15 +111,21 @@ def test_outputs_agree_with_each_other(box_outputs: tuple[Scenario, RunResult, P
 
 
 def test_collision_is_reported_as_collision(tmp_path: Path) -> None:
-    """A lidar looking backwards only (one 5 degree sector at 180 deg) still satisfies
-    the service's range check, so the rover drives blind into the box.
+    """A pillar crossing the path at 1 m/s beats the SMZ (r_S has no term for an
+    obstacle's speed; see BENCHMARKS.md): the run is a collision, and says so.
 
-    (With ``lidar.enabled: false`` the service refuses to drive, since it sees 0 m of
-    the 2 r_S it needs: that is a stop, not a collision; checked below too.)"""
-    path = SCENARIOS / "box.yaml"
-    blind = load_scenario(
-        path, overrides={"sensors": {"lidar": {"sectors": 1, "angle_offset_deg": 180.0}}}
-    )
+    (A lidar looking backwards only, or none, makes the service refuse to drive: it
+    needs 2 r_S of sight ahead. That is a stop, not a collision; checked below too.)"""
+    path = SCENARIOS / "moving-crossing.yaml"
+    crossing = load_scenario(path)
+    fast = [ob.model_dump(exclude_unset=True) for ob in crossing.world.obstacles]
+    for ob in fast:
+        if any(ob.get("velocity", (0.0, 0.0))):
+            # Twice as fast from twice as far: the same meeting point and time.
+            ob["velocity"] = [2.0 * v for v in ob["velocity"]]
+            n, e = ob["circle"]["center"]
+            ob["circle"]["center"] = [2.0 * n, e]
+    blind = load_scenario(path, overrides={"world": {"obstacles": fast}})
     result = _run(blind)
     footprint = blind.config().vehicle.footprint_radius_m
     assert result.outcome == "collision", result
@@ -129,8 +135,19 @@ def test_collision_is_reported_as_collision(tmp_path: Path) -> None:
     summary = json.loads((tmp_path / "summary.json").read_text(encoding="utf-8"))
     assert summary["outcome"] == "collision"
 
+    backwards = load_scenario(
+        SCENARIOS / "box.yaml",
+        overrides={
+            "sensors": {"lidar": {"sectors": 1, "angle_offset_deg": 180.0}},
+            "timeout_s": 15.0,
+        },
+    )
+    result = _run(backwards)
+    assert result.outcome == "stopped", result
+    assert result.path_length_m < 0.01
+
     no_lidar = load_scenario(
-        path,
+        SCENARIOS / "box.yaml",
         overrides={"sensors": {"lidar": {"enabled": False}}, "timeout_s": 15.0},
     )
     result = _run(no_lidar)
