@@ -8,7 +8,7 @@ relative to the heading, positive to the left). The service converts at its boun
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -108,10 +108,11 @@ def step(
         # virtual target is there (beside it, e.g. after avoiding something at the goal:
         # the brake below would otherwise hold the rover still for ever, never "reached").
         level = state.s >= path.length and s1 >= -tol and abs(y1) <= r_s
-        if state.reached or level or math.hypot(x - end.x, y - end.y) <= tol:
-            return _stopped(state, p.x, p.y, s1, y1, theta, psi_pf=p.psi_f, r_s=r_s)
+        reached = state.reached or level or math.hypot(x - end.x, y - end.y) <= tol
         to_go = path.length - (state.s + s1)
         cruise = min(cruise, math.sqrt(2.0 * gains.brake_decel_m_s2 * max(to_go, 0.0)))
+    else:
+        reached = False
 
     pf = saturated_law(s1, y1, theta, p.curvature, cruise, vehicle, gains)
     psi_pf = p.psi_f + pf.delta  # (6)
@@ -180,42 +181,25 @@ def step(
         reached=False,
         guarded=guarded,
     )
+    if reached:
+        # Stopped at the end: zero, and the state stays as it was (the target too).
+        return GuidanceState(state.s, state.smz, True), replace(
+            command,
+            u=0.0,
+            r=0.0,
+            w_left=0.0,
+            w_right=0.0,
+            target=TARGET_NONE,
+            target_x=p.x,
+            target_y=p.y,
+            c_oa=(state.smz.c_x, state.smz.c_y) if state.smz.has_impact else None,
+            side=0,
+            sigma_oa=False,
+            smz_distance=math.inf,
+            reached=True,
+            guarded=False,
+        )
     return GuidanceState(s_next, smz, False), command
-
-
-def _stopped(
-    state: GuidanceState,
-    tx: float,
-    ty: float,
-    s1: float,
-    y1: float,
-    theta: float,
-    psi_pf: float,
-    r_s: float,
-) -> tuple[GuidanceState, Command]:
-    smz = state.smz
-    command = Command(
-        u=0.0,
-        r=0.0,
-        w_left=0.0,
-        w_right=0.0,
-        target=TARGET_NONE,
-        target_x=tx,
-        target_y=ty,
-        s=state.s,
-        s1=s1,
-        y1=y1,
-        theta=theta,
-        delta=0.0,
-        psi_pf=psi_pf,
-        c_oa=(smz.c_x, smz.c_y) if smz.has_impact else None,
-        side=0,
-        r_s=r_s,
-        sigma_oa=False,
-        smz_distance=math.inf,
-        reached=True,
-    )
-    return GuidanceState(state.s, smz, True), command
 
 
 def _nearest_ahead(bearings: FloatArray, distances: FloatArray, limit: float) -> float | None:
