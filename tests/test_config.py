@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from smz_rover.config import Config, ConfigError, load_config, parse_config
 
@@ -109,3 +111,67 @@ def test_design_warns_when_sensors_are_too_short(tmp_path: Path) -> None:
         check=True,
     )
     assert "refuse to drive" in proc.stdout
+
+
+yaml_leaf = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**6), 10**6),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=20),
+)
+yaml_doc = st.recursive(
+    yaml_leaf,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4),
+        st.dictionaries(
+            st.one_of(
+                st.sampled_from(
+                    [
+                        "vehicle",
+                        "guidance",
+                        "sensors",
+                        "path",
+                        "mavlink",
+                        "service",
+                        "k3",
+                        "lidar",
+                        "rangefinders",
+                        "waypoints",
+                        "endpoint",
+                        "rate_hz",
+                        "telemetry",
+                    ]
+                ),
+                st.text(max_size=8),
+            ),
+            inner,
+            max_size=5,
+        ),
+    ),
+    max_leaves=25,
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(doc=yaml_doc)
+def test_random_documents_are_accepted_or_refused_in_one_line(doc: object) -> None:
+    """Whatever the document, the loader returns a config or raises a one-line
+    ConfigError: never another exception (which the CLI would show as a traceback)."""
+    try:
+        parse_config(doc, "fuzz.yaml")
+    except ConfigError as exc:
+        assert "\n" not in str(exc)
+
+
+@settings(max_examples=200, deadline=None)
+@given(text=st.text(max_size=200))
+def test_random_text_files_never_crash_the_loader(
+    tmp_path_factory: pytest.TempPathFactory, text: str
+) -> None:
+    path = tmp_path_factory.mktemp("fuzz") / "c.yaml"
+    path.write_text(text, encoding="utf-8")
+    try:
+        load_config(path)
+    except ConfigError as exc:
+        assert "\n" not in str(exc)
