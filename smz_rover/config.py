@@ -274,9 +274,14 @@ def check_admissible(vehicle: Vehicle, gains: Gains) -> None:
 def format_validation_error(err: ValidationError) -> str:
     """First error of a pydantic ValidationError as 'key = value: rule'."""
     e = err.errors()[0]
-    loc = ".".join(str(p) if not isinstance(p, int) else f"[{p}]" for p in e["loc"])
+    # A key is user text: one with a newline (or other control characters) is shown
+    # quoted, so the error stays one line.
+    loc = ".".join(
+        f"[{p}]" if isinstance(p, int) else (str(p) if str(p).isprintable() else repr(p))
+        for p in e["loc"]
+    )
     loc = loc.replace(".[", "[")
-    msg = e["msg"].removeprefix("Value error, ")
+    msg = e["msg"].removeprefix("Value error, ").replace("\n", "\\n")
     if e["type"] == "missing":
         return f"{loc}: required key is missing"
     if e["type"] == "extra_forbidden":

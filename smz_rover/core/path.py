@@ -129,11 +129,6 @@ class Path:
     def max_curvature(self) -> float:
         return max(abs(seg.curvature) for seg in self._segments)
 
-    @property
-    def end_ne(self) -> tuple[float, float]:
-        p = self.point(self.length)
-        return (p.y, p.x)
-
 
 def _line_point(x0: float, y0: float, psi: float, t: float) -> PathPoint:
     return PathPoint(x0 + t * math.cos(psi), y0 + t * math.sin(psi), psi, 0.0)

@@ -80,6 +80,7 @@ def confirm_impact(
     if not state.has_impact:
         return state
     if distances.size:
+        # readings.to_world would build an (N, 2) array every tick; this stays 1-D.
         ang = bearings + psi
         gap = np.hypot(
             x + distances * np.cos(ang) - state.c_x, y + distances * np.sin(ang) - state.c_y

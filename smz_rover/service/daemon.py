@@ -171,7 +171,6 @@ class Service:
         self.gstate: GuidanceState | None = None
         self.reached = False
         self.last_command: Command | None = None
-        self._avoiding = False
         self._guidance_fault: str | None = None
         self._fault_until = -math.inf
         self._decision = Decision(Action.IDLE, "starting")
@@ -835,15 +834,14 @@ class Service:
             self.reached = True  # the core already commands zero
         self._send_setpoint(u, r)
         self.counters.setpoints += 1
+        was_avoiding = self.last_command is not None and self.last_command.sigma_oa
         self.last_command = cmd
-        if cmd.sigma_oa != self._avoiding:
-            self._avoiding = cmd.sigma_oa
-            if self.telemetry is not None:
-                if cmd.sigma_oa and cmd.c_oa is not None:
-                    c_oa_ne = [cmd.c_oa[1], cmd.c_oa[0]]
-                    self.telemetry.event("avoid_on", "SMZ engaged", c_oa_ne=c_oa_ne, side=cmd.side)
-                else:
-                    self.telemetry.event("avoid_off", "SMZ released; back on the path")
+        if cmd.sigma_oa != was_avoiding and self.telemetry is not None:
+            if cmd.sigma_oa and cmd.c_oa is not None:
+                c_oa_ne = [cmd.c_oa[1], cmd.c_oa[0]]
+                self.telemetry.event("avoid_on", "SMZ engaged", c_oa_ne=c_oa_ne, side=cmd.side)
+            else:
+                self.telemetry.event("avoid_off", "SMZ released; back on the path")
         self._publish_state(now, cmd, points, sent=(u, r))
         return cmd
 

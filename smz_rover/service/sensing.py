@@ -64,7 +64,6 @@ class PoseTracker:
         self.global_hdg: float | None = None
         self.origin: Origin | None = None
         self.dropped: Counter[str] = Counter()
-        self.last_boot_ms: int | None = None
 
     def on_local_position(self, msg: Any, now: float) -> bool:
         x, y = float(msg.x), float(msg.y)
