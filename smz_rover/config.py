@@ -174,14 +174,38 @@ class PathConfig(_Strict):
     source: Literal["local", "global", "mission"] = "local"
 
 
+def _valid_path(text: str) -> str:
+    # The file system's own limits, checked here so that they are a one-line config
+    # error and not an exception when the service first opens the path.
+    if not text.strip():
+        raise ValueError("must be a path, not blank")
+    if "\0" in text:
+        raise ValueError("must not contain a NUL character")
+    return text
+
+
+FsPathText = Annotated[str, AfterValidator(_valid_path)]
+
+
 class MavlinkConfig(_Strict):
     endpoint: Annotated[str, AfterValidator(_valid_endpoint)] = "udpin:127.0.0.1:14550"
     system_id: SysId = 1  # our own system id (a companion shares the vehicle's)
     component_id: SysId = 191
     autopilot_system_id: SysId = 1
     autopilot_component_id: SysId = 1
-    signing_key_file: str | None = None
+    # MAVLink 2 signing (mavlink/signing.py): 32 raw bytes or 64 hex digits. With a key
+    # everything we send is signed; require_signing also drops every incoming frame
+    # that is not signed with it.
+    signing_key_file: FsPathText | None = None
     require_signing: bool = False
+
+    @model_validator(mode="after")
+    def _signing(self) -> MavlinkConfig:
+        if self.require_signing and self.signing_key_file is None:
+            raise ValueError(
+                "mavlink.require_signing = True: needs mavlink.signing_key_file (the key)"
+            )
+        return self
 
 
 class ServiceConfig(_Strict):
@@ -194,7 +218,9 @@ class ServiceConfig(_Strict):
     pose_timeout_s: PosFloat = 0.3
     range_timeout_s: PosFloat = 0.5
     link_timeout_s: PosFloat = 2.0
-    state_dir: str = "/var/lib/smz-rover"
+    # `smz-rover run` writes status.json here and nowhere else (docs/service.md).
+    state_dir: FsPathText = "/var/lib/smz-rover"
+    state_interval_s: Annotated[float, Field(ge=1.0, le=3600.0)] = 30.0
 
 
 class TelemetryConfig(_Strict):
@@ -206,6 +232,17 @@ class TelemetryConfig(_Strict):
     scouting: bool = False
     config_file: str | None = None
     queue_size: Annotated[int, Field(ge=1, le=10000)] = 64
+    # Fault injection (fleet tests): hold each state sample this long, in service
+    # time, before publishing it. Never set on a rover.
+    inject_delay_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.0
+
+
+class FleetConfig(_Strict):
+    """Other rovers' telemetry states as SMZ obstacles (docs/fleet.md)."""
+
+    enabled: bool = False
+    range_m: PosFloat = 10.0  # other rovers farther than this (edge to edge) are ignored
+    max_age_s: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 1.0
 
 
 class Config(_Strict):
@@ -217,6 +254,16 @@ class Config(_Strict):
     mavlink: MavlinkConfig = MavlinkConfig()
     service: ServiceConfig = ServiceConfig()
     telemetry: TelemetryConfig = TelemetryConfig()
+    fleet: FleetConfig = FleetConfig()
+
+    @model_validator(mode="after")
+    def _fleet_needs_telemetry(self) -> Config:
+        if self.fleet.enabled and not self.telemetry.enabled:
+            raise ValueError(
+                "fleet.enabled = True: needs telemetry.enabled = true "
+                "(the other rovers' states come over the telemetry's zenoh session)"
+            )
+        return self
 
     @property
     def lag_s(self) -> float:

@@ -85,8 +85,10 @@ def step(
     bearings: FloatArray,
     distances: FloatArray,
     dt: float,
+    rover_from: int | None = None,
 ) -> tuple[GuidanceState, Command]:
-    """Advance the guidance by dt seconds. ``bearings``/``distances`` are the readings."""
+    """Advance the guidance by dt seconds. ``bearings``/``distances`` are the readings;
+    those from index ``rover_from`` on are points of other rovers (core.fleet)."""
     vehicle, gains, r_s = params.vehicle, params.gains, params.r_s_m
     x, y, psi = pose.x, pose.y, pose.psi
 
@@ -120,17 +122,10 @@ def step(
     # SMZ: closest impact (4.1), then the engagement test and side (4.2-4.4).
     if distances.size:
         k = int(np.argmin(distances))
-        smz = update_impact(smz, x, y, psi, float(bearings[k]), float(distances[k]))
+        rover = rover_from is not None and k >= rover_from
+        smz = update_impact(smz, x, y, psi, float(bearings[k]), float(distances[k]), rover)
     smz = confirm_impact(
-        smz,
-        x,
-        y,
-        psi,
-        bearings,
-        distances,
-        dt,
-        r_s,
-        gains.impact_expiry_s,
+        smz, x, y, psi, bearings, distances, dt, r_s, gains.impact_expiry_s, rover_from
     )
     smz, dist, phi = engagement(smz, x, y, psi_pf, p.psi_f, r_s, gains.hysteresis_rad)
 

@@ -31,6 +31,7 @@ class SmzState:
     phi_u: float = 0.0  # direction to C_OA, unbounded while engaged
     psi_oa_u: float = 0.0  # avoidance heading, unbounded while engaged (wind gate)
     unconfirmed_s: float = 0.0  # time since a reading last came near C_OA
+    c_rover: bool = False  # C_OA is a point of another rover (core.fleet), not a sensor's
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,14 +47,23 @@ class AvoidanceTarget:
 
 
 def update_impact(
-    state: SmzState, x: float, y: float, psi: float, bearing: float, distance: float
+    state: SmzState,
+    x: float,
+    y: float,
+    psi: float,
+    bearing: float,
+    distance: float,
+    rover: bool = False,
 ) -> SmzState:
-    """4.1: store the closest reading's impact when it is nearer than the stored C_OA."""
+    """4.1: store the closest reading's impact when it is nearer than the stored C_OA.
+
+    ``rover``: the reading is a point of another rover's disc (core.fleet).
+    """
     if not math.isfinite(distance) or distance < 0.0:
         return state
     if state.has_impact and distance >= math.hypot(state.c_x - x, state.c_y - y):
         return state
-    return _stored(state, x, y, psi, bearing, distance)
+    return _stored(state, x, y, psi, bearing, distance, rover)
 
 
 def confirm_impact(
@@ -66,6 +76,7 @@ def confirm_impact(
     dt: float,
     radius: float,
     expiry_s: float,
+    rover_from: int | None = None,
 ) -> SmzState:
     """Expire a stored C_OA with no reading within ``radius`` (r_S) for ``expiry_s``.
 
@@ -93,11 +104,18 @@ def confirm_impact(
     if not distances.size:
         return SmzState()
     k = int(np.argmin(distances))
-    return _stored(state, x, y, psi, float(bearings[k]), float(distances[k]))
+    rover = rover_from is not None and k >= rover_from
+    return _stored(state, x, y, psi, float(bearings[k]), float(distances[k]), rover)
 
 
 def _stored(
-    state: SmzState, x: float, y: float, psi: float, bearing: float, distance: float
+    state: SmzState,
+    x: float,
+    y: float,
+    psi: float,
+    bearing: float,
+    distance: float,
+    rover: bool = False,
 ) -> SmzState:
     alpha = psi + bearing
     return replace(
@@ -107,6 +125,7 @@ def _stored(
         c_y=y + distance * math.sin(alpha),
         c_bearing=wrap(bearing),
         unconfirmed_s=0.0,
+        c_rover=rover,
     )
 
 
@@ -141,7 +160,10 @@ def engagement(
     off = wrap(psi_pf - phi)
     if abs(off) > beta:  # (12), second condition: psi_PF misses the SMZ disc
         return state, dist, phi
-    side = 1 if state.c_bearing > 0.0 else -1  # (13)
+    # (13); another rover is always kept on the left, i.e. both turn right (the
+    # rule of the road): with (13), two rovers crossing each other's bows pick
+    # mirrored sides, turn the same way in the world and run side by side for ever.
+    side = 1 if state.c_bearing > 0.0 or state.c_rover else -1
     phi_u = psi_pf - off  # branch of phi nearest psi_PF
     psi_oa_u = unwrap_towards(phi - side * HALF_PI, psi_f)  # branch nearest psi_F(s)
     return replace(state, engaged=True, side=side, phi_u=phi_u, psi_oa_u=psi_oa_u), dist, phi

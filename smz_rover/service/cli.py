@@ -7,7 +7,7 @@ import asyncio
 import logging
 import sys
 
-from smz_rover.config import ConfigError, load_config
+from smz_rover.config import Config, ConfigError, load_config
 from smz_rover.service.daemon import Service, Telemetry, fault_hang_after_ticks
 from smz_rover.service.notify import Notifier
 
@@ -20,15 +20,16 @@ def setup_logging(level: str) -> None:
     logging.basicConfig(level=level.upper(), format=fmt, stream=sys.stderr)
 
 
-def make_telemetry(cfg_enabled: bool, cfg: object, vehicle_id: str) -> Telemetry | None:
-    if not cfg_enabled:
+def make_telemetry(cfg: Config) -> Telemetry | None:
+    """The zenoh publisher (and the fleet's subscriber), or None when it is off."""
+    if not cfg.telemetry.enabled:
         return None
     try:
         from smz_rover.telemetry.publisher import TelemetryPublisher
     except ImportError as exc:  # eclipse-zenoh not installed: guidance carries on
         logging.getLogger("smz_rover.service").warning("telemetry off: %s", exc)
         return None
-    publisher: Telemetry = TelemetryPublisher(cfg, vehicle_id)  # type: ignore[arg-type]
+    publisher: Telemetry = TelemetryPublisher(cfg.telemetry, cfg.vehicle_id, fleet=cfg.fleet)
     return publisher
 
 
@@ -43,10 +44,11 @@ def run_command(args: argparse.Namespace) -> int:
             lockstep=args.lockstep,
             notifier=Notifier(),
             hang_after_ticks=fault_hang_after_ticks(),
+            write_state=True,  # the rover's process keeps status.json in service.state_dir
         )
     except ConfigError as exc:
         raise ConfigError(f"{args.config}: {exc}") from None
-    service.telemetry = make_telemetry(cfg.telemetry.enabled, cfg.telemetry, cfg.vehicle_id)
+    service.telemetry = make_telemetry(cfg)
     return asyncio.run(service.run())
 
 

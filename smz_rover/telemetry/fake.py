@@ -73,6 +73,7 @@ class FakeServiceDriver:
             "cruise_speed_m_s": self.speed,
             "path_m": self.length,
             "reached": False,
+            "fleet_in_view": None,
             "measured_rates_hz": {},
             "counters": {
                 "ticks": self.ticks,

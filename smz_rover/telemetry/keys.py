@@ -15,6 +15,7 @@ PATH = "path"
 EVENTS = "events"
 ALIVE = "alive"
 STATUS = "status"
+FLEET_STATE_KEY = f"{ROOT}/*/{STATE}"  # every rover's state (a fleet's own id excluded)
 
 # The state message carries exactly these fields, in this order, whatever else the
 # service's dict holds: the schema stays what docs/telemetry.md says.
@@ -41,6 +42,10 @@ STATE_FIELDS = (
     "cross_track_m",
     "link",
     "failsafe",
+    "stamp",
+    "footprint_m",
+    "v_ne",
+    "origin",
 )
 
 

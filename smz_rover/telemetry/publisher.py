@@ -1,15 +1,22 @@
 """Telemetry over zenoh, off the guidance loop's critical path.
 
 The guidance tick only stores references (``offer_state``, ``offer_ranges``) or
-appends to a bounded deque (``event``). One worker thread samples the latest state
-and readings at ``telemetry.rate_hz``, encodes JSON and calls zenoh (whose Python
-API is synchronous), so a slow or absent network never reaches the tick.
+appends to a bounded deque (``event``). The state is sampled at ``telemetry.rate_hz``
+in *service time* (the simulator's clock in lockstep, so a fleet run faster than
+real time still publishes at the rate its rovers expect); one worker thread encodes
+JSON and calls zenoh (whose Python API is synchronous), so a slow or absent network
+never reaches the tick.
+
+With ``fleet.enabled`` the same session subscribes to the other rovers' states;
+``neighbours()`` hands the service the latest valid one of each (docs/fleet.md).
 """
 
 from __future__ import annotations
 
 import collections
+import json
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -19,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from smz_rover import __version__
-from smz_rover.config import TelemetryConfig
+from smz_rover.config import FleetConfig, TelemetryConfig
 from smz_rover.telemetry import keys
 
 PointsNE = Sequence[tuple[float, float]] | Sequence[Sequence[float]] | npt.NDArray[np.float64]
@@ -27,18 +34,34 @@ PointsNE = Sequence[tuple[float, float]] | Sequence[Sequence[float]] | npt.NDArr
 PATH_RESEND_S = 5.0  # late joiners get the path within this, queryable aside
 HEALTH_CHECK_S = 1.0
 _ERROR_LOG_EVERY = 1000
+_DUE_MAX = 4096  # samples held by an injected delay (10 s at 50 Hz, with room)
+_NEIGHBOUR_FIELDS = ("stamp", "north", "east", "footprint_m")
 
 
 class TelemetryPublisher:
     def __init__(
-        self, cfg: TelemetryConfig, vehicle_id: str, *, logger: logging.Logger | None = None
+        self,
+        cfg: TelemetryConfig,
+        vehicle_id: str,
+        *,
+        fleet: FleetConfig | None = None,
+        logger: logging.Logger | None = None,
     ) -> None:
         self.cfg = cfg
         self.vehicle_id = vehicle_id
+        self.fleet = fleet if fleet is not None and fleet.enabled else None
         self.log = logger or logging.getLogger("smz_rover.telemetry")
         self.stats: dict[str, int] = {"published": 0, "dropped": 0, "errors": 0, "queries": 0}
         self._state: dict[str, Any] | None = None
         self._ranges: PointsNE | None = None
+        # Samples due for publication (service time), oldest first: (release_t, state,
+        # ranges). Without an injected delay a sample is released when it is taken.
+        self._due: collections.deque[tuple[float, dict[str, Any], PointsNE | None]] = (
+            collections.deque(maxlen=_DUE_MAX)
+        )
+        self._next_sample_t = -math.inf
+        self._neighbours: dict[str, dict[str, Any]] = {}
+        self.fleet_stats: collections.Counter[str] = collections.Counter()
         self._path: dict[str, Any] | None = None
         self._path_dirty = False
         self._path_rev = 0
@@ -88,6 +111,10 @@ class TelemetryPublisher:
             self._declared.append(session.liveliness().declare_token(self.key(keys.ALIVE)))
             self._declared.append(session.declare_queryable(self.key(keys.STATUS), self._on_status))
             self._declared.append(session.declare_queryable(self.key(keys.PATH), self._on_path))
+            if self.fleet is not None:
+                self._declared.append(
+                    session.declare_subscriber(keys.FLEET_STATE_KEY, self._on_neighbour)
+                )
         except Exception as exc:
             self.log.error("telemetry: zenoh declarations failed (%s); guidance carries on", exc)
             self._teardown()
@@ -132,8 +159,19 @@ class TelemetryPublisher:
     # ---- called by the service (cheap, any thread) -------------------------------
 
     def offer_state(self, state: dict[str, Any]) -> None:
-        # A reference swap: the service must hand over a fresh dict each tick.
+        """Every tick: a reference swap (hand over a fresh dict each time), and at
+        ``rate_hz`` of the state's own ``t`` a sample queued for the worker."""
         self._state = state
+        t = state.get("t")
+        if not isinstance(t, int | float) or not math.isfinite(t):
+            return
+        period = 1.0 / self.cfg.rate_hz
+        if t >= self._next_sample_t:
+            # A tick's jitter must not skip a sample: allow a quarter period early.
+            self._next_sample_t = max(self._next_sample_t + period, t + 0.75 * period)
+            self._due.append((t + self.cfg.inject_delay_s, state, self._ranges))
+        if self._due and self._due[0][0] <= t:
+            self._wake.set()
 
     def offer_ranges(self, points_ne: PointsNE) -> None:
         self._ranges = points_ne
@@ -167,16 +205,38 @@ class TelemetryPublisher:
     def set_status_provider(self, fn: Callable[[], dict[str, Any]]) -> None:
         self._status_provider = fn
 
+    def neighbours(self) -> list[dict[str, Any]]:
+        """The latest valid state of every other rover heard from (any thread)."""
+        return list(self._neighbours.values())
+
+    def _on_neighbour(self, sample: Any) -> None:
+        """zenoh's thread: keep another rover's state if it is one we can use."""
+        key = str(sample.key_expr).split("/")
+        vehicle_id = key[1] if len(key) == 4 else None
+        if vehicle_id == self.vehicle_id:
+            return
+        try:
+            message = json.loads(sample.payload.to_bytes())
+        except (ValueError, UnicodeDecodeError, AttributeError):
+            message = None
+        if vehicle_id is None or not _neighbour_ok(message):
+            self.fleet_stats["bad"] += 1
+            return
+        assert isinstance(message, dict)
+        self.fleet_stats["received"] += 1
+        message["vehicle_id"] = vehicle_id
+        old = self._neighbours.get(vehicle_id)
+        if old is not None and old["stamp"] > message["stamp"]:
+            self.fleet_stats["out_of_order"] += 1  # zenoh keeps order; a restarted rover may not
+        self._neighbours[vehicle_id] = message
+
     # ---- worker thread -------------------------------------------------------------
 
     def _run(self) -> None:
-        period = 1.0 / self.cfg.rate_hz
         now = time.monotonic()
-        next_sample, next_path, next_health = now, now + PATH_RESEND_S, now
-        sent_state: object = None
-        sent_ranges: object = None
+        next_path, next_health = now + PATH_RESEND_S, now
         while True:
-            self._wake.wait(max(0.0, min(next_sample, next_path, next_health) - time.monotonic()))
+            self._wake.wait(max(0.0, min(next_path, next_health) - time.monotonic()))
             self._wake.clear()
             self._drain_events()
             if self._stop.is_set():
@@ -186,19 +246,27 @@ class TelemetryPublisher:
                 self._path_dirty = False
                 self._put(keys.PATH, self._path)
                 next_path = now + PATH_RESEND_S
-            if now >= next_sample:
-                # Skip missed periods rather than bursting to catch up.
-                next_sample = max(next_sample + period, now)
-                state, ranges = self._state, self._ranges
-                if state is not None and state is not sent_state:
-                    sent_state = state
-                    self._put(keys.STATE, self._state_message(state))
-                if ranges is not None and ranges is not sent_ranges:
-                    sent_ranges = ranges
-                    self._put(keys.RANGES, self._ranges_message(ranges, state))
+            self._publish_due()
             if now >= next_health:
                 next_health = now + HEALTH_CHECK_S
                 self._check_health()
+
+    def _publish_due(self) -> None:
+        """Publish the samples whose release time has come (service time)."""
+        latest = self._state
+        t_now = latest.get("t") if latest is not None else None
+        if not isinstance(t_now, int | float):
+            return
+        sent_ranges: object = None
+        while self._due and self._due[0][0] <= t_now:
+            try:
+                _, state, ranges = self._due.popleft()
+            except IndexError:
+                return
+            self._put(keys.STATE, self._state_message(state))
+            if ranges is not None and ranges is not sent_ranges:
+                sent_ranges = ranges
+                self._put(keys.RANGES, self._ranges_message(ranges, state))
 
     def _drain_events(self) -> None:
         while self._events:
@@ -278,12 +346,21 @@ class TelemetryPublisher:
                 "scouting": cfg.scouting,
                 "config_file": cfg.config_file,
                 "queue_size": cfg.queue_size,
+                "inject_delay_s": cfg.inject_delay_s,
             },
             "zenoh": {
                 "zid": str(session.zid()) if session is not None else None,
                 "peers": self._peers,
             },
             "counters": dict(self.stats),
+            "fleet": None
+            if self.fleet is None
+            else {
+                "range_m": self.fleet.range_m,
+                "max_age_s": self.fleet.max_age_s,
+                "heard": sorted(self._neighbours),
+                "counters": dict(self.fleet_stats),
+            },
             "path": self._path,
             "service": service,
         }
@@ -306,3 +383,24 @@ class TelemetryPublisher:
         except Exception as exc:
             self.stats["errors"] += 1
             self.log.warning("telemetry: reply to %s failed: %s", query, exc)
+
+
+def _neighbour_ok(message: object) -> bool:
+    """A state another rover may be avoided by: finite numbers where they matter."""
+    if not isinstance(message, dict):
+        return False
+    for name in _NEIGHBOUR_FIELDS:
+        v = message.get(name)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            return False
+    if message["footprint_m"] < 0.0:
+        return False
+    for name in ("v_ne", "origin"):
+        v = message.get(name)
+        if v is None:
+            continue
+        if not (isinstance(v, list) and len(v) == 2):
+            return False
+        if not all(isinstance(c, int | float) and math.isfinite(c) for c in v):
+            return False
+    return True

@@ -1,0 +1,97 @@
+"""Other rovers as obstacles: their reported states become range impacts.
+
+Pure: states and a time in, planar points out. Each neighbour is a disc of radius
+``own footprint + its footprint`` around its position extrapolated over the
+message's age: the SMZ keeps the rover's reference point B_S away from that disc,
+so the two footprints stay B_S apart. The disc is sampled as the arc facing the
+rover (what a lidar would see of it), at a spacing fine enough that no gap lets
+the closest-impact rule (SPEC 4.1) aim between two points.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+_EMPTY: FloatArray = np.zeros((0, 2))
+ARC_SPACING_M = 0.05  # between impacts on a neighbour's disc
+MAX_EXTRAPOLATION_S = 2.0  # never dead-reckon further than this, whatever max_age says
+
+
+@dataclass(frozen=True, slots=True)
+class Neighbour:
+    """Another rover's state, in the planar frame (x east, y north, psi from east, CCW)."""
+
+    vehicle_id: str
+    x: float
+    y: float
+    vx: float  # velocity, m/s, planar frame
+    vy: float
+    footprint_m: float
+    stamp: float  # when the state was true, seconds on the fleet's shared clock
+
+
+@dataclass(frozen=True, slots=True)
+class FleetParams:
+    own_footprint_m: float
+    range_m: float  # neighbours whose predicted centre is farther are ignored
+    max_age_s: float  # older states are ignored
+
+
+def predicted_centre(n: Neighbour, now: float) -> tuple[float, float, float]:
+    """(x, y, age): the neighbour's position dead-reckoned over its message's age.
+
+    A stamp from the future (clock skew) counts as age 0: no extrapolation backwards.
+    """
+    age = max(now - n.stamp, 0.0)
+    lead = min(age, MAX_EXTRAPOLATION_S)
+    return n.x + n.vx * lead, n.y + n.vy * lead, age
+
+
+def usable(n: Neighbour) -> bool:
+    values = (n.x, n.y, n.vx, n.vy, n.footprint_m, n.stamp)
+    return all(math.isfinite(v) for v in values) and n.footprint_m >= 0.0
+
+
+def neighbour_impacts(
+    x: float, y: float, neighbours: Iterable[Neighbour], now: float, params: FleetParams
+) -> tuple[FloatArray, int]:
+    """Impacts of every usable, fresh neighbour in range, and how many were used."""
+    parts: list[FloatArray] = []
+    for n in neighbours:
+        if not usable(n):
+            continue
+        cx, cy, age = predicted_centre(n, now)
+        if age > params.max_age_s:
+            continue
+        grown = params.own_footprint_m + n.footprint_m
+        dx, dy = x - cx, y - cy
+        dist = math.hypot(dx, dy)
+        if dist - grown > params.range_m:
+            continue
+        parts.append(_disc_arc(cx, cy, grown, dx, dy, dist))
+    if not parts:
+        return _EMPTY, 0
+    return (parts[0] if len(parts) == 1 else np.concatenate(parts)), len(parts)
+
+
+def _disc_arc(cx: float, cy: float, radius: float, dx: float, dy: float, dist: float) -> FloatArray:
+    """Points of the circle (cx, cy, radius) that face the point at (cx + dx, cy + dy).
+
+    Outside the circle, the visible arc spans +-acos(radius / dist) around the
+    direction to the observer; inside (footprints already overlapping) the whole
+    circle is returned, so that the guard and the SMZ still see something nearby.
+    """
+    if radius <= 0.0:
+        return np.array([[cx, cy]])
+    toward = math.atan2(dy, dx) if dist > 0.0 else 0.0
+    half = math.acos(radius / dist) if dist > radius else math.pi
+    count = max(math.ceil(2.0 * half * radius / ARC_SPACING_M), 1) + 1
+    ang = toward + np.linspace(-half, half, count)
+    return np.stack([cx + radius * np.cos(ang), cy + radius * np.sin(ang)], axis=1)
