@@ -57,8 +57,8 @@ mavlink:
   component_id: 191             # MAV_COMP_ID_ONBOARD_COMPUTER
   autopilot_system_id: 1
   autopilot_component_id: 1
-  signing_key_file: null
-  require_signing: false
+  signing_key_file: null        # 32 raw bytes or 64 hex digits: sign what we send
+  require_signing: false        # drop every incoming frame not signed with that key
 
 service:
   engage: wait                  # wait for the operator's GUIDED, or auto: set GUIDED at start
@@ -68,7 +68,8 @@ service:
   pose_timeout_s: 0.3
   range_timeout_s: 0.5
   link_timeout_s: 2.0
-  state_dir: /var/lib/smz-rover
+  state_dir: /var/lib/smz-rover  # `run` writes status.json here, nothing else anywhere
+  state_interval_s: 30          # how often status.json is rewritten (also at start and exit)
 
 telemetry:
   enabled: false
@@ -79,3 +80,9 @@ telemetry:
   scouting: false
   config_file: null
   queue_size: 64
+  inject_delay_s: 0.0           # tests only: hold each state sample this long before sending
+
+fleet:                          # other rovers' telemetry states as SMZ obstacles (docs/fleet.md)
+  enabled: false                # needs telemetry.enabled: the states come over its zenoh session
+  range_m: 10.0                 # rovers farther than this (edge to edge) are ignored
+  max_age_s: 1.0                # states older than this are ignored

@@ -12,6 +12,7 @@ import argparse
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from smz_rover.scenario.cli import add_scenario_parser
     from smz_rover.scenario.demo import add_demo_parser
+    from smz_rover.scenario.soak import add_soak_parser
     from smz_rover.service.cli import add_run_parser
     from smz_rover.sim.cli import add_sim_parser, sim_command
     from smz_rover.telemetry.dashboard import add_dashboard_parser
@@ -21,3 +22,4 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     add_sim_parser(sub).set_defaults(handler=sim_command)
     add_scenario_parser(sub)
     add_dashboard_parser(sub)
+    add_soak_parser(sub)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
+import random
 import subprocess
 import sys
 from pathlib import Path
@@ -175,3 +178,78 @@ def test_random_text_files_never_crash_the_loader(
         load_config(path)
     except ConfigError as exc:
         assert "\n" not in str(exc)
+
+
+# -- the same fuzz at the command line: exit code 2 and exactly one line ---------------
+
+
+def _cli(*argv: str) -> tuple[int, str]:
+    """The CLI's main in this process (it returns the exit code), with its stderr."""
+    from smz_rover.cli import main
+
+    err, out = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+        try:
+            code = main(list(argv))
+        except SystemExit as exc:  # argparse's own usage errors
+            code = int(exc.code or 0)
+    return code, err.getvalue()
+
+
+def _refused_in_one_line(code: int, err: str) -> None:
+    assert code == 2, err
+    assert err.count("\n") == 1 and err.startswith("smz-rover: error: "), err
+    assert "Traceback" not in err
+
+
+@settings(max_examples=200, deadline=None)
+@given(doc=yaml_doc)
+def test_random_documents_at_the_cli_are_valid_or_one_line_exit_2(
+    tmp_path_factory: pytest.TempPathFactory, doc: object
+) -> None:
+    path = tmp_path_factory.mktemp("cli") / "c.yaml"
+    path.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    code, err = _cli("check-config", str(path))
+    if code == 0:
+        return  # a valid config (e.g. {}): `run` would start the service; not here
+    _refused_in_one_line(code, err)
+    # `run` refuses the same file the same way, before opening anything.
+    _refused_in_one_line(*_cli("run", "--config", str(path)))
+
+
+@settings(max_examples=150, deadline=None)
+@given(raw=st.binary(max_size=200))
+def test_random_bytes_at_the_cli_are_one_line_exit_2(
+    tmp_path_factory: pytest.TempPathFactory, raw: bytes
+) -> None:
+    path = tmp_path_factory.mktemp("cli") / "c.yaml"
+    path.write_bytes(raw)
+    code, err = _cli("check-config", str(path))
+    if code != 0:
+        _refused_in_one_line(code, err)
+        _refused_in_one_line(*_cli("run", "--config", str(path)))
+
+
+def test_random_documents_in_real_processes_exit_2_in_one_line(tmp_path: Path) -> None:
+    """A few real processes, so nothing (logging set-up, imports) differs from a rover."""
+    rng = random.Random(1)
+    junk = {
+        rng.choice(["guidance", "mavlink", "service", "x"]): {
+            rng.choice(["k3", "endpoint", "state_dir", "y"]): rng.choice([[1, 2], "\x00", -1e9])
+        }
+    }
+    for name, content in (("doc.yaml", yaml.safe_dump(junk)), ("raw.yaml", rng.randbytes(64))):
+        path = tmp_path / name
+        if isinstance(content, bytes):
+            path.write_bytes(content)
+        else:
+            path.write_text(content)
+        for argv in (["check-config", str(path)], ["run", "--config", str(path)]):
+            proc = subprocess.run(
+                [sys.executable, "-m", "smz_rover", *argv],
+                capture_output=True,
+                text=True,
+                timeout=60,
+                check=False,
+            )
+            _refused_in_one_line(proc.returncode, proc.stderr)

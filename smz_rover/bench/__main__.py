@@ -10,6 +10,8 @@ BENCHES = {
     "sim": "smz_rover.sim.bench",
     "telemetry": "smz_rover.bench.telemetry",
     "service": "smz_rover.bench.service",
+    "fleet": "smz_rover.bench.fleet",
+    "fuzz": "smz_rover.bench.fuzz",
 }
 
 

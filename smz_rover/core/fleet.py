@@ -23,6 +23,12 @@ _EMPTY: FloatArray = np.zeros((0, 2))
 ARC_SPACING_M = 0.05  # between impacts on a neighbour's disc
 MAX_EXTRAPOLATION_S = 2.0  # never dead-reckon further than this, whatever max_age says
 
+# Following (our addition): behind a rover going the same way, slower.
+FOLLOW_CONE = math.radians(30.0)  # it is ahead: within this of our heading
+FOLLOW_SAME_WAY = 0.5  # cos of the largest angle between its velocity and our heading
+FOLLOW_MIN_SPEED_M_S = 0.1  # slower than this it is an obstacle to go round (the SMZ)
+FOLLOW_GAIN_PER_S = 0.5  # speed cap per metre of gap beyond the wanted one
+
 
 @dataclass(frozen=True, slots=True)
 class Neighbour:
@@ -92,6 +98,49 @@ def _disc_arc(cx: float, cy: float, radius: float, dx: float, dy: float, dist: f
         return np.array([[cx, cy]])
     toward = math.atan2(dy, dx) if dist > 0.0 else 0.0
     half = math.acos(radius / dist) if dist > radius else math.pi
-    count = max(math.ceil(2.0 * half * radius / ARC_SPACING_M), 1) + 1
+    # An odd count puts a point exactly where the disc is nearest the rover.
+    count = 2 * max(math.ceil(half * radius / ARC_SPACING_M), 1) + 1
     ang = toward + np.linspace(-half, half, count)
     return np.stack([cx + radius * np.cos(ang), cy + radius * np.sin(ang)], axis=1)
+
+
+def follow_speed(
+    x: float,
+    y: float,
+    psi: float,
+    neighbours: Iterable[Neighbour],
+    now: float,
+    params: FleetParams,
+    gap_m: float,
+    cruise: float,
+) -> float:
+    """A cruise-speed cap behind a slower rover ahead that goes the same way.
+
+    The SMZ contours an obstacle; it does not follow one. Behind a slower rover on
+    the same path it would engage, go round, rejoin the path in front of it... or,
+    as on a line, loop behind it again and again. So a rover ahead (within
+    FOLLOW_CONE of our heading) moving our way keeps us at ``gap_m`` from its disc
+    (edge to edge; the caller uses 2 r_S + B_S, beyond the SMZ's reach):
+    u <= v_along + FOLLOW_GAIN_PER_S (gap - gap_m), never below 0. A rover that
+    stops (slower than FOLLOW_MIN_SPEED_M_S) is not followed: the SMZ goes round it.
+    A lower u_d only shrinks the SMZ's intrusion, so the certificate still holds.
+    """
+    cap = cruise
+    cp, sp = math.cos(psi), math.sin(psi)
+    for n in neighbours:
+        if not usable(n):
+            continue
+        cx, cy, age = predicted_centre(n, now)
+        speed = math.hypot(n.vx, n.vy)
+        if age > params.max_age_s or speed < FOLLOW_MIN_SPEED_M_S:
+            continue
+        dx, dy = cx - x, cy - y
+        dist = math.hypot(dx, dy)
+        if dist <= 0.0 or (dx * cp + dy * sp) < dist * math.cos(FOLLOW_CONE):
+            continue  # not ahead
+        along = n.vx * cp + n.vy * sp
+        if along < FOLLOW_SAME_WAY * speed:
+            continue  # crossing or coming towards us: the SMZ's business
+        gap = dist - params.own_footprint_m - n.footprint_m
+        cap = min(cap, max(along + FOLLOW_GAIN_PER_S * (gap - gap_m), 0.0))
+    return cap

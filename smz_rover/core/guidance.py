@@ -103,31 +103,53 @@ def step(
     # End of an open path: slow down to stop at the last waypoint (SPEC 3).
     cruise = gains.cruise_speed_m_s
     smz = state.smz
+    law_s1, law_y1, law_theta, law_psi_f = s1, y1, theta, p.psi_f
     if not path.closed:
         end = path.point(path.length)
         tol = gains.goal_tolerance_m
         # Reached: at the last waypoint, or level with it and within r_S of it once the
         # virtual target is there (beside it, e.g. after avoiding something at the goal:
         # the brake below would otherwise hold the rover still for ever, never "reached").
-        level = state.s >= path.length and s1 >= -tol and abs(y1) <= r_s
+        # (Within r_S of the end itself: |y1| <= r_S alone took a rover 5 m past the goal,
+        # on the far side of a wall, for "reached" in corridor-narrow.)
+        level = state.s >= path.length and s1 >= -tol and math.hypot(x - end.x, y - end.y) <= r_s
         reached = state.reached or level or math.hypot(x - end.x, y - end.y) <= tol
-        to_go = path.length - (state.s + s1)
+        # Not only the projection on the path: beside the end (avoiding), s + s1 reaches
+        # the length with the rover metres off the path, and a zero cruise froze it there
+        # for ever; so the cross-track error counts too (refines SPEC 3, end of path).
+        # Not the distance to the end: past the end that would drive on, away from it.
+        to_go = max(path.length - (state.s + s1), abs(y1))
+        if state.s >= path.length and s1 > tol:
+            # Past the end (an avoidance carried the rover beyond the goal): the target
+            # cannot move back, and the law only ever drives along the path's direction,
+            # so the rover would creep away. Follow the end's tangent reversed instead
+            # (the same Frenet errors in a frame turned by pi), back to the last waypoint.
+            law_s1, law_y1, law_theta, law_psi_f = (
+                -s1,
+                -y1,
+                wrap(theta - math.pi),
+                p.psi_f + math.pi,
+            )
+            to_go = math.hypot(s1, y1)
         cruise = min(cruise, math.sqrt(2.0 * gains.brake_decel_m_s2 * max(to_go, 0.0)))
     else:
         reached = False
 
-    pf = saturated_law(s1, y1, theta, p.curvature, cruise, vehicle, gains)
-    psi_pf = p.psi_f + pf.delta  # (6)
+    curvature = p.curvature if law_psi_f == p.psi_f else 0.0  # the end's tangent is straight
+    pf = saturated_law(law_s1, law_y1, law_theta, curvature, cruise, vehicle, gains)
+    psi_pf = law_psi_f + pf.delta  # (6)
 
     # SMZ: closest impact (4.1), then the engagement test and side (4.2-4.4).
     if distances.size:
         k = int(np.argmin(distances))
         rover = rover_from is not None and k >= rover_from
         smz = update_impact(smz, x, y, psi, float(bearings[k]), float(distances[k]), rover)
+    elif smz.c_rover:
+        smz = SmzState()  # the rover it was is out of range or stale: nothing is there
     smz = confirm_impact(
         smz, x, y, psi, bearings, distances, dt, r_s, gains.impact_expiry_s, rover_from
     )
-    smz, dist, phi = engagement(smz, x, y, psi_pf, p.psi_f, r_s, gains.hysteresis_rad)
+    smz, dist, phi = engagement(smz, x, y, psi_pf, law_psi_f, r_s, gains.hysteresis_rad)
 
     if smz.engaged:
         tgt = avoidance_target(smz, x, y, psi, dist, phi, r_s)

@@ -57,11 +57,17 @@ def update_impact(
 ) -> SmzState:
     """4.1: store the closest reading's impact when it is nearer than the stored C_OA.
 
-    ``rover``: the reading is a point of another rover's disc (core.fleet).
+    ``rover``: the reading is a point of another rover's disc (core.fleet). A stored
+    point of a rover is where that rover was, not where it is: it is replaced by the
+    closest reading of every step, nearer or not (side and winding are kept).
     """
     if not math.isfinite(distance) or distance < 0.0:
         return state
-    if state.has_impact and distance >= math.hypot(state.c_x - x, state.c_y - y):
+    if (
+        state.has_impact
+        and not state.c_rover
+        and distance >= math.hypot(state.c_x - x, state.c_y - y)
+    ):
         return state
     return _stored(state, x, y, psi, bearing, distance, rover)
 
@@ -153,7 +159,11 @@ def engagement(
         phi_u = state.phi_u + wrap(phi - state.phi_u)
         psi_oa_u = unwrap_towards(phi - state.side * HALF_PI, state.psi_oa_u)
         cone = abs(psi_pf - phi_u) <= beta + hysteresis
-        wound_away = abs(psi_oa_u - psi_f) > HALF_PI  # Pledge rule: not yet unwound
+        # Pledge rule (SPEC 4.4, refined): measured from psi_PF, not psi_F(s). Far from
+        # the path psi_PF = psi_F -+ theta_A (= pi/2): the cone only fails once psi_OA is
+        # past psi_PF by the hysteresis, i.e. beyond the pi/2 gate round psi_F, so the
+        # rover could never leave and orbited a thin wall for ever (sitl/soak/wall-orbit).
+        wound_away = abs(psi_oa_u - psi_pf) > HALF_PI  # not yet unwound
         if cone or wound_away:
             return replace(state, phi_u=phi_u, psi_oa_u=psi_oa_u), dist, phi
         return replace(state, engaged=False, side=0, phi_u=phi_u, psi_oa_u=psi_oa_u), dist, phi

@@ -51,7 +51,8 @@ class LinkStats:
     rx_msgs: int = 0
     tx_msgs: int = 0
     # reason -> count: crc, unknown_id, bad_signature, unsigned, bad_prefix,
-    # bad_flags, parse_error, callback_error
+    # bad_flags, parse_error (any other malformed frame), parser_exception (pymavlink
+    # raised: a codec bug), callback_error (on_message raised: a consumer bug)
     rx_bad: Counter[str] = field(default_factory=Counter)
     tx_dropped: int = 0
     reconnects: int = 0
@@ -141,6 +142,7 @@ class MavLink:
         reconnect_max_s: float = 5.0,
         on_state: Callable[[bool], None] | None = None,
         logger: logging.Logger | None = None,
+        accept_peer: Callable[[MAVLinkMessage], bool] | None = None,
     ) -> None:
         self.endpoint = parse_endpoint(endpoint) if isinstance(endpoint, str) else endpoint
         for name, value in (
@@ -175,6 +177,9 @@ class MavLink:
         self.stats = LinkStats()
         self._on_message = on_message
         self._on_state = on_state
+        # udpin: which good messages may make their sender our peer (the address our
+        # replies go to). None: any good message, i.e. the latest sender wins.
+        self._accept_peer = accept_peer
         self._log = logger or logging.getLogger(__name__)
         self._reconnect_min = reconnect_min_s
         self._reconnect_max = reconnect_max_s
@@ -412,23 +417,34 @@ class MavLink:
     def _feed(self, data: bytes, sender: Address = None) -> int:
         """Parse received bytes; deliver good messages. Returns how many were good.
 
-        ``sender`` (udpin) becomes the peer before the first good message is
-        delivered, so that what ``on_message`` sends in reply reaches it.
+        ``sender`` (udpin) becomes the peer before the first good message that
+        ``accept_peer`` approves is delivered, so that what ``on_message`` sends in
+        reply reaches it. Other good messages are delivered without changing the peer:
+        a second sender (an intruder, a stray ground station) cannot redirect replies.
         """
         self.stats.rx_bytes += len(data)
         good = 0
         try:
             msg = self.mav.parse_char(data)
             while msg is not None:
-                if sender is not None and self._is_good(msg):
+                if sender is not None and self._is_good(msg) and self._peer_ok(msg):
                     self._adopt_peer(sender)
                     sender = None
                 good += self._accept(msg)
                 msg = self.mav.parse_char(b"")
         except Exception as exc:  # robust parsing should not raise; never let it escape
-            self._bad("parse_error", exc)
+            self._bad("parser_exception", exc)
             self._reset_parser()
         return good
+
+    def _peer_ok(self, msg: MAVLinkMessage) -> bool:
+        if self._accept_peer is None:
+            return True
+        try:
+            return bool(self._accept_peer(msg))
+        except Exception:  # a predicate bug must not open the door either
+            self._log.exception("%s: accept_peer failed", self.endpoint)
+            return False
 
     @staticmethod
     def _is_good(msg: MAVLinkMessage) -> bool:
@@ -484,7 +500,8 @@ class MavLink:
         if proto is not self._udp_proto:
             return
         # udpin replies go to the last sender that spoke valid (and, if required,
-        # signed) MAVLink, so stray or forged datagrams cannot redirect our replies.
+        # signed) MAVLink that accept_peer approves, so stray, forged or foreign
+        # datagrams cannot redirect our replies.
         self._feed(data, addr if self.endpoint.kind == "udpin" else None)
 
     def _adopt_peer(self, addr: Address) -> None:

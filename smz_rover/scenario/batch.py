@@ -7,6 +7,7 @@ import concurrent.futures
 import csv
 import logging
 import math
+import multiprocessing
 import os
 import sys
 import time
@@ -15,9 +16,9 @@ from collections.abc import Iterable
 from pathlib import Path as FsPath
 from typing import Any
 
-from smz_rover.config import ConfigError, load_config
+from smz_rover.config import ConfigError, load_config, read_yaml
 from smz_rover.scenario import barn
-from smz_rover.scenario.model import load_scenario
+from smz_rover.scenario.model import is_fleet_data, load_scenario, parse_fleet
 from smz_rover.scenario.runner import run_scenario, write_outputs
 
 COLUMNS = (
@@ -31,6 +32,7 @@ COLUMNS = (
     "barn_passage_m",
     "r_s_m",
     "wall_time_s",
+    "min_gap_m",  # fleets: the closest pair's distance minus their footprints
 )
 
 
@@ -58,12 +60,19 @@ def run_one(
     seed: int | None = None,
     rate_hz: float | None = None,
     plot: bool = True,
+    fleet: str | None = None,
 ) -> dict[str, Any]:
-    """Run one scenario file (in this process) and return its summary with BARN fields."""
+    """Run one scenario file (in this process) and return its summary with BARN fields.
+
+    A fleet file (a ``rovers:`` key) runs all its rovers (``fleet``: "on"/"off"
+    overrides its fleet switch) and returns the fleet's summary."""
     logging.getLogger("smz_rover").setLevel(logging.WARNING)
     path = FsPath(file)
-    scenario = load_scenario(path)
     base = load_config(config_file) if config_file else None
+    data = read_yaml(path)
+    if is_fleet_data(data):
+        return _run_fleet_file(path, data, out_dir, base, rate_hz, plot, fleet)
+    scenario = load_scenario(path)
     result = asyncio.run(run_scenario(scenario, seed=seed, rate_hz=rate_hz, base_config=base))
     ref = barn.reference_for(path)
     if ref is not None:
@@ -83,11 +92,43 @@ def run_one(
     return summary
 
 
-def _worker(args: tuple[str, str, str | None, int | None, float | None, bool]) -> dict[str, Any]:
-    file, out_dir, config_file, seed, rate_hz, plot = args
+def _run_fleet_file(
+    path: FsPath,
+    data: Any,
+    out_dir: str | None,
+    base: Any,
+    rate_hz: float | None,
+    plot: bool,
+    fleet: str | None,
+) -> dict[str, Any]:
+    from smz_rover.scenario.fleet import batch_summary, run_fleet_compared, write_fleet_outputs
+
+    spec = parse_fleet(data, str(path))
+    enabled = None if fleet is None else fleet == "on"
+    result = asyncio.run(
+        run_fleet_compared(spec, fleet_enabled=enabled, base_config=base, rate_hz=rate_hz)
+    )
+    if out_dir is not None:
+        write_fleet_outputs(result, spec, FsPath(out_dir), plot=plot)
+    summary = batch_summary(result)
+    summary["file"] = str(path)
+    return summary
+
+
+Task = tuple[str, str, str | None, int | None, float | None, bool, str | None]
+
+
+def _worker(args: Task) -> dict[str, Any]:
+    file, out_dir, config_file, seed, rate_hz, plot, fleet = args
     try:
         return run_one(
-            file, out_dir, config_file=config_file, seed=seed, rate_hz=rate_hz, plot=plot
+            file,
+            out_dir,
+            config_file=config_file,
+            seed=seed,
+            rate_hz=rate_hz,
+            plot=plot,
+            fleet=fleet,
         )
     except ConfigError as exc:
         return {"name": FsPath(file).stem, "file": file, "outcome": "error", "error": str(exc)}
@@ -109,17 +150,29 @@ def run_batch(
     seed: int | None = None,
     rate_hz: float | None = None,
     plot: bool = True,
+    fleet: str | None = None,
 ) -> list[dict[str, Any]]:
+    """``fleet``: "on"/"off" overrides every fleet file's switch; "both" runs each
+    fleet file twice (named ``<file>-on`` and ``<file>-off``)."""
     out.mkdir(parents=True, exist_ok=True)
-    names = _unique_names(files)
-    tasks = [
-        (str(f), str(out / name), config_file, seed, rate_hz, plot)
-        for f, name in zip(files, names, strict=True)
-    ]
+    tasks: list[Task] = []
+    names: list[str] = []
+    for f, name in zip(files, _unique_names(files), strict=True):
+        if fleet == "both" and _is_fleet_file(f):
+            switches: list[tuple[str | None, str]] = [("on", "-on"), ("off", "-off")]
+        else:
+            switches = [(None if fleet == "both" else fleet, "")]
+        for switch, suffix in switches:
+            names.append(name + suffix)
+            tasks.append((str(f), str(out / names[-1]), config_file, seed, rate_hz, plot, switch))
     results: list[dict[str, Any]] = [{} for _ in tasks]
     t0 = time.perf_counter()
     done = 0
-    with concurrent.futures.ProcessPoolExecutor(max_workers=jobs) as pool:
+    # Fresh interpreters, not forks: a process that has used zenoh (a test, a caller
+    # that ran a fleet) forks children whose zenoh runtime threads are gone, and the
+    # first fleet run in such a child hangs.
+    spawn = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=spawn) as pool:
         futures = {pool.submit(_worker, t): i for i, t in enumerate(tasks)}
         for fut in concurrent.futures.as_completed(futures):
             i = futures[fut]
@@ -130,6 +183,13 @@ def run_batch(
     sys.stderr.write("\n")
     write_tables(results, out)
     return results
+
+
+def _is_fleet_file(path: FsPath) -> bool:
+    try:
+        return is_fleet_data(read_yaml(path))
+    except ConfigError:
+        return False  # the worker reports it
 
 
 def _unique_names(files: list[FsPath]) -> list[str]:
@@ -157,7 +217,12 @@ def totals(results: list[dict[str, Any]]) -> dict[str, Any]:
     n = len(results)
     outcomes = [r.get("outcome") for r in results]
     scores = [r["barn"]["score"] for r in results if r.get("barn")]
-    clearances = [r["min_clearance_m"] for r in results if r.get("min_clearance_m") is not None]
+    # An empty world (the fleet scenarios) has no clearance: inf, which JSON cannot say.
+    clearances = [
+        r["min_clearance_m"]
+        for r in results
+        if isinstance(r.get("min_clearance_m"), int | float) and math.isfinite(r["min_clearance_m"])
+    ]
     return {
         "runs": n,
         "success_rate": outcomes.count("reached") / n if n else 0.0,
@@ -209,6 +274,7 @@ def _row(r: dict[str, Any]) -> list[str]:
         "" if passage is None else f"{passage:.2f}",
         num("r_s_m"),
         num("wall_time_s", "{:.2f}"),
+        num("min_gap_m"),
     ]
 
 
@@ -229,6 +295,7 @@ def write_tables(results: list[dict[str, Any]], out: FsPath) -> None:
                 "",
                 "",
                 "" if tot["mean_barn_score"] is None else f"{tot['mean_barn_score']:.4f}",
+                "",
                 "",
                 "",
                 "",

@@ -6,32 +6,89 @@ import argparse
 import asyncio
 import json
 import logging
+import math
 import sys
+from collections.abc import Callable
 from pathlib import Path as FsPath
 
-from smz_rover.config import load_config
+from smz_rover.config import ConfigError, load_config, read_yaml
 from smz_rover.scenario import barn
 from smz_rover.scenario.batch import default_jobs, run_batch, scenario_files, totals
-from smz_rover.scenario.model import load_scenario
+from smz_rover.scenario.model import is_fleet_data, load_fleet, load_scenario
 from smz_rover.scenario.runner import run_scenario, write_outputs
 
 
-def _run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    path = FsPath(args.file)
-    scenario = load_scenario(path)
-    base = load_config(args.config) if args.config else None
-
+def _progress(name: str) -> Callable[[float, float], None]:
     tty = sys.stderr.isatty()
     every = 1.0 if tty else 10.0  # a live line on a terminal, a line per 10 s in logs
 
     def progress(t: float, timeout: float) -> None:
         if abs(t / every - round(t / every)) < 1e-6:
             end = "" if tty else "\n"
-            sys.stderr.write(
-                f"{chr(13) if tty else ''}{scenario.name}: t = {t:6.1f} / {timeout:.0f} s{end}"
-            )
+            sys.stderr.write(f"{chr(13) if tty else ''}{name}: t = {t:6.1f} / {timeout:.0f} s{end}")
             sys.stderr.flush()
+
+    return progress
+
+
+def _delays(items: list[str]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in items:
+        rid, sep, value = item.partition("=")
+        try:
+            seconds = float(value)
+        except ValueError:
+            seconds = math.nan
+        if not sep or not rid or not math.isfinite(seconds) or seconds < 0.0:
+            raise ConfigError(f"--delay {item!r}: expected ROVER_ID=SECONDS, e.g. rover2=0.3")
+        out[rid] = seconds
+    return out
+
+
+def _run_fleet(args: argparse.Namespace, path: FsPath) -> int:
+    from smz_rover.scenario.fleet import one_line, run_fleet_compared, write_fleet_outputs
+
+    fleet = load_fleet(path)
+    base = load_config(args.config) if args.config else None
+    if args.seed is not None:
+        fleet = fleet.model_copy(update={"seed": args.seed})
+    result = asyncio.run(
+        run_fleet_compared(
+            fleet,
+            fleet_enabled=None if args.fleet is None else args.fleet == "on",
+            inject_delay=_delays(args.delay),
+            base_config=base,
+            rate_hz=args.rate,
+            max_real_time_factor=args.max_rtf,
+            zenoh_listen=args.zenoh_listen or None,
+            progress=_progress(fleet.name),
+        )
+    )
+    sys.stderr.write("\n")
+    out = FsPath(args.out)
+    write_fleet_outputs(result, fleet, out, plot=not args.no_plot)
+    print(one_line(result))
+    csvs = ", ".join(f"trajectory-{rid}.csv" for rid in result.ids)
+    print(
+        f"wrote {out}/summary.json, {csvs}, separation.csv"
+        + ("" if args.no_plot else ", trajectory.png")
+    )
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    path = FsPath(args.file)
+    if is_fleet_data(read_yaml(path)):
+        return _run_fleet(args, path)
+    if args.fleet is not None or args.delay or args.zenoh_listen or args.max_rtf is not None:
+        raise ConfigError(
+            f"{path}: --fleet, --delay, --zenoh-listen and --max-rtf are for fleet files "
+            "(a rovers: list)"
+        )
+    scenario = load_scenario(path)
+    base = load_config(args.config) if args.config else None
+    progress = _progress(scenario.name)
 
     result = asyncio.run(
         run_scenario(
@@ -67,6 +124,7 @@ def _batch(args: argparse.Namespace) -> int:
         seed=args.seed,
         rate_hz=args.rate,
         plot=not args.no_plot,
+        fleet=args.fleet,
     )
     tot = totals(results)
     print(json.dumps(tot, indent=2))
@@ -85,13 +143,46 @@ def add_scenario_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]
         q.add_argument("--rate", type=float, help="guidance rate in Hz (default: the config's)")
         q.add_argument("--no-plot", action="store_true", help="skip trajectory.png")
 
-    r = ssub.add_parser("run", help="run one scenario; writes summary.json, trajectory.csv/.png")
+    r = ssub.add_parser(
+        "run",
+        help="run one scenario or fleet file; writes summary.json, trajectory.csv/.png",
+    )
     r.add_argument("file")
     common(r)
+    r.add_argument(
+        "--fleet", choices=["on", "off"], help="fleet files: override every rover's fleet.enabled"
+    )
+    r.add_argument(
+        "--delay",
+        action="append",
+        default=[],
+        metavar="ID=SECONDS",
+        help="fleet files: inject a telemetry delay for that rover (repeatable); the summary "
+        "then compares with the same run without delay",
+    )
+    r.add_argument(
+        "--max-rtf",
+        type=float,
+        metavar="X",
+        help="fleet files: at most X simulated seconds per wall second (default: no cap)",
+    )
+    r.add_argument(
+        "--zenoh-listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="fleet files: the zenoh router's endpoint (default a free tcp/127.0.0.1 port), "
+        "e.g. for `smz-rover dashboard --mode client --connect ENDPOINT`",
+    )
     r.set_defaults(handler=_run)
 
     b = ssub.add_parser("batch", help="run many scenarios in parallel; writes results.csv/.md")
     b.add_argument("paths", nargs="+", metavar="FILES_OR_DIRS")
     b.add_argument("--jobs", type=int, default=default_jobs(), help="parallel processes")
+    b.add_argument(
+        "--fleet",
+        choices=["on", "off", "both"],
+        help="fleet files: override their fleet switch, or run each both ways",
+    )
     common(b)
     b.set_defaults(handler=_batch)

@@ -8,6 +8,9 @@ Additions to the SPEC's minimum (all optional):
   ``expect`` (``{outcomes: [...]}``: the outcomes the scenario library accepts);
 - ``vehicle``, ``guidance`` and ``sensors`` blocks override the service defaults
   exactly as in the service config.
+
+A fleet file (docs/fleet.md) has a ``rovers:`` list instead of ``start`` and
+``path``: ``load_any`` tells the two apart by that key, ``load_fleet`` reads one.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from smz_rover.config import (
     Config,
     ConfigError,
     Finite,
+    FleetConfig,
     GuidanceConfig,
     NonNegFloat,
     PathConfig,
@@ -165,3 +169,157 @@ def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
         else:
             out[key] = value
     return out
+
+
+# -- fleets (docs/fleet.md) ------------------------------------------------------------
+
+RoverId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")]  # as Config.vehicle_id
+
+
+class RoverTelemetry(_Strict):
+    """What a fleet file may set of a rover's telemetry; the runner sets the network."""
+
+    rate_hz: Annotated[float, Field(gt=0.0, le=50.0)] = 10.0
+    inject_delay_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.0
+
+
+class RoverSpec(_Strict):
+    """One rover of a fleet: its id, start and path, and what differs from the others."""
+
+    id: RoverId
+    start: Start
+    path: PathConfig
+    seed: int | None = None  # default: the fleet's seed + the rover's index
+    vehicle: VehicleConfig = VehicleConfig()
+    guidance: GuidanceConfig = GuidanceConfig()
+    sensors: SensorsConfig = SensorsConfig()
+    telemetry: RoverTelemetry = RoverTelemetry()
+    fleet: FleetConfig = FleetConfig()
+
+
+class FleetScenario(_Strict):
+    """Several rovers in one world; every rover's local frame is the world frame."""
+
+    name: Annotated[str, Field(min_length=1)]
+    description: str = ""
+    world: WorldSpec = WorldSpec()
+    timeout_s: PosFloat = 120.0
+    seed: int = 0
+    origin: Origin = Origin()
+    # Blocks shared by every rover; a rover's own blocks win key by key.
+    vehicle: VehicleConfig = VehicleConfig()
+    guidance: GuidanceConfig = GuidanceConfig()
+    sensors: SensorsConfig = SensorsConfig()
+    telemetry: RoverTelemetry = RoverTelemetry()
+    fleet: FleetConfig = FleetConfig(enabled=True)
+    rovers: Annotated[list[RoverSpec], Field(min_length=2)]
+
+    @property
+    def ids(self) -> list[str]:
+        return [r.id for r in self.rovers]
+
+    def block(self, index: int, name: str) -> dict[str, Any]:
+        """The fleet's ``name`` block with rover ``index``'s keys on top (keys set only)."""
+        common = getattr(self, name).model_dump(exclude_unset=True)
+        if name == "fleet" and "enabled" not in common:
+            common["enabled"] = True  # the fleet file's default
+        own = getattr(self.rovers[index], name).model_dump(exclude_unset=True)
+        return _merge(common, own)
+
+    def rover_scenario(self, index: int) -> Scenario:
+        """Rover ``index`` as a single-rover scenario: what its simulator runs."""
+        return _rover_scenario(self, index, self.name)
+
+    def rover_scenarios(self) -> list[Scenario]:
+        return [self.rover_scenario(i) for i in range(len(self.rovers))]
+
+    def rover_extras(self, index: int) -> dict[str, Any]:
+        """The ``telemetry`` and ``fleet`` keys of rover ``index``'s service config."""
+        return {"telemetry": self.block(index, "telemetry"), "fleet": self.block(index, "fleet")}
+
+
+def _rover_scenario(fleet: FleetScenario, index: int, source: str) -> Scenario:
+    rover = fleet.rovers[index]
+    data: dict[str, Any] = {
+        "name": f"{fleet.name}.{rover.id}",
+        "description": fleet.description,
+        "start": rover.start.model_dump(),
+        "path": rover.path.model_dump(exclude_unset=True),
+        "world": fleet.world.model_dump(exclude_unset=True),
+        "timeout_s": fleet.timeout_s,
+        "seed": fleet.seed + index if rover.seed is None else rover.seed,
+        "origin": fleet.origin.model_dump(),
+        "vehicle": fleet.block(index, "vehicle"),
+        "guidance": fleet.block(index, "guidance"),
+        "sensors": fleet.block(index, "sensors"),
+    }
+    return parse_scenario(data, f"{source}: rovers[{index}] ({rover.id})")
+
+
+def parse_fleet(
+    data: Any, source: str = "fleet", overrides: dict[str, Any] | None = None
+) -> FleetScenario:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: top level must be a mapping")
+    if overrides:
+        data = _merge(data, overrides)
+    try:
+        fleet = FleetScenario.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(f"{source}: {format_validation_error(exc)}") from None
+    seen: set[str] = set()
+    for i, rover in enumerate(fleet.rovers):
+        if rover.id in seen:
+            raise ConfigError(f"{source}: rovers[{i}].id = {rover.id!r}: appears twice")
+        seen.add(rover.id)
+    scenarios = [_rover_scenario(fleet, i, source) for i in range(len(fleet.rovers))]
+    configs = [sc.config() for sc in scenarios]
+    for i, (rover, cfg) in enumerate(zip(fleet.rovers, configs, strict=True)):
+        # One shared clock ticks every simulator at the guidance period (the barrier).
+        rate, rate0 = cfg.guidance.rate_hz, configs[0].guidance.rate_hz
+        if rate != rate0:
+            raise ConfigError(
+                f"{source}: rovers[{i}] ({rover.id}): guidance.rate_hz = {rate:g}: every rover "
+                f"of a fleet needs the same rate ({fleet.rovers[0].id} has {rate0:g})"
+            )
+    for where, points in (("start", _starts(fleet)), ("goal", _goals(fleet))):
+        for i in range(len(points)):
+            for j in range(i):
+                gap = math.dist(points[i], points[j])
+                need = configs[i].vehicle.footprint_radius_m + configs[j].vehicle.footprint_radius_m
+                if gap < need:
+                    raise ConfigError(
+                        f"{source}: rovers[{i}] ({fleet.rovers[i].id}): its {where} is "
+                        f"{gap:.3g} m from {fleet.rovers[j].id}'s, closer than their footprints "
+                        f"({need:.3g} m)"
+                    )
+    return fleet
+
+
+def _starts(fleet: FleetScenario) -> list[tuple[float, float]]:
+    return [(r.start.north, r.start.east) for r in fleet.rovers]
+
+
+def _goals(fleet: FleetScenario) -> list[tuple[float, float]]:
+    out = []
+    for r in fleet.rovers:
+        # A closed path has no goal; its first waypoint is where it keeps coming back to.
+        north, east = r.path.waypoints[0 if r.path.closed else -1]
+        out.append((float(north), float(east)))
+    return out
+
+
+def is_fleet_data(data: Any) -> bool:
+    return isinstance(data, dict) and "rovers" in data
+
+
+def load_fleet(path: str | FsPath, overrides: dict[str, Any] | None = None) -> FleetScenario:
+    return parse_fleet(read_yaml(path), str(path), overrides)
+
+
+def load_any(path: str | FsPath) -> Scenario | FleetScenario:
+    """A single-rover scenario (SPEC 6) or a fleet file (a ``rovers:`` key)."""
+    data = read_yaml(path)
+    if is_fleet_data(data):
+        return parse_fleet(data, str(path))
+    return parse_scenario(data, str(path))

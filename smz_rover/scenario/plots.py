@@ -14,9 +14,12 @@ import matplotlib.pyplot as plt
 from matplotlib.collections import LineCollection
 from matplotlib.patches import Circle, Polygon
 
-from smz_rover.scenario.model import Scenario
+from smz_rover.scenario.model import FleetScenario, Obstacle, Scenario
 
 if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+
+    from smz_rover.scenario.fleet import FleetResult
     from smz_rover.scenario.runner import RunResult
 
 FOLLOW = "#1f77b4"
@@ -26,16 +29,7 @@ AVOID = "#d62728"
 def plot_run(scenario: Scenario, result: RunResult, path: FsPath) -> None:
     fig, ax = plt.subplots(figsize=(9, 6), dpi=110)
     # Axes: east to the right, north up, as a map.
-    for ob in scenario.world.obstacles:
-        if ob.circle is not None:
-            (n, e), rad = ob.circle.center, ob.circle.radius
-            ax.add_patch(Circle((e, n), rad, color="0.25", zorder=2))
-        elif ob.polygon is not None:
-            ax.add_patch(Polygon([(e, n) for n, e in ob.polygon], color="0.25", zorder=2))
-        elif ob.wall is not None:
-            ax.plot([e for _, e in ob.wall], [n for n, _ in ob.wall], color="0.1", lw=2, zorder=2)
-        if ob.vanish_s < float("inf") or ob.appear_s > 0 or any(ob.velocity):
-            ax.annotate("timed/moving", xy=_anchor(ob), fontsize=7, color="0.4")
+    _draw_obstacles(ax, scenario.world.obstacles)
     line = scenario.build_path().polyline_ne(0.1)
     ax.plot([e for _, e in line], [n for n, _ in line], "--", color="0.55", lw=1, label="path")
     rows = result.rows
@@ -71,6 +65,74 @@ def plot_run(scenario: Scenario, result: RunResult, path: FsPath) -> None:
         f"min clearance {result.min_clearance_m:.2f} m, r_S {result.r_s_m:.2f} m"
     )
     ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _draw_obstacles(ax: Axes, obstacles: list[Obstacle]) -> None:
+    for ob in obstacles:
+        if ob.circle is not None:
+            (n, e), rad = ob.circle.center, ob.circle.radius
+            ax.add_patch(Circle((e, n), rad, color="0.25", zorder=2))
+        elif ob.polygon is not None:
+            ax.add_patch(Polygon([(e, n) for n, e in ob.polygon], color="0.25", zorder=2))
+        elif ob.wall is not None:
+            ax.plot([e for _, e in ob.wall], [n for n, _ in ob.wall], color="0.1", lw=2, zorder=2)
+        if ob.vanish_s < float("inf") or ob.appear_s > 0 or any(ob.velocity):
+            ax.annotate("timed/moving", xy=_anchor(ob), fontsize=7, color="0.4")
+
+
+def plot_fleet(fleet: FleetScenario, result: FleetResult, path: FsPath) -> None:
+    """All rovers on one map (a colour each, thick where the SMZ is engaged, a footprint
+    circle where the closest pair was closest) above the closest pair's gap over time."""
+    fig, (ax, sep) = plt.subplots(
+        2, 1, figsize=(9, 9), dpi=110, gridspec_kw={"height_ratios": [3, 1]}
+    )
+    _draw_obstacles(ax, fleet.world.obstacles)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, (rover, run) in enumerate(zip(fleet.rovers, result.rovers, strict=True)):
+        colour = colours[k % len(colours)]
+        sc = fleet.rover_scenario(k)
+        line = sc.build_path().polyline_ne(0.1)
+        ax.plot([e for _, e in line], [n for n, _ in line], "--", color=colour, lw=0.8, alpha=0.6)
+        rows = run.rows
+        if len(rows) > 1:
+            segs = [[(a.east, a.north), (b.east, b.north)] for a, b in itertools.pairwise(rows)]
+            widths = [3.5 if a.avoiding else 1.5 for a in rows[:-1]]
+            ax.add_collection(LineCollection(segs, colors=colour, linewidths=widths, zorder=3))
+        ax.plot([], [], color=colour, lw=2, label=f"{rover.id}: {run.outcome}")
+        ax.plot(rover.start.east, rover.start.north, "o", color=colour, ms=7, zorder=4)
+        if rows:
+            ax.plot(rows[-1].east, rows[-1].north, "s", color=colour, ms=6, zorder=4)
+        # Where the closest pair was closest: both footprints, to scale.
+        if rover.id in result.min_pair and rows:
+            at = min(rows, key=lambda r: abs(r.t - result.min_t))
+            radius = sc.vehicle.footprint_radius_m
+            ax.add_patch(Circle((at.east, at.north), radius, fill=False, color=colour, zorder=5))
+    ax.plot([], [], color="0.3", lw=3.5, label="avoiding (SMZ)")
+    ax.set_aspect("equal", adjustable="datalim")  # a fleet on one line still fills the map
+    ax.autoscale_view()
+    ax.grid(alpha=0.3)
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_title(
+        f"{result.name} (fleet {'on' if result.fleet_enabled else 'off'}): {result.outcome}; "
+        f"closest {'-'.join(result.min_pair)} {result.min_distance_m:.2f} m at "
+        f"t = {result.min_t:.1f} s"
+    )
+    ax.legend(loc="best", fontsize=8)
+    if result.separation:
+        sep.plot([s[0] for s in result.separation], [s[2] for s in result.separation], lw=1.5)
+    sep.axhline(0.0, color=AVOID, lw=1, label="collision (footprints touch)")
+    sep.axhline(result.required_gap_m, color="green", ls="--", lw=1, label="B_S")
+    # The interesting part is near zero: a gap of metres needs no resolution.
+    low = min((s[2] for s in result.separation), default=0.0)
+    sep.set_ylim(min(-0.5, low - 0.2), max(3.0, result.required_gap_m + 2.5))
+    sep.set_xlabel("t (s)")
+    sep.set_ylabel("closest pair: gap (m)")
+    sep.grid(alpha=0.3)
+    sep.legend(loc="best", fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -170,36 +170,8 @@ async def run_scenario(
     still_since: list[float] = [math.inf]
 
     def on_tick(now: float, decision: Decision, cmd: Command | None) -> None:
-        v = ap.vehicle
-        clearance = ap.world.clearance(v.north, v.east, now)
-        avoiding = bool(cmd is not None and cmd.sigma_oa)
-        newly = avoiding and (not rows or not rows[-1].avoiding)
-        if newly and cmd is not None and cmd.c_oa is not None:
-            engagements.append({"t": now, "north": cmd.c_oa[1], "east": cmd.c_oa[0]})
-        speed = v.speed
-        rows.append(
-            TickRow(
-                t=now,
-                north=v.north,
-                east=v.east,
-                heading_deg=math.degrees(v.heading) % 360.0,
-                u=speed,
-                r=v.yaw_rate,
-                w_left=v.w_left,
-                w_right=v.w_right,
-                avoiding=avoiding,
-                clearance=clearance,
-                action=decision.action.value,
-                mode=mode_name(ap.mode),
-                target=cmd.target if cmd is not None else TARGET_NONE,
-                side=cmd.side if cmd is not None else 0,
-                c_oa_north=cmd.c_oa[1] if cmd is not None and cmd.c_oa else None,
-                c_oa_east=cmd.c_oa[0] if cmd is not None and cmd.c_oa else None,
-                smz_distance=cmd.smz_distance if cmd is not None and cmd.sigma_oa else None,
-                cross_track=cmd.y1 if cmd is not None else None,
-                s=cmd.s if cmd is not None else None,
-            )
-        )
+        record_tick(ap, now, decision, cmd, rows, engagements)
+        speed = ap.vehicle.speed
         if progress is not None:
             progress(now, scenario.timeout_s)
         moving = abs(speed) > STILL_SPEED_M_S or decision.action is Action.IDLE
@@ -227,6 +199,47 @@ async def run_scenario(
     wall = time.perf_counter() - wall0
     outcome = ended[0] if ended else ("collision" if ap.collision else "timeout")
     return _result(scenario, cfg, service, ap, rows, engagements, outcome, wall, seed)
+
+
+def record_tick(
+    ap: Autopilot,
+    now: float,
+    decision: Decision,
+    cmd: Command | None,
+    rows: list[TickRow],
+    engagements: list[dict[str, float]],
+) -> None:
+    """Append the tick's row (the simulator's truth beside the service's command) and,
+    when the SMZ engages, its impact point (also used by the fleet runner)."""
+    v = ap.vehicle
+    clearance = ap.world.clearance(v.north, v.east, now)
+    avoiding = bool(cmd is not None and cmd.sigma_oa)
+    newly = avoiding and (not rows or not rows[-1].avoiding)
+    if newly and cmd is not None and cmd.c_oa is not None:
+        engagements.append({"t": now, "north": cmd.c_oa[1], "east": cmd.c_oa[0]})
+    rows.append(
+        TickRow(
+            t=now,
+            north=v.north,
+            east=v.east,
+            heading_deg=math.degrees(v.heading) % 360.0,
+            u=v.speed,
+            r=v.yaw_rate,
+            w_left=v.w_left,
+            w_right=v.w_right,
+            avoiding=avoiding,
+            clearance=clearance,
+            action=decision.action.value,
+            mode=mode_name(ap.mode),
+            target=cmd.target if cmd is not None else TARGET_NONE,
+            side=cmd.side if cmd is not None else 0,
+            c_oa_north=cmd.c_oa[1] if cmd is not None and cmd.c_oa else None,
+            c_oa_east=cmd.c_oa[0] if cmd is not None and cmd.c_oa else None,
+            smz_distance=cmd.smz_distance if cmd is not None and cmd.sigma_oa else None,
+            cross_track=cmd.y1 if cmd is not None else None,
+            s=cmd.s if cmd is not None else None,
+        )
+    )
 
 
 def _result(

@@ -23,8 +23,7 @@ import signal
 import time
 from collections import Counter, deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from pathlib import Path as FsPath
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar, Protocol
 
 import numpy as np
@@ -34,6 +33,7 @@ from smz_rover import __version__
 from smz_rover.config import Config, ConfigError, check_admissible
 from smz_rover.core.angles import psi_to_heading_ned
 from smz_rover.core.design import DesignReport, design
+from smz_rover.core.fleet import FleetParams, follow_speed, neighbour_impacts
 from smz_rover.core.guidance import (
     Command,
     GuidanceState,
@@ -55,10 +55,13 @@ from smz_rover.mavlink.protocol import (
     mode_name,
     mode_of,
 )
+from smz_rover.mavlink.signing import load_signing_key
 from smz_rover.service.clock import Clock, LockstepClock, MonotonicClock, Timer
+from smz_rover.service.fleet import fleet_stamp, to_neighbours
 from smz_rover.service.mission import MissionDownload
 from smz_rover.service.notify import Notifier
 from smz_rover.service.sensing import PoseTracker, RangeTracker
+from smz_rover.service.statefile import StateWriter
 from smz_rover.service.supervisor import REASON_END, Action, Decision, Inputs, decide
 
 SEV_CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
@@ -70,6 +73,9 @@ _PHASE_GAIN = 0.1
 _STREAM_RETRY_S = 1.0
 _FAULT_HOLDOFF_S = 1.0  # a guidance fault stops the rover for at least this long
 _STREAM_MAX_TRIES = 5
+# Link latency: TIMESYNC round trips to the autopilot, the minimum of the last few
+# (scheduling jitter cannot inflate a minimum; a lasting delay shows within a few s).
+_RTT_SAMPLES = 3
 _RATE_WINDOW_S = 5.0
 # time_boot_ms going back by more than this means the autopilot restarted (a new
 # boot, or a new simulator on the same endpoint). Small steps back are reordering.
@@ -85,6 +91,7 @@ class Telemetry(Protocol):
     def publish_path(self, polyline_ne: list[tuple[float, float]], closed: bool) -> None: ...
     def event(self, kind: str, text: str, **fields: Any) -> None: ...
     def set_status_provider(self, fn: Callable[[], dict[str, Any]]) -> None: ...
+    def neighbours(self) -> list[dict[str, Any]]: ...  # other rovers' states (fleet)
     def close(self) -> None: ...
 
 
@@ -129,6 +136,7 @@ class Service:
         telemetry: Telemetry | None = None,
         hang_after_ticks: int | None = None,
         on_tick: Callable[[float, Decision, Command | None], None] | None = None,
+        write_state: bool = False,
     ) -> None:
         self.cfg = cfg
         self.log = logger or logging.getLogger("smz_rover.service")
@@ -144,8 +152,16 @@ class Service:
         self.period = 1.0 / cfg.guidance.rate_hz
         self.counters = Counters()
         self.loop_stats = LoopStats()
-        self.pose = PoseTracker()
+        # The jump gate's speed bound: twice the top speed R w_max (docs/service.md).
+        top_speed = vehicle.wheel_radius_m * vehicle.wheel_speed_max_rad_s
+        self.pose = PoseTracker(2.0 * top_speed, on_reacquired=self._pose_reacquired)
         self.ranges = RangeTracker(cfg.sensors)
+        self.fleet = (
+            FleetParams(cfg.vehicle.footprint_radius_m, cfg.fleet.range_m, cfg.fleet.max_age_s)
+            if cfg.fleet.enabled
+            else None
+        )
+        self.fleet_in_view = 0  # other rovers in the last step's readings
         self.blind_ahead = cfg.sensors.blind_ahead(self.design.sensor_range_needed_m)
         self.sensors_reach = not self.blind_ahead
         self.clock: Clock = LockstepClock()
@@ -157,6 +173,11 @@ class Service:
         except ValueError as exc:
             raise ConfigError(f"mavlink.endpoint: {exc}") from None
         self._key = self._signing_key()
+        # Only `smz-rover run` writes its state directory; embedded services (the
+        # scenario runner, the demo, tests) write nothing.
+        self._state = (
+            StateWriter(cfg.service.state_dir, self.status, self.log) if write_state else None
+        )
 
         # Autopilot state.
         self.ap_heartbeat_t = -math.inf
@@ -179,6 +200,13 @@ class Service:
         self._armed_once = False
         self._last_boot_ms: int | None = None
         self._stopping = False  # set by _shutdown: no tick may send after the final stop
+        # Measured link latency (s): what we receive is at most one round trip older
+        # than its arrival, so the freshness checks add it (a stream delayed by 200 ms
+        # arrives at its full rate and would otherwise look fresh however stale it is).
+        self.link_latency_s = 0.0
+        self._rtts: deque[float] = deque(maxlen=_RTT_SAMPLES)
+        self._timesync_sent: dict[int, float] = {}  # our request's ts1 (ns) -> sent at
+        self._latency_over_budget = False
         self._mission: MissionDownload | None = None
         self._pending_global_path: list[tuple[float, float]] | None = None
 
@@ -246,12 +274,17 @@ class Service:
             require_signing=self.cfg.mavlink.require_signing,
             on_state=self._on_transport_state,
             logger=self.log.getChild("link"),
+            accept_peer=self._from_autopilot,
         )
         if self.telemetry is not None:
             self.telemetry.set_status_provider(self.status)
             # zenoh.open can take a while: not on the loop. The path set before is
             # already held by the publisher.
-            await asyncio.to_thread(self.telemetry.start)
+            started = await asyncio.to_thread(self.telemetry.start)
+            if self.fleet is not None and not started:
+                self.log.error("fleet: telemetry did not start; other rovers are NOT avoided")
+        elif self.fleet is not None:
+            self.log.error("fleet: no telemetry (zenoh missing?): other rovers are NOT avoided")
         self.log.info(
             "smz-rover %s: %s, r_S = %.3f m, %.0f Hz, link %s",
             __version__,
@@ -272,6 +305,9 @@ class Service:
         self._heartbeat()  # udpout/tcp: let the autopilot (or a lockstep simulator) hear us
         self._every(1.0, self._heartbeat)
         self._every(1.0, self._housekeeping)
+        if self._state is not None:
+            self._state.save_soon()
+            self._every(self.cfg.service.state_interval_s, self._state.save_soon)
         self._schedule_from(self.clock.now() + self.period)
         await self._stop_event.wait()
         await self._shutdown()
@@ -297,6 +333,8 @@ class Service:
             await self.link.close()
         if self.telemetry is not None:
             await asyncio.to_thread(self.telemetry.close)  # joins its worker thread
+        if self._state is not None:
+            await self._state.save_final(self._exit_code)
         self.notifier.close()
 
     def _signing_key(self) -> bytes | None:
@@ -304,22 +342,9 @@ class Service:
         if path is None:
             return None
         try:
-            raw = FsPath(path).read_bytes()
-        except OSError as exc:
-            raise ConfigError(
-                f"mavlink.signing_key_file = {path!r}: cannot read: {exc.strerror}"
-            ) from None
-        text = raw.strip()
-        try:
-            key = bytes.fromhex(text.decode()) if len(text) == 64 else raw
-        except (UnicodeDecodeError, ValueError):
-            key = raw
-        if len(key) != 32:
-            raise ConfigError(
-                f"mavlink.signing_key_file = {path!r}: needs 32 bytes (or 64 hex digits), "
-                f"got {len(key)}"
-            )
-        return key
+            return load_signing_key(path)
+        except ValueError as exc:
+            raise ConfigError(f"mavlink.signing_key_file = {path!r}: {exc}") from None
 
     def _every(self, period: float, fn: Callable[[], None]) -> None:
         def fire() -> None:
@@ -397,10 +422,26 @@ class Service:
         if src_comp != mcfg.autopilot_component_id:
             if kind != "HEARTBEAT":
                 self.counters.ignored["other_component"] += 1
+            elif is_autopilot_heartbeat(msg):
+                # A second "autopilot" in our system: never ours to follow.
+                self.counters.ignored["other_autopilot"] += 1
             return
         handler = self._handlers.get(kind)
         if handler is not None:
             handler(self, msg, now)
+
+    def _from_autopilot(self, msg: Any) -> bool:
+        """udpin: only the autopilot's own frames may set where replies go."""
+        mcfg = self.cfg.mavlink
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        return src == (mcfg.autopilot_system_id, mcfg.autopilot_component_id)
+
+    def _pose_reacquired(self) -> None:
+        """A position jump was confirmed (EKF reset, reboot): the readings were placed
+        in the old frame, and the virtual target belongs to the old place."""
+        self.ranges.clear()
+        self.gstate = None
+        self._event("pose", "position jump confirmed: pose re-acquired", SEV_WARNING)
 
     def _on_heartbeat(self, msg: Any, now: float) -> None:
         if not is_autopilot_heartbeat(msg):
@@ -470,13 +511,54 @@ class Service:
 
     def _on_timesync(self, msg: Any, now: float) -> None:
         if msg.tc1 != 0:
-            return  # a reply to someone else's request
+            sent = self._timesync_sent.pop(int(msg.ts1), None)
+            if sent is not None:  # a reply to our own request (else someone else's)
+                self._on_round_trip(max(now - sent, 0.0))
+            return
         self.clock.observe_timesync(msg.ts1 / 1e9)
         self._maybe_tick()
         if self.link is not None:
             # tc1 = 0 would read as a request: at t = 0 exactly, say 1 ns.
             now_ns = max(int(self.clock.now() * 1e9), 1)
             self.link.send(self.link.mav.timesync_encode(now_ns, msg.ts1))
+
+    def _on_round_trip(self, rtt: float) -> None:
+        self._rtts.append(rtt)
+        self.link_latency_s = min(self._rtts)
+        budget = self.cfg.guidance.link_latency_s
+        over = self.link_latency_s > budget
+        # r_S = Y_max + B_S + u_d T_lag budgets `budget` of link latency (SPEC 4.5). More
+        # latency is more distance driven on old data: grow r_S by u_d x the excess, in
+        # 10 ms steps (no chatter), so the clearance certificate holds for the link we
+        # have; passages narrower than the new 2 r_S then stop the rover, as they should.
+        excess = math.ceil(max(self.link_latency_s - budget, 0.0) * 100.0) / 100.0
+        r_s = self.design.r_s_m + self.cfg.guidance.cruise_speed_m_s * excess
+        if r_s != self.params.r_s_m:
+            # The SMZ state carries over: C_OA, side and winding do not depend on r_S.
+            self.params = replace(self.params, r_s_m=r_s)
+            self.log.info(
+                "r_S = %.3f m for a measured link latency of %.0f ms",
+                r_s,
+                self.link_latency_s * 1e3,
+            )
+        if over != self._latency_over_budget:
+            self._latency_over_budget = over
+            if over:
+                ms, budget_ms = self.link_latency_s * 1e3, budget * 1e3
+                # (STATUSTEXT carries 50 characters: the short form goes out.)
+                text = f"link latency {ms:.0f} ms > budget {budget_ms:.0f}: r_S {r_s:.2f} m"
+                self._event("link", text, SEV_WARNING)
+            else:
+                self._event("link", "link latency back within r_S's budget", SEV_INFO)
+
+    def _request_timesync(self, now: float) -> None:
+        if self.link is None:
+            return
+        ts1 = max(int(now * 1e9), 1)
+        for old in [t for t, at in self._timesync_sent.items() if now - at > 10.0]:
+            del self._timesync_sent[old]  # never answered
+        self._timesync_sent[ts1] = now
+        self.link.send(self.link.mav.timesync_encode(0, ts1))
 
     def _on_mission(self, msg: Any, now: float) -> None:
         if self._mission is not None:
@@ -525,6 +607,12 @@ class Service:
         self._hold_requested_for = None
         self.reached = False
         self.gstate = None
+        # Idle from here on sends nothing, and the autopilot would keep the last
+        # setpoint until its GUID_TIMEOUT: one stop first. Harmless after a real reboot
+        # (MANUAL, disarmed); what keeps a spoofed or corrupted boot time from letting
+        # the rover coast on.
+        self._send_setpoint(0.0, 0.0)
+        self.counters.stops += 1
         if self.link_up:
             self._start_session()
 
@@ -563,6 +651,7 @@ class Service:
             req.acked, req.tries = False, 0
         self._request_streams()
         self._request_message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+        self._request_timesync(self.clock.now())  # the latency before the first drive
         if self.cfg.path.source == "mission" and self.path is None and self._mission is None:
             self._start_mission_download()
 
@@ -660,6 +749,7 @@ class Service:
         self._check_link(now)
         if self.link_up:
             self._request_streams()
+            self._request_timesync(now)
             if self.pose.origin is None:
                 self._request_message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
         if now - self._rate_window_t >= _RATE_WINDOW_S:
@@ -780,9 +870,10 @@ class Service:
             link_up=self.link_up,
             guided=self.ap_mode == RoverMode.GUIDED,
             armed=self.ap_armed,
-            pose_age_s=self.pose.age(now),
+            # Ages include the measured link latency (see link_latency_s).
+            pose_age_s=self.pose.age(now) + self.link_latency_s,
             pose_timeout_s=self.cfg.service.pose_timeout_s,
-            stale_ranges=tuple(self.ranges.stale_sources(now, timeout)),
+            stale_ranges=tuple(self.ranges.stale_sources(now + self.link_latency_s, timeout)),
             sensors_reach=self.sensors_reach,
             path_ready=self.path is not None,
             reached=self.reached,
@@ -811,12 +902,37 @@ class Service:
         assert self.path is not None
         pose = self.pose.planar(now)
         points = self.ranges.world_points(now, range_timeout)
+        rover_from = None
+        params = self.params
+        if self.fleet is not None and self.telemetry is not None:
+            # Other rovers enter the readings after the sensors' impacts (core.fleet).
+            others = to_neighbours(self.telemetry.neighbours(), self.pose.origin)
+            stamp = fleet_stamp(now, self.lockstep)
+            rovers, self.fleet_in_view = neighbour_impacts(
+                pose.x, pose.y, others, stamp, self.fleet
+            )
+            if self.fleet_in_view:
+                rover_from = len(points)
+                points = np.concatenate([points, rovers])
+                # Behind a slower rover going our way: follow it, beyond the SMZ's reach.
+                cruise = params.gains.cruise_speed_m_s
+                gap = 2.0 * params.r_s_m + params.gains.safety_margin_m
+                cap = follow_speed(pose.x, pose.y, pose.psi, others, stamp, self.fleet, gap, cruise)
+                if cap < cruise:
+                    params = replace(params, gains=replace(params.gains, cruise_speed_m_s=cap))
         if self.gstate is None:
             self.gstate = initial_state(self.path, pose)
         try:
             bearings, distances = relative(points, pose)
             self.gstate, cmd = step(
-                self.params, self.path, self.gstate, pose, bearings, distances, self.period
+                params,
+                self.path,
+                self.gstate,
+                pose,
+                bearings,
+                distances,
+                self.period,
+                rover_from,
             )
         except Exception as exc:  # a fault in the guidance: stop now, retry in a second
             self.counters.guidance_faults += 1
@@ -897,6 +1013,7 @@ class Service:
         if self.telemetry is None or not math.isfinite(self.pose.age(now)):
             return  # nothing to say before the first pose: (0, 0) would be a lie
         (north, east), yaw, _ = self.pose.position_and_heading(now)
+        origin = self.pose.origin
         state: dict[str, Any] = {
             "t": now,
             "north": north,
@@ -909,6 +1026,11 @@ class Service:
             "failsafe": self._decision.reason if self._decision.is_failsafe else None,
             "w_max": self.params.vehicle.wheel_speed_max_rad_s,
             "r_s": self.params.r_s_m,
+            # What the other rovers of a fleet need to avoid this one (docs/fleet.md).
+            "stamp": fleet_stamp(now, self.lockstep),
+            "footprint_m": self.params.vehicle.footprint_radius_m,
+            "v_ne": [self.pose.v_north, self.pose.v_east],
+            "origin": [origin.lat_deg, origin.lon_deg] if origin is not None else None,
         }
         if cmd is None:
             state.update(
@@ -957,11 +1079,13 @@ class Service:
             "link_up": self.link_up,
             "endpoint": self.cfg.mavlink.endpoint,
             "rate_hz": self.cfg.guidance.rate_hz,
-            "r_s_m": self.design.r_s_m,
+            "r_s_m": self.params.r_s_m,  # grown with the measured link latency
             "y_max_m": self.design.y_max_m,
             "cruise_speed_m_s": self.cfg.guidance.cruise_speed_m_s,
             "path_m": self.path.length if self.path is not None else None,
             "reached": self.reached,
+            "link_latency_ms": round(self.link_latency_s * 1e3, 1),
+            "fleet_in_view": self.fleet_in_view if self.fleet is not None else None,
             "measured_rates_hz": dict(self.measured_rates),
             "counters": {
                 "ticks": c.ticks,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -49,10 +50,120 @@ class Origin:
         return north, east
 
 
-class PoseTracker:
-    """The latest pose and when each part of it arrived (service clock)."""
+# The plausibility gate (docs/service.md, "Pose plausibility"). A new position must be
+# reachable from the last accepted one: within JUMP_SLACK_M plus max_speed times the
+# time since. max_speed defaults to twice the vehicle's top speed (R w_max): far beyond
+# what the rover does, well below a position kilometres away in one tick.
+JUMP_SLACK_M = 2.0
+# A jump is re-acquired (a genuine EKF reset or autopilot reboot) after this many
+# consecutive positions that agree with each other at the new place; until then the
+# pose is untrusted and the guidance stops (the pose counts as stale).
+REACQUIRE_MESSAGES = 5
+# A candidate place that no position has confirmed for this long gives way to a new one.
+CANDIDATE_EXPIRY_S = 1.0
+# time_boot_ms going back by at most this is reordering (dropped); by more, a reboot
+# (the daemon's rule, _REBOOT_STEP_BACK_MS): the message is taken, and a position at
+# a new place then goes through the jump gate like any other.
+STEP_BACK_MS = 1000
+YAW_LIMIT_RAD = 2.0 * math.pi  # ArduPilot sends (-pi, pi]; a little slack, no more
+YAW_RATE_LIMIT_RAD_S = 50.0
 
-    def __init__(self) -> None:
+
+class JumpGate:
+    """Accepts positions reachable from the last accepted one; re-acquires a new place
+    after ``REACQUIRE_MESSAGES`` consistent positions there."""
+
+    def __init__(self, max_speed_m_s: float) -> None:
+        self.max_speed = max_speed_m_s
+        self.ref: tuple[float, float, float] | None = None  # north, east, arrival
+        self.candidate: tuple[float, float, float] | None = None
+        self.count = 0
+        # The last position that fitted neither the reference nor the candidate, and
+        # how many consecutive such positions agree with it (see check()).
+        self.challenger: tuple[float, float, float] | None = None
+        self.challenger_count = 0
+
+    @property
+    def pending(self) -> bool:
+        """A jump was seen and is neither confirmed nor refuted yet."""
+        return self.candidate is not None
+
+    def _reachable(self, ref: tuple[float, float, float], n: float, e: float, t: float) -> bool:
+        dt = max(t - ref[2], 0.0)
+        return math.hypot(n - ref[0], e - ref[1]) <= JUMP_SLACK_M + self.max_speed * dt
+
+    def check(self, north: float, east: float, now: float) -> str:
+        """'ok' (accept), 'jump' (drop) or 'reacquired' (accept: a new place)."""
+        if self.ref is None:
+            self.ref = (north, east, now)
+            return "ok"
+        # A position reachable from the pending new place confirms it, even once enough
+        # time has passed for the old place to look reachable too, unless it is nearer
+        # the old place (the old stream goes on: the jump was an outlier).
+        to_ref = self._reachable(self.ref, north, east, now)
+        cand = self.candidate
+        if cand is not None and self._reachable(cand, north, east, now):
+            to_cand = math.hypot(north - cand[0], east - cand[1])
+            if to_ref and math.hypot(north - self.ref[0], east - self.ref[1]) <= to_cand:
+                cand = None
+        else:
+            cand = None
+        if cand is not None:
+            self.count += 1
+        elif to_ref:
+            self._clear((north, east, now))
+            return "ok"
+        elif self.candidate is None or now - self.candidate[2] > CANDIDATE_EXPIRY_S:
+            self.count = 1
+        else:
+            # An outlier of the outlier (e.g. spoofed positions during a genuine reset):
+            # dropped without resetting the count at the new place. But the candidate
+            # may itself be the outlier: a single spoofed position just before a genuine
+            # reset would otherwise hold off the genuine new place for up to
+            # CANDIDATE_EXPIRY_S, while the old reference's bound grows until the new
+            # place passes as reachable, and the jump is taken without re-acquisition
+            # (readings in the old frame kept). So outliers of the outlier that agree
+            # with each other take the candidate's place once they outnumber it.
+            ch = self.challenger
+            if ch is not None and self._reachable(ch, north, east, now):
+                self.challenger_count += 1
+            else:
+                self.challenger_count = 1
+            self.challenger = (north, east, now)
+            if self.challenger_count <= self.count:
+                return "jump"
+            self.count = self.challenger_count
+        self.candidate = (north, east, now)
+        self.challenger, self.challenger_count = None, 0
+        if self.count >= REACQUIRE_MESSAGES:
+            self._clear((north, east, now))
+            return "reacquired"
+        return "jump"
+
+    def _clear(self, ref: tuple[float, float, float]) -> None:
+        self.ref, self.candidate, self.count = ref, None, 0
+        self.challenger, self.challenger_count = None, 0
+
+
+def _backwards(last_ms: int | None, t_ms: int) -> bool:
+    """time_boot_ms older than the last one, but not by enough to be a reboot."""
+    return last_ms is not None and last_ms - STEP_BACK_MS <= t_ms < last_ms
+
+
+class PoseTracker:
+    """The latest pose and when each part of it arrived (service clock).
+
+    Every message is checked before it is used: non-finite or out-of-range fields,
+    time_boot_ms going backwards, and positions no vehicle could reach (the jump
+    gate) are dropped and counted in ``dropped`` by reason. ``on_reacquired`` is
+    called when a jump is confirmed: positions from before it are in another frame.
+    """
+
+    def __init__(
+        self,
+        max_speed_m_s: float = 2.0 * math.pi,
+        on_reacquired: Callable[[], None] | None = None,
+    ) -> None:
         self.north = self.east = 0.0
         self.yaw = 0.0  # NED, rad
         self.v_north = self.v_east = 0.0  # m/s, from LOCAL_POSITION_NED
@@ -64,43 +175,91 @@ class PoseTracker:
         self.global_hdg: float | None = None
         self.origin: Origin | None = None
         self.dropped: Counter[str] = Counter()
+        self.reacquired = 0  # confirmed jumps (EKF resets, reboots)
+        self.max_speed = max_speed_m_s
+        self._local_gate = JumpGate(max_speed_m_s)
+        self._global_gate = JumpGate(max_speed_m_s)
+        self._local_ms: int | None = None
+        self._attitude_ms: int | None = None
+        self._on_reacquired = on_reacquired
+
+    def _drop(self, reason: str) -> bool:
+        self.dropped[reason] += 1
+        return False
+
+    def _gate(self, gate: JumpGate, north: float, east: float, now: float) -> bool:
+        verdict = gate.check(north, east, now)
+        if verdict == "jump":
+            return self._drop("implausible_jump")
+        if verdict == "reacquired":
+            self.reacquired += 1
+            if self._on_reacquired is not None:
+                self._on_reacquired()
+        return True
 
     def on_local_position(self, msg: Any, now: float) -> bool:
-        x, y = float(msg.x), float(msg.y)
-        if not _finite(x, y):
-            self.dropped["non_finite"] += 1
+        try:
+            x, y = float(msg.x), float(msg.y)
+            vn, ve = float(msg.vx), float(msg.vy)
+            t_ms = int(msg.time_boot_ms)
+        except (TypeError, ValueError, OverflowError):
+            return self._drop("malformed")
+        if not _finite(x, y, vn, ve):
+            return self._drop("non_finite")
+        if math.hypot(vn, ve) > self.max_speed:
+            return self._drop("implausible_velocity")
+        if _backwards(self._local_ms, t_ms):
+            return self._drop("time_backwards")
+        if not self._gate(self._local_gate, x, y, now):
             return False
+        self._local_ms = t_ms
         self.north, self.east, self.local_t = x, y, now
-        vn, ve = float(msg.vx), float(msg.vy)
-        self.v_north, self.v_east = (vn, ve) if _finite(vn, ve) else (0.0, 0.0)
+        self.v_north, self.v_east = vn, ve
         return True
 
     def on_attitude(self, msg: Any, now: float) -> bool:
-        yaw = float(msg.yaw)
-        if not _finite(yaw):
-            self.dropped["non_finite"] += 1
-            return False
+        try:
+            yaw, rate = float(msg.yaw), float(msg.yawspeed)
+            t_ms = int(msg.time_boot_ms)
+        except (TypeError, ValueError, OverflowError):
+            return self._drop("malformed")
+        if not _finite(yaw, rate):
+            return self._drop("non_finite")
+        if abs(yaw) > YAW_LIMIT_RAD or abs(rate) > YAW_RATE_LIMIT_RAD_S:
+            return self._drop("out_of_range")
+        if _backwards(self._attitude_ms, t_ms):
+            return self._drop("time_backwards")
+        self._attitude_ms = t_ms
         self.yaw, self.attitude_t = yaw, now
-        rate = float(msg.yawspeed)
-        self.yaw_rate = rate if _finite(rate) else 0.0
+        self.yaw_rate = rate
         return True
 
     def on_origin(self, msg: Any) -> None:
         lat, lon = msg.latitude / 1e7, msg.longitude / 1e7
         if _finite(lat, lon) and abs(lat) <= 90 and abs(lon) <= 180:
             self.origin = Origin(lat, lon)
+        else:
+            self.dropped["out_of_range"] += 1
 
     def on_global_position(self, msg: Any, now: float) -> bool:
         if self.origin is None:
             return False
         lat, lon = msg.lat / 1e7, msg.lon / 1e7
-        if not (abs(lat) <= 90 and abs(lon) <= 180):
-            self.dropped["out_of_range"] += 1
+        hdg = int(msg.hdg)
+        if not (abs(lat) <= 90 and abs(lon) <= 180) or not (hdg < 36000 or hdg == UINT16_MAX):
+            return self._drop("out_of_range")
+        ne = self.origin.to_north_east(lat, lon)
+        if not self._gate(self._global_gate, ne[0], ne[1], now):
             return False
-        self.global_ne = self.origin.to_north_east(lat, lon)
-        self.global_hdg = None if msg.hdg == 65535 else math.radians(msg.hdg / 100.0)
+        self.global_ne = ne
+        self.global_hdg = None if hdg == UINT16_MAX else math.radians(hdg / 100.0)
         self.global_t = now
         return True
+
+    @property
+    def jump_pending(self) -> bool:
+        """A jump is being re-acquired: the pose is not to be trusted meanwhile."""
+        return self._local_gate.pending or self._global_gate.pending
 
     def age(self, now: float) -> float:
         """Age of the pose the guidance would use (the older of position and heading)."""
@@ -113,6 +272,10 @@ class PoseTracker:
             pos, pos_t = (self.north, self.east), self.local_t
         else:
             pos, pos_t = self.global_ne, self.global_t
+        if self.jump_pending:
+            # A position jumped and is being re-acquired: no pose is trusted meanwhile
+            # (it counts as never heard, so the guidance stops), whichever source.
+            pos_t = -math.inf
         if self.attitude_t > -math.inf or self.global_hdg is None:
             return pos, self.yaw, min(pos_t, self.attitude_t)
         return pos, self.global_hdg, min(pos_t, self.global_t)
@@ -171,14 +334,16 @@ class RangeTracker:
         if orientation not in self.configured_orientations:
             self.decode.drop("unconfigured_orientation")
             return
+        if _nothing_seen(msg):
+            # Not a drop: a sensor saying "free up to max_distance" is a good reading.
+            self.rangefinder_points[orientation] = _EMPTY
+            self.rangefinder_t[orientation] = now
+            return
         reading = decode_distance_sensor(msg, self.decode)
         if reading is None:
-            if not _nothing_seen(msg):
-                return
-            self.rangefinder_points[orientation] = _EMPTY
-        else:
-            b, d = reading
-            self.rangefinder_points[orientation] = to_world(pose, np.array([b]), np.array([d]))
+            return
+        b, d = reading
+        self.rangefinder_points[orientation] = to_world(pose, np.array([b]), np.array([d]))
         self.rangefinder_t[orientation] = now
 
     def stale_sources(self, now: float, timeout: float) -> list[str]:
@@ -190,6 +355,13 @@ class RangeTracker:
             if now - self.rangefinder_t.get(o, -math.inf) > timeout:
                 out.append(f"rangefinder {o}")
         return out
+
+    def clear(self) -> None:
+        """Forget every reading: they were placed with a pose in a frame that is gone
+        (a re-acquired jump). Each sensor counts as silent until it speaks again."""
+        self.lidar_points, self.lidar_t = _EMPTY, -math.inf
+        self.rangefinder_points.clear()
+        self.rangefinder_t.clear()
 
     def world_points(self, now: float, timeout: float) -> FloatArray:
         parts = []
@@ -212,10 +384,12 @@ def _has_data(msg: Any) -> bool:
 
 
 def _nothing_seen(msg: Any) -> bool:
-    """A DISTANCE_SENSOR beyond its max_distance with a valid signal: free ahead."""
+    """A DISTANCE_SENSOR beyond its max_distance with a valid signal: free ahead.
+    A message whose max_distance is below its min_distance says nothing."""
     try:
-        current, hi = float(msg.current_distance), float(msg.max_distance)
+        current, lo = float(msg.current_distance), float(msg.min_distance)
+        hi = float(msg.max_distance)
         quality = int(getattr(msg, "signal_quality", 0))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         return False
-    return math.isfinite(current) and current > hi and quality != 1
+    return _finite(current, lo, hi) and lo <= hi < current and quality != 1

@@ -34,7 +34,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -46,6 +46,9 @@ from smz_rover.sim.sensors import RangeSensors
 from smz_rover.sim.truth import TruthRow, write_truth_csv
 from smz_rover.sim.vehicle import SkidSteer
 from smz_rover.sim.world import World
+
+if TYPE_CHECKING:
+    from smz_rover.sim.faults import FaultSchedule
 
 MAVLinkMessage = Any  # pymavlink is untyped
 Outgoing = tuple[int, MAVLinkMessage]  # (source component id, message)
@@ -175,6 +178,12 @@ class Autopilot:
         # Called with every STATUSTEXT we send (mode changes, arming, collision...):
         # lets a runner or a test wait for an event instead of polling.
         self.on_statustext: Callable[[Autopilot, str], None] | None = None
+        # Fault injection (faults.py): the schedule is polled after every step; the
+        # link is "cut" during a link_drop or a silent reboot: nothing in or out.
+        self.faults: FaultSchedule | None = None
+        self.link_cut = False
+        self.cut_rx = 0  # messages lost to a cut link, each way
+        self.cut_tx = 0
 
         self._outbox: deque[tuple[float, int, MAVLinkMessage]] = deque()
         self._target: _Target | None = None
@@ -240,6 +249,9 @@ class Autopilot:
         return out
 
     def _send(self, msg: MAVLinkMessage, component: int | None = None) -> None:
+        if self.link_cut:
+            self.cut_tx += 1
+            return
         self._outbox.append((self.now + self.tx_delay_s, component or self.component_id, msg))
 
     def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> None:
@@ -257,6 +269,8 @@ class Autopilot:
 
     def start(self) -> None:
         """Emit what is due at t = 0 and record the first truth row. Call once."""
+        if self.faults is not None:
+            self.faults.poll(self)  # e.g. latency from t = 0
         self._record_truth()
         self._emit_due()
 
@@ -267,6 +281,8 @@ class Autopilot:
         v.command(u, r)
         v.step(self.dt)
         self.steps += 1
+        if self.faults is not None:
+            self.faults.poll(self)  # before this instant's messages: a fault at t acts at t
         now = self.now
         if not v.collided:
             self._margin -= abs(v.speed) * self.dt + self._obstacle_speed * self.dt
@@ -634,8 +650,16 @@ class Autopilot:
             return False
         return not component_too or getattr(msg, "target_component", 0) in (0, self.component_id)
 
+    def hears(self, msg: MAVLinkMessage) -> bool:
+        """False for a message lost to a cut link. A lockstep TIMESYNC reply still
+        passes: it is the simulation's clock, not traffic of the modelled link."""
+        return not self.link_cut or (msg.get_type() == "TIMESYNC" and int(msg.tc1) != 0)
+
     def handle(self, msg: MAVLinkMessage) -> None:
         """Apply one received message at the current simulation time."""
+        if not self.hears(msg):
+            self.cut_rx += 1
+            return
         if msg.get_srcSystem() == self.system_id and msg.get_srcComponent() in (
             self.component_id,
             self.lidar_component_id,

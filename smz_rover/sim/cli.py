@@ -17,7 +17,9 @@ from collections.abc import Sequence
 from typing import Any
 
 from smz_rover.config import ConfigError
+from smz_rover.mavlink.signing import load_signing_key
 from smz_rover.scenario.model import load_scenario
+from smz_rover.sim.faults import KINDS, Fault, FaultError, parse_fault
 from smz_rover.sim.run import DEFAULT_ENDPOINT, run_sim
 
 PROG = "smz-rover sim"
@@ -36,6 +38,13 @@ def _positive(text: str) -> float:
 def _non_negative(text: str) -> float:
     value = _positive(text) if text.strip() not in ("0", "0.0") else 0.0
     return value
+
+
+def _fault(text: str) -> Fault:
+    try:
+        return parse_fault(text)
+    except FaultError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
@@ -86,6 +95,26 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         default=0.0,
         metavar="S",
         help="extra delay of every message the vehicle sends (simulated seconds)",
+    )
+    p.add_argument(
+        "--fault",
+        type=_fault,
+        action="append",
+        default=[],
+        metavar="KIND[=V]@WHEN[:DUR]",
+        help=f"inject a fault (repeatable): KIND one of {', '.join(KINDS)}; WHEN sim seconds "
+        "or moving+S (S s after the rover first drives); DUR seconds (default: to the end). "
+        "E.g. link_drop@moving+2:5, lidar_off@20:1.5, reboot@30, latency=200@0",
+    )
+    p.add_argument(
+        "--signing-key-file",
+        metavar="FILE",
+        help="MAVLink 2 signing key (32 bytes or 64 hex digits): sign what the vehicle sends",
+    )
+    p.add_argument(
+        "--require-signing",
+        action="store_true",
+        help="drop received frames not signed with that key (needs --signing-key-file)",
     )
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")  # fmt: skip
 
@@ -144,8 +173,23 @@ async def _main(scenario: Any, args: argparse.Namespace) -> Any:
         system_id=args.system_id,
         tx_delay_s=args.latency,
         truth_csv=args.truth_csv,
+        faults=args.fault,
         stop=stop,
+        signing_key=_signing_key(args),
+        require_signing=args.require_signing,
     )
+
+
+def _signing_key(args: argparse.Namespace) -> bytes | None:
+    """The key file's 32 bytes; a bad file is a one-line error (exit 2)."""
+    if args.signing_key_file is None:
+        if args.require_signing:
+            raise ConfigError("--require-signing needs --signing-key-file")
+        return None
+    try:
+        return load_signing_key(args.signing_key_file)
+    except ValueError as exc:
+        raise ConfigError(f"--signing-key-file {args.signing_key_file}: {exc}") from None
 
 
 def sim_main(argv: Sequence[str] | None = None) -> int:

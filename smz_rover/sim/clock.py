@@ -22,7 +22,7 @@ import asyncio
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -86,12 +86,16 @@ async def run_lockstep(
     duration_s: float | None = None,
     grace_s: float = 2.0,
     startup_timeout_s: float = 30.0,
+    barrier: Callable[[float], Awaitable[None]] | None = None,
 ) -> None:
     """Run ``ap`` in lockstep with a controller ticking every ``period_s`` (see module doc).
 
     ``ap.dt`` must divide ``period_s`` (use ``lockstep_physics_dt``). Before the first
     tick the simulator waits up to ``startup_timeout_s`` for any message from a peer,
     re-sending its HEARTBEAT meanwhile so a listening (udpin) peer learns where it is.
+    ``barrier(t)``, when given, is awaited once the controller's tick at ``t`` is done
+    (its reply is in) and before the physics moves on: several simulators sharing one
+    barrier share one clock (the fleet runner).
     """
     steps_per_tick = round(period_s / ap.dt)
     if steps_per_tick < 1 or abs(steps_per_tick * ap.dt - period_s) > 1e-9:
@@ -133,6 +137,8 @@ async def run_lockstep(
                     "lockstep: no TIMESYNC reply at t=%.3f s within %.1f s, continuing (%d missed)",
                     ap.now, grace_s, misses,
                 )  # fmt: skip
+            if barrier is not None:
+                await barrier(ap.now)
             if _done(ap, stop, duration_s):
                 return
             # Each step's messages go out at once, so the controller decodes them while

@@ -4,15 +4,14 @@ Everything the simulated vehicle sends leaves through one link (one socket, tty 
 TCP connection), as from a real flight controller whose lidar bridge is routed
 through it: autopilot messages are packed by the link's own codec, the lidar
 component's by a second pymavlink encoder (own component id and sequence numbers)
-writing into the same link. Only the autopilot's messages are signed when signing
-is on.
+writing into the same link. With a signing key, both components' frames are signed.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable, Iterable
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -23,6 +22,7 @@ from smz_rover.mavlink.link import MavLink, signing_timestamp_now
 from smz_rover.scenario.model import Scenario
 from smz_rover.sim.autopilot import PHYSICS_DT_S, Autopilot, Outgoing
 from smz_rover.sim.clock import lockstep_physics_dt, run_lockstep, run_realtime
+from smz_rover.sim.faults import Fault, FaultSchedule
 
 # The service listens on udpin:127.0.0.1:14550 by default (MAVProxy's usual output),
 # so the simulator sends there, as SITL+MAVProxy would.
@@ -67,6 +67,9 @@ class LinkSender:
         enc = self._encoders.get(component)
         if enc is None:
             enc = mavlink.MAVLink(self._collect, self.link.mav.srcSystem, component)
+            # The link's signing state (key, one timestamp for all): with signing on,
+            # the lidar's frames are signed too, as a signing bridge's would be.
+            enc.signing = self.link.mav.signing
             self._encoders[component] = enc
         return enc
 
@@ -112,8 +115,12 @@ async def run_sim(
     component_id: int = 1,
     tx_delay_s: float = 0.0,
     truth_csv: str | None = None,
+    faults: Iterable[Fault] = (),
     stop: asyncio.Event | None = None,
     on_ready: Callable[[Autopilot, MavLink], None] | None = None,
+    lockstep_barrier: Callable[[float], Awaitable[None]] | None = None,
+    signing_key: bytes | None = None,
+    require_signing: bool = False,
 ) -> Autopilot:
     """Simulate ``scenario`` behind ``endpoint`` until ``stop`` is set or ``duration_s``
     of simulated time has passed (forever if neither); returns the Autopilot, whose
@@ -122,8 +129,14 @@ async def run_sim(
     ``lockstep_period_s`` switches to lockstep with a controller of that tick period
     (``speedup`` is then ignored). ``seed`` overrides the scenario's seed (sensor
     noise and dropouts). ``tx_delay_s`` delays every outgoing message by that much
-    simulated time. ``on_ready`` is called once the link is open, before time starts
+    simulated time. ``faults`` is a fault-injection schedule (``smz_rover.sim.faults``;
+    ``ap.faults.log`` then says when each started and ended). ``on_ready`` is called
+    once the link is open, before time starts
     (tests use it to learn the bound port and to reach the Autopilot).
+    ``lockstep_barrier`` is awaited after every lockstep tick (``run_lockstep``'s
+    ``barrier``): the fleet runner's shared clock. ``signing_key`` (32 bytes) signs
+    everything the vehicle sends; ``require_signing`` drops unsigned or badly signed
+    frames it receives (MavLink's arguments of the same names).
 
     Raises SimError (one line) when the endpoint is malformed or cannot be opened.
     """
@@ -144,8 +157,18 @@ async def run_sim(
         physics_dt=dt,
         tx_delay_s=tx_delay_s,
     )
+    schedule = list(faults)
+    if schedule:
+        ap.faults = FaultSchedule(schedule)
     stop = stop or asyncio.Event()
-    link = MavLink(ep, source_system=system_id, source_component=component_id, on_message=ap.handle)
+    link = MavLink(
+        ep,
+        source_system=system_id,
+        source_component=component_id,
+        on_message=ap.handle,
+        signing_key=signing_key,  # MAVLink 2 signing, as the service's (mavlink/signing.py)
+        require_signing=require_signing,
+    )
     await link.start()
     try:
         if ep.kind != "tcp" and not link.connected and link.local_address is None:
@@ -167,6 +190,7 @@ async def run_sim(
                 duration_s=duration_s,
                 grace_s=lockstep_grace_s,
                 startup_timeout_s=lockstep_startup_s,
+                barrier=lockstep_barrier,
             )
     finally:
         await link.close()

@@ -73,6 +73,7 @@ class FakeServiceDriver:
             "cruise_speed_m_s": self.speed,
             "path_m": self.length,
             "reached": False,
+            "link_latency_ms": 0.0,
             "fleet_in_view": None,
             "measured_rates_hz": {},
             "counters": {

@@ -34,6 +34,7 @@ from smz_rover.scenario.model import Scenario, load_scenario
 from smz_rover.service.daemon import Service
 from smz_rover.service.supervisor import Decision
 from smz_rover.sim.autopilot import Autopilot
+from smz_rover.sim.faults import Fault, FaultSchedule
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "sitl" / "scenarios"
@@ -238,6 +239,121 @@ class PtyPair:
                 os.close(fd)
 
 
+class SerialCable:
+    """The simulator's serial port wired to a device path the service opens, that can be
+    unplugged and plugged again, as a USB adapter that disappears and comes back.
+
+    Two ptys, their masters bridged in a thread. The service's side is reached through
+    ``path``, a symlink to its pty slave (like /dev/serial/by-id/...). ``unplug`` closes
+    that pty (the service's open port hangs up: EOF/EIO) and removes the path; ``plug``
+    creates a new pty at the same path. While unplugged, what the simulator sends is
+    lost. The bridge thread owns every fd it reads, so an unplug never races a read: it
+    is a request the thread carries out, woken through a pipe.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.sim_master, self._sim_slave = os.openpty()
+        tty.setraw(self._sim_slave)
+        os.set_blocking(self.sim_master, False)
+        self.sim_device = os.ttyname(self._sim_slave)
+        self._svc: tuple[int, int] | None = None  # (master, slave) while plugged
+        self._wake_r, self._wake_w = os.pipe()
+        self._requests: list[tuple[str, threading.Event]] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.unplugged_at: list[float] = []  # time.monotonic() of each unplug / plug
+        self.plugged_at: list[float] = []
+        self._do_plug()
+        self._thread = threading.Thread(target=self._bridge, name="serial-cable", daemon=True)
+        self._thread.start()
+
+    def _do_plug(self) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        tmp = self.path.with_suffix(".new")
+        tmp.symlink_to(os.ttyname(slave))
+        tmp.replace(self.path)  # atomic, like udev re-creating the by-id link
+        self._svc = (master, slave)
+        self.plugged_at.append(time.monotonic())
+
+    def _do_unplug(self) -> None:
+        assert self._svc is not None
+        master, slave = self._svc
+        self._svc = None
+        self.path.unlink()
+        os.close(master)
+        os.close(slave)
+        self.unplugged_at.append(time.monotonic())
+
+    def _request(self, what: str) -> None:
+        done = threading.Event()
+        with self._lock:
+            self._requests.append((what, done))
+        os.write(self._wake_w, b"x")
+        assert done.wait(5.0), f"serial cable: {what} not done"
+
+    def unplug(self) -> None:
+        self._request("unplug")
+
+    def plug(self) -> None:
+        self._request("plug")
+
+    def _bridge(self) -> None:
+        to_svc, to_sim = bytearray(), bytearray()
+        while not self._stop.is_set():
+            svc = self._svc[0] if self._svc is not None else None
+            rd = [self.sim_master, self._wake_r] + ([svc] if svc is not None else [])
+            wr = ([svc] if svc is not None and to_svc else []) + (
+                [self.sim_master] if to_sim else []
+            )
+            readable, writable, _ = select.select(rd, wr, [], 0.05)
+            if self._wake_r in readable:
+                os.read(self._wake_r, 64)
+                with self._lock:
+                    requests, self._requests = self._requests, []
+                for what, done in requests:
+                    if what == "unplug" and self._svc is not None:
+                        self._do_unplug()
+                        to_svc.clear()
+                    elif what == "plug" and self._svc is None:
+                        self._do_plug()
+                    done.set()
+                continue  # the fds may have changed
+            for fd in readable:
+                try:
+                    data = os.read(fd, 65536)
+                except (BlockingIOError, InterruptedError):
+                    continue
+                except OSError:
+                    data = b""  # a slave side with nobody on it: nothing to pass on
+                if fd == self.sim_master:
+                    if self._svc is not None:
+                        to_svc += data  # unplugged: lost, as on a dead cable
+                else:
+                    to_sim += data
+            for fd in writable:
+                buf = to_sim if fd == self.sim_master else to_svc
+                try:
+                    n = os.write(fd, buf)
+                except (BlockingIOError, InterruptedError):
+                    continue
+                except OSError:
+                    n = len(buf)
+                del buf[:n]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        fds = [self.sim_master, self._sim_slave, self._wake_r, self._wake_w]
+        if self._svc is not None:
+            fds += list(self._svc)
+        for fd in fds:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
 # -- the instrumented in-process simulator ----------------------------------------------
 
 
@@ -295,6 +411,13 @@ class SimHarness:
     sent: dict[str, list[float]] = field(default_factory=dict)  # type -> send times
     hold_heartbeat_t: float | None = None  # first HEARTBEAT sent that says HOLD
     muted: bool = False  # drop everything the vehicle sends (a dead downlink)
+    faults: list[Fault] = field(default_factory=list)  # run_sim's fault schedule
+    guid_timeout_s: float | None = None  # the vehicle's GUID_TIMEOUT (default 3 s)
+    # What the vehicle heard (a message lost to a cut link is not here), with the
+    # simulation time of arrival: STATUSTEXTs of the service (its decisions), and
+    # SET_MESSAGE_INTERVAL requests as (t, message id, interval us).
+    texts: list[tuple[float, str]] = field(default_factory=list)
+    intervals: list[tuple[float, int, float]] = field(default_factory=list)
     stop: asyncio.Event = field(default_factory=asyncio.Event)
     task: asyncio.Task[Autopilot] | None = None
     _watch: list[tuple[Callable[[Autopilot], bool], Callable[[Autopilot], None]]] = field(
@@ -320,6 +443,7 @@ class SimHarness:
                     speedup=self.speedup,
                     lockstep_period_s=self.lockstep_period_s,
                     lockstep_startup_s=10.0,
+                    faults=self.faults,
                     stop=self.stop,
                     on_ready=on_ready,
                 )
@@ -328,6 +452,8 @@ class SimHarness:
         finally:
             setattr(sim_run, "Autopilot", original)  # noqa: B010
         self.ap = ap
+        if self.guid_timeout_s is not None:
+            ap.params["GUID_TIMEOUT"] = self.guid_timeout_s
         addr = link.local_address
         self.port = addr[1] if addr else None
         return ap
@@ -340,6 +466,8 @@ class SimHarness:
     # hooks, called by the instrumented Autopilot
 
     def _received(self, ap: Autopilot, msg: Any) -> None:
+        if not ap.hears(msg):
+            return  # lost to a cut link (fault injection): the vehicle never got it
         kind = msg.get_type()
         if kind == "SET_POSITION_TARGET_LOCAL_NED":
             self.setpoints.append(
@@ -347,6 +475,10 @@ class SimHarness:
             )
         elif kind == "COMMAND_LONG":
             self.commands.append((ap.now, msg.get_srcComponent(), int(msg.command)))
+            if int(msg.command) == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                self.intervals.append((ap.now, int(msg.param1), float(msg.param2)))
+        elif kind == "STATUSTEXT":
+            self.texts.append((ap.now, str(msg.text).rstrip("\0")))
 
     def _stepped(self, ap: Autopilot) -> None:
         if not self._watch:
@@ -364,6 +496,8 @@ class SimHarness:
             return []
         for component, msg in out:
             kind = msg.get_type()
+            if kind == "HEARTBEAT" and component != ap.component_id:
+                kind = f"HEARTBEAT/{component}"  # the lidar bridge's: not the autopilot's
             self.last_sent[kind] = ap.now
             self.sent.setdefault(kind, []).append(ap.now)
             if (
@@ -401,6 +535,20 @@ class SimHarness:
 
     def at(self, t: float, action: Callable[[Autopilot], None]) -> asyncio.Future[float]:
         return self.when(lambda ap: ap.now >= t - 1e-9, action)
+
+    @property
+    def schedule(self) -> FaultSchedule:
+        assert self.ap is not None and self.ap.faults is not None, "no faults scheduled"
+        return self.ap.faults
+
+    def sent_between(self, kind: str, t0: float, t1: float) -> list[float]:
+        """When ``kind`` left the vehicle in [t0, t1] (simulation time, drain log)."""
+        return [x for x in self.sent.get(kind, []) if t0 - 1e-9 <= x <= t1 + 1e-9]
+
+    def first_sent_after(self, kind: str, t: float) -> float:
+        times = [x for x in self.sent.get(kind, []) if x >= t - 1e-9]
+        assert times, f"{kind} never sent after t={t}"
+        return times[0]
 
 
 async def within(fut: Awaitable[Any], timeout: float, what: str) -> Any:
@@ -441,6 +589,7 @@ class Tick:
     t: float
     decision: Decision
     cmd: Command | None
+    heartbeat_t: float = math.nan  # service time of the autopilot's last HEARTBEAT then
 
 
 @dataclass
@@ -450,15 +599,28 @@ class ServiceRun:
     cfg: Config
     lockstep: bool = False
     ticks: list[Tick] = field(default_factory=list)
+    # Every setpoint the service handed to its link, (service time, u, r, delivered?):
+    # what it *sent*, whether or not the link could carry it.
+    sent: list[tuple[float, float, float, bool]] = field(default_factory=list)
     service: Service | None = None
     task: asyncio.Task[int] | None = None
 
     def start(self) -> Service:
-        self.service = Service(
+        service = self.service = Service(
             self.cfg,
             lockstep=self.lockstep,
-            on_tick=lambda t, d, c: self.ticks.append(Tick(t, d, c)),
+            on_tick=lambda t, d, c: self.ticks.append(Tick(t, d, c, service.ap_heartbeat_t)),
         )
+        send = service._send_setpoint
+
+        def recording_send(u: float, r: float) -> None:
+            link = service.link
+            before = link.stats.tx_dropped if link is not None else 0
+            send(u, r)
+            ok = link is not None and link.stats.tx_dropped == before
+            self.sent.append((service.clock.now(), u, r, ok))
+
+        service._send_setpoint = recording_send  # type: ignore[method-assign]
         self.task = asyncio.create_task(self.service.run())
         return self.service
 

@@ -194,9 +194,11 @@ def test_link_loss_stops_and_restarted_simulator_recovers(tmp_path: Path) -> Non
         assert service.link_up
         assert any(sp.motion for sp in sim2.setpoints)
         bad = [sp for sp in sim2.setpoints if not (sp.mode == GUIDED and sp.armed)]
-        # Only the stop setpoints of the last ticks before the service hears the HOLD
-        # it asked for at the end of the path may reach a vehicle that is not GUIDED.
-        assert all(not sp.motion and sp.mode == HOLD for sp in bad), bad[:3]
+        # Only stops may reach a vehicle that is not GUIDED: the one sent when the new
+        # boot is seen (the restarted simulator's time starts again), and those of the
+        # last ticks before the service hears the HOLD it asked for at the end.
+        assert all(not sp.motion for sp in bad), bad[:3]
+        assert all(sp.mode == HOLD for sp in bad if sp.t > 1.0), bad[:3]
         v = ap2.vehicle
         assert distance_to_goal(sc, v.north, v.east) <= sc.guidance.goal_tolerance_m + 0.2
         assert service.counters.stops > 0

@@ -8,7 +8,7 @@ their age (as the service does over zenoh): no MAVLink, no simulator.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from hypothesis import given, settings
@@ -20,6 +20,7 @@ from smz_rover.core.fleet import (
     ARC_SPACING_M,
     FleetParams,
     Neighbour,
+    follow_speed,
     neighbour_impacts,
     predicted_centre,
 )
@@ -61,7 +62,7 @@ def test_impacts_lie_on_the_grown_disc_facing_the_rover(
     nearest = float(np.hypot(pts[:, 0] - x, pts[:, 1] - y).min())
     if gap > 0.0:
         # The closest impact is where the disc is closest: what the SMZ keeps B_S from.
-        assert abs(nearest - gap) <= ARC_SPACING_M**2 / max(grown, 1e-9) + 1e-9
+        assert abs(nearest - gap) <= 1e-9
         # ...and no point is on the far side of the disc (hidden from the rover).
         assert (
             np.hypot(pts[:, 0] - x, pts[:, 1] - y) <= math.hypot(gap + grown, grown) + 1e-9
@@ -116,8 +117,10 @@ class Rover:
     y: float
     psi: float
     state: GuidanceState
+    u_d: float = 1.0
     u: float = 0.0
     done: bool = False
+    loops: float = 0.0  # total turning, rad: a rover looping behind another winds up
     published: list[tuple[float, Neighbour]] = field(default_factory=list)
 
 
@@ -126,12 +129,15 @@ class FleetRun:
     reached: list[bool]
     min_distance_m: float
     needed_m: float  # footprints + B_S
+    turned_rad: list[float]
 
 
 def run_fleet(
     legs: list[tuple[tuple[float, float], tuple[float, float]]],
     *,
     u_d: float = 1.0,
+    speeds: list[float] | None = None,
+    follow: bool = True,
     fleet: bool = True,
     rule_of_the_road: bool = True,
     delay_s: float = 0.0,
@@ -145,11 +151,13 @@ def run_fleet(
     params = GuidanceParams(vehicle, gains, design(vehicle, gains, "closed_loop").r_s_m)
     fp = vehicle.footprint_radius_m
     rovers = []
-    for start, goal in legs:
+    for k, (start, goal) in enumerate(legs):
         path = Path([start, goal], 1.0, False)
         x, y = start[1], start[0]
         psi = math.atan2(goal[0] - start[0], goal[1] - start[1])
-        rovers.append(Rover(path, x, y, psi, initial_state(path, Pose(x, y, psi))))
+        rover = Rover(path, x, y, psi, initial_state(path, Pose(x, y, psi)))
+        rover.u_d = speeds[k] if speeds is not None else u_d
+        rovers.append(rover)
     fparams = FleetParams(fp, range_m=10.0, max_age_s=1.0)
     dt = 1.0 / rate_hz
     every = round(rate_hz / publish_hz)
@@ -172,7 +180,12 @@ def run_fleet(
             pts, _ = neighbour_impacts(r.x, r.y, others, t, fparams)
             b, d = relative(pts, pose)
             rover_from = 0 if rule_of_the_road else None  # None: as if seen by a lidar
-            r.state, cmd = step(params, r.path, r.state, pose, b, d, dt, rover_from)
+            cruise = r.u_d
+            if follow:
+                gap = 2.0 * params.r_s_m + gains.safety_margin_m
+                cruise = follow_speed(r.x, r.y, r.psi, others, t, fparams, gap, r.u_d)
+            own = replace(params, gains=replace(gains, cruise_speed_m_s=cruise))
+            r.state, cmd = step(own, r.path, r.state, pose, b, d, dt, rover_from)
             r.done = r.done or cmd.reached
             commands.append((0.0, 0.0) if r.done else (cmd.u, cmd.r))
         for r, (u, w) in zip(rovers, commands, strict=True):
@@ -180,12 +193,14 @@ def run_fleet(
             r.x += u * dt * math.cos(r.psi)
             r.y += u * dt * math.sin(r.psi)
             r.psi += w * dt
+            r.loops += abs(w) * dt
         for i, a in enumerate(rovers):
             for b_ in rovers[i + 1 :]:
                 min_d = min(min_d, math.hypot(a.x - b_.x, a.y - b_.y))
         if all(r.done for r in rovers):
             break
-    return FleetRun([r.done for r in rovers], min_d, 2 * fp + gains.safety_margin_m)
+    needed = 2 * fp + gains.safety_margin_m
+    return FleetRun([r.done for r in rovers], min_d, needed, [r.loops for r in rovers])
 
 
 @settings(max_examples=25, deadline=None)
@@ -241,3 +256,19 @@ def test_a_delayed_state_degrades_the_separation_gracefully() -> None:
         assert all(late.reached)
         # The age is known (stamps), so extrapolation absorbs most of the delay.
         assert late.min_distance_m >= base.needed_m - 0.3 * delay, (delay, late, base)
+
+
+def test_a_convoy_follows_a_slower_leader_then_goes_round_it_when_it_stops() -> None:
+    """Three rovers on one line, 4 m apart; the leader at 1 m/s stops 8 m short of the
+    others' goals. With following, the followers queue behind it at 2 r_S + B_S (the
+    leader drives straight, undisturbed), then pass it once it is parked. Without,
+    they overtake it through the SMZ while it moves, and push it off its line."""
+    legs = [((0.0, 8.0), (0.0, 22.0)), ((0.0, 4.0), (0.0, 30.0)), ((0.0, 0.0), (0.0, 26.0))]
+    speeds = [1.0, 2.0, 2.0]
+    run = run_fleet(legs, speeds=speeds, timeout_s=90.0)
+    assert all(run.reached), run
+    assert run.min_distance_m >= run.needed_m, run
+    assert run.turned_rad[0] < 0.05, run  # the leader never had to avoid anyone
+    assert max(run.turned_rad[1:]) < 2.0 * math.pi, run  # one pass each, no loops
+    overtaking = run_fleet(legs, speeds=speeds, follow=False, timeout_s=90.0)
+    assert overtaking.turned_rad[0] > 1.0, overtaking

@@ -1,0 +1,859 @@
+"""Byte-level fuzz of the service's receive path: ``python -m smz_rover.bench fuzz``.
+
+A real :class:`Service` with a real :class:`MavLink` codec (no socket: bytes go
+straight into the link's parser, as a datagram's would) drives a toy vehicle around
+a closed loop with a pillar on it, while a seeded generator mixes into the genuine
+stream: garbage bytes, truncated frames, bad CRCs, wrong lengths, unknown ids and
+flags, unsigned and forged frames (with signing), intruders (other systems, a second
+"autopilot", a ground station spoofing ranges) and valid frames with hostile values
+(NaN and infinity, out-of-range orientations, zero and UINT16_MAX distances,
+increment 0, time going backwards, a position 10 km away). Rarely, the genuine
+autopilot resets its EKF (the position jumps) or reboots.
+
+Checked for every frame: nothing raises. For every bad frame fed on a clean parser:
+it is dropped and counted once by reason (link ``rx_bad``, service ``ignored``,
+pose/range ``dropped``), and the pose and readings are unchanged. For every setpoint
+the service sends: finite, u >= 0, within the wheel limits (``within_wheel_limits``
+leaves it unchanged), and zero while a position jump is being re-acquired.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import random
+import struct
+import time
+import traceback
+from collections import Counter, deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from smz_rover.config import Config, parse_config
+from smz_rover.core.law import within_wheel_limits
+from smz_rover.mavlink.link import MavLink
+from smz_rover.mavlink.protocol import UINT16_MAX
+from smz_rover.service.clock import LockstepClock
+from smz_rover.service.daemon import Service
+from smz_rover.service.sensing import EARTH_RADIUS_M, JUMP_SLACK_M
+
+PERIOD_S = 0.05  # the vehicle's pose stream, and the guidance rate (20 Hz)
+GUIDED = 15
+LIDAR_COMP = 158
+PILLAR = (0.0, 10.0, 0.5)  # north, east, radius: on the first leg of the loop
+ORIGIN = (47.3977, 8.5456)  # GPS_GLOBAL_ORIGIN, degrees
+KEY = bytes(range(32))
+WRONG_KEY = bytes(range(100, 132))
+SIGNING_T0 = 1 << 47  # 10 us units since 2015: 2059
+LIDAR_MAX_CM, RF_MIN_CM, RF_MAX_CM = 1200, 20, 700
+
+CONFIG_DOC: dict[str, Any] = {
+    "path": {
+        "waypoints": [[0, 0], [0, 20], [20, 20], [20, 0]],
+        "closed": True,
+        "fillet_radius_m": 2.0,
+    },
+    "sensors": {
+        "lidar": {"component_id": LIDAR_COMP, "frame": "body"},
+        "rangefinders": [{"orientation": 0, "min_range_m": 0.2, "max_range_m": 7.0}],
+    },
+    "service": {"engage": "wait"},
+}
+
+# Which check applies to a fed frame.
+NO_CHECK = ""  # anything may happen but an exception (garbage, truncation, odd but valid)
+LINK = "link"  # the codec drops it: rx_bad += 1 or more, nothing delivered
+SERVICE = "service"  # delivered, then dropped by the service: one counter += 1 exactly
+
+
+def fuzz_config() -> Config:
+    return parse_config(CONFIG_DOC, "fuzz")
+
+
+class _ManualClock(LockstepClock):
+    """The harness owns time: the autopilot's TIMESYNC and time_boot_ms (hostile
+    here) move nothing, as with the monotonic clock in production."""
+
+    def observe_timesync(self, sender_time_s: float) -> None:
+        return
+
+
+class CheckingLink(MavLink):
+    """A MavLink whose sending side checks every setpoint instead of transmitting."""
+
+    def __init__(self, service: Service, **kw: Any) -> None:
+        mcfg = service.cfg.mavlink
+        super().__init__(
+            "udpin:127.0.0.1:0",
+            source_system=mcfg.system_id,
+            source_component=mcfg.component_id,
+            on_message=service._on_message,
+            **kw,
+        )
+        self._up = True  # never opened: sending only packs and checks
+        self.service = service
+        self.vehicle = service.params.vehicle
+        self.setpoints = 0
+        self.moving = 0
+        self.last = (0.0, 0.0)  # (u, r) last sent: the toy vehicle follows it
+        self.violations: list[str] = []
+
+    def send(self, msg: Any) -> bool:
+        msg.pack(self.mav)  # an encoding error (a field out of range) raises, as on a link
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.stats.tx_msgs += 1
+        if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+            self._check(float(msg.vx), -float(msg.yaw_rate))
+        return True
+
+    def _check(self, u: float, r: float) -> None:
+        self.setpoints += 1
+        bad = ""
+        if not (math.isfinite(u) and math.isfinite(r)):
+            bad = "non-finite"
+        elif u < 0.0:
+            bad = "reversing"
+        elif within_wheel_limits(u, r, self.vehicle)[2]:
+            bad = "beyond the wheel limits"
+        elif (u or r) and self.service.pose.jump_pending:
+            bad = "motion while a position jump is being re-acquired"
+        if bad:
+            self.violations.append(f"setpoint {self.setpoints}: u={u!r} r={r!r}: {bad}")
+            u, r = 0.0, 0.0
+        if u or r:
+            self.moving += 1
+        self.last = (u, r)
+
+
+@dataclass
+class FuzzReport:
+    seed: int
+    signing: bool
+    frames: int = 0
+    ticks: int = 0
+    by_kind: Counter[str] = field(default_factory=Counter)
+    checked: int = 0  # bad frames fed on a clean parser, whose drop was verified
+    crc_collisions: int = 0  # corrupted frames that the CRC let through as valid
+    unaccounted: Counter[str] = field(default_factory=Counter)  # kinds that failed it
+    examples: list[str] = field(default_factory=list)
+    exceptions: int = 0
+    first_traceback: str = ""
+    setpoints: int = 0
+    moving_setpoints: int = 0
+    violations: list[str] = field(default_factory=list)
+    resets: int = 0  # genuine EKF resets and reboots injected
+    reacquired: int = 0
+    max_reacquire_ticks: int = 0
+    distance_m: float = 0.0
+    rx_bad: dict[str, int] = field(default_factory=dict)
+    ignored: dict[str, int] = field(default_factory=dict)
+    pose_dropped: dict[str, int] = field(default_factory=dict)
+    range_dropped: dict[str, int] = field(default_factory=dict)
+    guidance_faults: int = 0
+    elapsed_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return not (
+            self.exceptions
+            or self.unaccounted
+            or self.violations
+            or self.guidance_faults
+            or self.rx_bad.get("callback_error", 0)
+            or self.rx_bad.get("parser_exception", 0)
+        )
+
+
+TRACE_HEAD, TRACE_TAIL = 60, 20  # positions kept in a reset's trace: first, last
+
+
+@dataclass
+class ResetTrace:
+    """One genuine EKF reset or reboot, and the positions the service saw after it
+    (``--trace-resets``): the first ``TRACE_HEAD`` and the last ``TRACE_TAIL`` before
+    the next event, each with the gate's verdict and state."""
+
+    index: int
+    tick: int
+    kind: str  # "ekf" or "reboot"
+    step_m: float
+    allowed_m: float
+    counted: bool  # must be re-acquired before the next event
+    reacquired_tick: int | None = None
+    head: list[str] = field(default_factory=list)
+    tail: deque[str] = field(default_factory=lambda: deque(maxlen=TRACE_TAIL))
+    seen: int = 0
+
+    def add(self, line: str) -> None:
+        self.seen += 1
+        if len(self.head) < TRACE_HEAD:
+            self.head.append(line)
+        else:
+            self.tail.append(line)
+
+    def summary(self) -> str:
+        took = "-" if self.reacquired_tick is None else str(self.reacquired_tick - self.tick)
+        return (
+            f"reset {self.index} at tick {self.tick} ({self.kind}): step {self.step_m:.2f} m "
+            f"(bound {self.allowed_m:.2f} m), {'counted' if self.counted else 'not counted'}, "
+            f"re-acquired after {took} ticks"
+        )
+
+    def lines(self) -> list[str]:
+        out = [self.summary(), *(f"    {x}" for x in self.head)]
+        if self.seen > len(self.head) + len(self.tail):
+            out.append(f"    ... {self.seen - len(self.head) - len(self.tail)} more ...")
+        return out + [f"    {x}" for x in self.tail]
+
+
+def _gate_state(gate: Any) -> str:
+    def p(x: tuple[float, float, float] | None) -> str:
+        return "-" if x is None else f"({x[0]:.2f},{x[1]:.2f} @{x[2]:.2f})"
+
+    return (
+        f"ref {p(gate.ref)} cand {p(gate.candidate)} n={gate.count} "
+        f"challenger {p(gate.challenger)} n={gate.challenger_count}"
+    )
+
+
+def _encoder(system: int, component: int, key: bytes | None) -> Any:
+    enc = M.MAVLink(None, system, component)
+    if key is not None:
+        enc.signing.secret_key = key
+        enc.signing.sign_outgoing = True
+        enc.signing.link_id = 0
+        # A fixed start, not the wall clock: the signature bytes (which the parser may
+        # resync on after a truncated frame) and so the whole run follow from the seed.
+        # Far in the future (2059), so the service's codec takes it as a new stream.
+        enc.signing.timestamp = SIGNING_T0
+    return enc
+
+
+def _pack(enc: Any, msg: Any, v1: bool = False) -> bytes:
+    data = bytes(msg.pack(enc, force_mavlink1=v1))
+    enc.seq = (enc.seq + 1) % 256
+    return data
+
+
+def _packer(enc: Any, msg: Any) -> Callable[[], tuple[bytes, str]]:
+    return lambda: (_pack(enc, msg), NO_CHECK)
+
+
+def _ray_to_pillar(n: float, e: float, bearing_ned: float) -> float:
+    """Distance (m) from (n, e) along a bearing (clockwise from north) to the pillar."""
+    pn, pe, radius = PILLAR
+    dn, de = math.cos(bearing_ned), math.sin(bearing_ned)
+    fn, fe = pn - n, pe - e
+    along = fn * dn + fe * de
+    across2 = fn * fn + fe * fe - along * along
+    if along <= 0.0 or across2 > radius * radius:
+        return math.inf
+    return along - math.sqrt(radius * radius - across2)
+
+
+def _cm(d: float, max_cm: int) -> int:
+    """A range in cm as a sensor reports it: max + 1 when nothing is in reach."""
+    # Inside the pillar (the toy vehicle has no collisions) a sensor reads 0.
+    return round(max(d, 0.0) * 100) if d * 100 <= max_cm else max_cm + 1
+
+
+class Fuzzer:
+    """One seeded fuzz run. ``run(frames)`` feeds at least that many frames."""
+
+    def __init__(
+        self,
+        seed: int,
+        *,
+        signing: bool = False,
+        hostile_per_tick: float = 6.0,
+        events_every: tuple[int, int] = (1500, 2500),
+        trace_resets: bool = False,
+    ) -> None:
+        self.rng = random.Random(seed)
+        self.report = FuzzReport(seed, signing)
+        self.signing = signing
+        self.hostile_per_tick = hostile_per_tick
+        self.cfg = fuzz_config()
+        # Quiet: hostile input makes the service log (rate-limited) warnings by design.
+        quiet = logging.getLogger("smz_rover.bench.fuzz.service")
+        quiet.disabled = True
+        service = Service(self.cfg, logger=quiet)
+        self.clock = _ManualClock()
+        service.clock = self.clock
+        key = KEY if signing else None
+        self.link = CheckingLink(service, signing_key=key, require_signing=signing)
+        service.link = self.link
+        self.service = service
+        service._load_configured_path()
+        self.clock.advance_to(0.0)
+        service._every(1.0, service._heartbeat)
+        service._every(1.0, service._housekeeping)
+        service._schedule_from(PERIOD_S)
+
+        self.ap = _encoder(1, 1, key)
+        self.lidar = _encoder(1, LIDAR_COMP, key)
+        # Intruders never hold the key.
+        self.second_ap = _encoder(1, 42, None)
+        self.other_vehicle = _encoder(2, 1, None)
+        self.gcs = _encoder(255, 190, None)
+        self.forger = _encoder(1, 1, WRONG_KEY)
+        self.unsigned_ap = _encoder(1, 1, None)
+
+        # The toy vehicle: truth in a world frame; the autopilot reports it in its local
+        # frame, truth - offset (an EKF reset or a reboot moves the offset).
+        self.k = 0
+        self.north, self.east, self.yaw = 0.0, 0.0, math.pi / 2
+        self.offset = (0.0, 0.0)
+        self.boot_t0 = -5.0  # time_boot_ms = 5 s at the start
+        self.events_every = events_every  # ticks between genuine EKF resets / reboots
+        self.next_event = self.rng.randint(*events_every)
+        self.reset_at: int | None = None
+        self.reacquired_seen = 0
+        self._feeding = ""  # the kind of the frame being fed (for the reset trace)
+        self.traces: list[ResetTrace] = []
+        self.trace_resets = trace_resets
+        if trace_resets:
+            self._trace_positions()
+
+        self._kinds: list[tuple[str, Callable[[], tuple[bytes, str]]]] = []
+        weights: list[float] = []
+        for name, weight in HOSTILE_WEIGHTS.items():
+            if name in ("unsigned", "bad_signature") and not signing:
+                continue
+            self._kinds.append((name, getattr(self, f"_h_{name}")))
+            weights.append(weight)
+        self._cum = [sum(weights[: i + 1]) for i in range(len(weights))]
+
+    # -- bookkeeping ----------------------------------------------------------------
+
+    def _trace_positions(self) -> None:
+        """Wrap the pose tracker's position handlers: each call after a genuine event
+        is recorded in the current reset's trace (time, frame kind, position, verdict,
+        drop reason, gate state)."""
+        pose = self.service.pose
+        for name, gate in (
+            ("on_local_position", pose._local_gate),
+            ("on_global_position", pose._global_gate),
+        ):
+            inner = getattr(pose, name)
+
+            def traced(msg: Any, now: float, inner: Any = inner, gate: Any = gate) -> bool:
+                before = Counter(pose.dropped)
+                took = bool(inner(msg, now))
+                if self.traces and self.traces[-1].reacquired_tick is None:
+                    why = ",".join((pose.dropped - before).keys()) or ("taken" if took else "-")
+                    src = "LPN" if gate is pose._local_gate else "GPI"
+                    where = (
+                        f"{float(msg.x):.2f},{float(msg.y):.2f}"
+                        if src == "LPN"
+                        else f"{msg.lat},{msg.lon}"
+                    )
+                    self.traces[-1].add(
+                        f"k={self.k} t={now:.2f} {src} {self._feeding} ms={msg.time_boot_ms} "
+                        f"({where}) -> {why}; {_gate_state(gate)}"
+                    )
+                return took
+
+            setattr(pose, name, traced)
+
+    def _dropped_total(self) -> int:
+        s = self.service
+        return (
+            sum(self.link.stats.rx_bad.values())
+            + sum(s.counters.ignored.values())
+            + sum(s.pose.dropped.values())
+            + sum(s.ranges.decode.dropped.values())
+        )
+
+    def _snapshot(self) -> tuple[Any, ...]:
+        p, r = self.service.pose, self.service.ranges
+        return (
+            p.north, p.east, p.yaw, p.v_north, p.v_east, p.yaw_rate,
+            p.local_t, p.attitude_t, p.global_t, p.global_ne, p.global_hdg,
+            r.lidar_t, tuple(sorted(r.rangefinder_t.items())),
+            self.service.ap_mode, self.service.ap_armed, self.service.ap_heartbeat_t,
+        )  # fmt: skip
+
+    def feed(self, kind: str, data: bytes, check: str) -> None:
+        rep = self.report
+        rep.frames += 1
+        rep.by_kind[kind] += 1
+        self._feeding = kind
+        clean = self.link.mav.buf_len() == 0  # no partial frame left to swallow this one
+        if check and clean:
+            before = self._dropped_total()
+            msgs = self.link.stats.rx_msgs
+            snap = self._snapshot()
+        try:
+            self.link._feed(data)
+        except Exception:  # what the test is for: must never happen
+            rep.exceptions += 1
+            if not rep.first_traceback:
+                rep.first_traceback = traceback.format_exc()
+            return
+        if not (check and clean):
+            return
+        rep.checked += 1
+        delta = self._dropped_total() - before
+        if check == LINK and self.link.stats.rx_msgs != msgs:
+            # A corrupted frame whose 16-bit CRC still matches (1 in 65536): it is a
+            # valid frame now, and the service's own checks apply to it.
+            rep.crc_collisions += 1
+            return
+        # Link drops count one or more (a bad frame can leave bytes that are garbage
+        # too); a service drop is one message delivered and counted exactly once.
+        counted = (
+            delta >= 1 if check == LINK else delta == 1 and self.link.stats.rx_msgs == msgs + 1
+        )
+        good = counted and self._snapshot() == snap
+        if not good:
+            rep.unaccounted[kind] += 1
+            if len(rep.examples) < 10:
+                rep.examples.append(f"{kind}: {data.hex()} (dropped +{delta})")
+
+    # -- the genuine vehicle ----------------------------------------------------------
+
+    @property
+    def t(self) -> float:
+        return self.k * PERIOD_S
+
+    @property
+    def boot_ms(self) -> int:
+        return int((self.t - self.boot_t0) * 1000) & 0xFFFFFFFF
+
+    def local(self) -> tuple[float, float]:
+        return self.north - self.offset[0], self.east - self.offset[1]
+
+    def _integrate(self) -> None:
+        u, r = self.link.last
+        yaw_rate = -r  # NED, clockwise
+        self.yaw = (self.yaw + yaw_rate * PERIOD_S + math.pi) % (2 * math.pi) - math.pi
+        self.north += u * math.cos(self.yaw) * PERIOD_S
+        self.east += u * math.sin(self.yaw) * PERIOD_S
+        self.report.distance_m += abs(u) * PERIOD_S
+
+    def _genuine_event(self) -> None:
+        """An EKF reset (the local frame shifts 5-50 m) or a reboot (time_boot_ms
+        restarts, the local origin moves to where the vehicle is)."""
+        self.next_event = self.k + self.rng.randint(*self.events_every)
+        self.report.resets += 1
+        before = self.local()
+        kind = "ekf" if self.rng.random() < 0.5 else "reboot"
+        if kind == "ekf":
+            d, a = self.rng.uniform(5.0, 50.0), self.rng.uniform(-math.pi, math.pi)
+            self.offset = (self.offset[0] + d * math.cos(a), self.offset[1] + d * math.sin(a))
+        else:
+            self.boot_t0 = self.t - 3.0
+            self.offset = (self.north - self.rng.uniform(-1, 1), self.east)
+        if self.reset_at is not None:
+            self.report.unaccounted["reset_not_reacquired"] += 1
+        # A small step (a reboot near the old origin) may pass the jump gate as it is;
+        # one beyond what the vehicle does in half a second must be re-acquired before
+        # the next event.
+        step = math.hypot(self.local()[0] - before[0], self.local()[1] - before[1])
+        allowed = JUMP_SLACK_M + self.service.pose.max_speed * 0.5
+        self.reset_at = self.k if step > allowed else None
+        if self.trace_resets:
+            self.traces.append(
+                ResetTrace(self.report.resets, self.k, kind, step, allowed, step > allowed)
+            )
+
+    def genuine(self) -> list[tuple[Any, Any]]:
+        """This tick's genuine messages, with their encoders (packed when fed: signing
+        timestamps must grow in the order the frames arrive)."""
+        ap, ms = self.ap, self.boot_ms
+        n, e = self.local()
+        u, r = self.link.last
+        out: list[tuple[Any, Any]] = []
+        if self.k % 20 == 1:
+            base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED
+            hb = M.MAVLink_heartbeat_message(10, 3, base, GUIDED, M.MAV_STATE_ACTIVE, 3)
+            out.append((ap, hb))
+            lat_e7, lon_e7 = (round(x * 1e7) for x in ORIGIN)
+            out.append((ap, M.MAVLink_gps_global_origin_message(lat_e7, lon_e7, 0)))
+        vn, ve = u * math.cos(self.yaw), u * math.sin(self.yaw)
+        out.append((ap, M.MAVLink_local_position_ned_message(ms, n, e, 0.0, vn, ve, 0.0)))
+        out.append((ap, M.MAVLink_attitude_message(ms, 0.0, 0.0, self.yaw, 0.0, 0.0, -r)))
+        if self.k % 4 == 0:
+            lat = ORIGIN[0] + math.degrees(n / EARTH_RADIUS_M)
+            lon = ORIGIN[1] + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(ORIGIN[0]))))
+            hdg = round(math.degrees(self.yaw) % 360.0 * 100) % 36000
+            gpi = M.MAVLink_global_position_int_message(
+                ms, round(lat * 1e7), round(lon * 1e7), 0, 0, 0, 0, 0, hdg
+            )
+            out.append((ap, gpi))
+        if self.k % 2 == 0:
+            distances = []
+            for i in range(72):
+                d = _ray_to_pillar(self.north, self.east, self.yaw + math.radians(5 * i))
+                distances.append(_cm(d, LIDAR_MAX_CM))
+            od = M.MAVLink_obstacle_distance_message(
+                ms * 1000, 0, distances, 5, 5, LIDAR_MAX_CM, 5.0, 0.0, 12
+            )
+            out.append((self.lidar, od))
+            d = _ray_to_pillar(self.north, self.east, self.yaw)
+            cm = _cm(d, RF_MAX_CM)
+            ds = M.MAVLink_distance_sensor_message(ms, RF_MIN_CM, RF_MAX_CM, cm, 0, 0, 0, 0)
+            out.append((ap, ds))
+        return out
+
+    # -- the run ----------------------------------------------------------------------
+
+    def tick(self) -> None:
+        self.k += 1
+        self.report.ticks += 1
+        self._integrate()
+        try:
+            self.clock.advance_to(self.t)  # deadline ticks, heartbeats, housekeeping
+        except Exception:
+            self.report.exceptions += 1
+            if not self.report.first_traceback:
+                self.report.first_traceback = traceback.format_exc()
+        event = self.k >= self.next_event
+        if event:
+            self._genuine_event()
+        # A reboot not yet seen by the service (its first frames were swallowed by a
+        # truncated one): the next frame with this boot's time, hostile or not, is the
+        # one that reveals it.
+        event = event or (self.service._last_boot_ms or 0) > self.boot_ms + 1000
+        plan: list[tuple[str, Callable[[], tuple[bytes, str]]]] = [
+            ("genuine", _packer(enc, msg)) for enc, msg in self.genuine()
+        ]
+        count = min(int(self.rng.expovariate(1.0 / self.hostile_per_tick)), 60)
+        for _ in range(count):
+            plan.insert(self.rng.randint(0, len(plan)), self._pick())
+        for name, build in plan:
+            data, check = build()  # built in feed order, on the state as it is now
+            # A hostile frame can be the first to carry a reboot's new time_boot_ms:
+            # then the reboot is (rightly) detected on it, and its check does not apply.
+            self.feed(name, data, NO_CHECK if event else check)
+        pose = self.service.pose
+        if pose.reacquired != self.reacquired_seen:
+            self.reacquired_seen = pose.reacquired
+            if self.traces and self.traces[-1].reacquired_tick is None:
+                self.traces[-1].reacquired_tick = self.k
+            if self.reset_at is not None:
+                took = self.k - self.reset_at
+                self.report.max_reacquire_ticks = max(self.report.max_reacquire_ticks, took)
+                self.reset_at = None
+
+    def _pick(self) -> tuple[str, Callable[[], tuple[bytes, str]]]:
+        x = self.rng.random() * self._cum[-1]
+        for (name, build), edge in zip(self._kinds, self._cum, strict=True):
+            if x < edge:
+                return name, build
+        return self._kinds[-1]
+
+    def run(self, frames: int) -> FuzzReport:
+        t0 = time.perf_counter()
+        while self.report.frames < frames:
+            self.tick()
+        return self.finish(time.perf_counter() - t0)
+
+    def finish(self, elapsed_s: float) -> FuzzReport:
+        rep, s = self.report, self.service
+        rep.elapsed_s = elapsed_s
+        rep.setpoints, rep.moving_setpoints = self.link.setpoints, self.link.moving
+        rep.violations = list(self.link.violations)
+        rep.reacquired = s.pose.reacquired
+        rep.rx_bad = dict(self.link.stats.rx_bad)
+        rep.ignored = dict(s.counters.ignored)
+        rep.pose_dropped = dict(s.pose.dropped)
+        rep.range_dropped = dict(s.ranges.decode.dropped)
+        rep.guidance_faults = s.counters.guidance_faults
+        return rep
+
+    # -- hostile frames: each returns (bytes, check) ----------------------------------
+
+    def _wf(self) -> float:
+        """A hostile float that float32 can carry."""
+        return self.rng.choice([math.nan, math.inf, -math.inf, -math.nan])
+
+    def _from_ap(self, msg: Any) -> tuple[bytes, str]:
+        """A valid frame from the autopilot's ids (a buggy or compromised autopilot)."""
+        return _pack(self.ap, msg, v1=not self.signing and self.rng.random() < 0.1), SERVICE
+
+    def _intruder(self, enc: Any, msg: Any) -> tuple[bytes, str]:
+        # With signing required, the codec drops an intruder's unsigned frame first.
+        return _pack(enc, msg), LINK if self.signing else SERVICE
+
+    def _h_garbage(self) -> tuple[bytes, str]:
+        data = self.rng.randbytes(self.rng.randint(1, 280))
+        if self.rng.random() < 0.3:  # a start marker up front: the parser tries harder
+            data = bytes([self.rng.choice([0xFD, 0xFE])]) + data
+        return data, NO_CHECK
+
+    def _good_sample(self) -> bytes:
+        n, e = self.local()
+        msg = M.MAVLink_local_position_ned_message(self.boot_ms, n, e, 0, 0, 0, 0)
+        if self.rng.random() < 0.5:
+            msg = M.MAVLink_obstacle_distance_message(
+                0, 0, [self.rng.randint(0, 2000) for _ in range(72)], 5, 5, 1200, 0.0, 0.0, 12
+            )
+        return _pack(self.ap, msg)
+
+    def _h_truncated(self) -> tuple[bytes, str]:
+        data = self._good_sample()
+        return data[: self.rng.randint(1, len(data) - 1)], NO_CHECK
+
+    def _h_bad_crc(self) -> tuple[bytes, str]:
+        data = bytearray(self._good_sample())
+        signed = data[0] == 0xFD and data[2] & 1
+        end = len(data) - (13 if signed else 0)  # payload and CRC, not the signature
+        i = self.rng.randint(10, end - 1)
+        data[i] ^= self.rng.randint(1, 255)
+        return bytes(data), LINK
+
+    def _h_wrong_length(self) -> tuple[bytes, str]:
+        data = bytearray(self._good_sample())
+        shorter = self.rng.random() < 0.5 and data[1] > 1
+        lo, hi = (0, data[1] - 1) if shorter else (data[1] + 1, 255)
+        data[1] = self.rng.randint(lo, hi)
+        return bytes(data), LINK if shorter else NO_CHECK
+
+    def _h_unknown_id(self) -> tuple[bytes, str]:
+        payload = self.rng.randbytes(self.rng.randint(1, 40))
+        msgid = self.rng.choice([0xABCDE, 0xFFFFFF, 4999, 60000])
+        header = struct.pack(
+            "<BBBBBBBHB", 0xFD, len(payload), 0, 0, 0, 1, 1, msgid & 0xFFFF, msgid >> 16
+        )
+        return header + payload + self.rng.randbytes(2), LINK
+
+    def _h_bad_flags(self) -> tuple[bytes, str]:
+        data = bytearray(self._good_sample())
+        data[2] |= self.rng.choice([0x02, 0x04, 0x80])
+        return bytes(data), LINK
+
+    def _h_unsigned(self) -> tuple[bytes, str]:
+        n, e = self.local()
+        msg = M.MAVLink_local_position_ned_message(self.boot_ms, n + 3, e, 0, 0, 0, 0)
+        return _pack(self.unsigned_ap, msg, v1=self.rng.random() < 0.3), LINK
+
+    def _h_bad_signature(self) -> tuple[bytes, str]:
+        n, e = self.local()
+        msg = M.MAVLink_local_position_ned_message(self.boot_ms, n + 3, e, 0, 0, 0, 0)
+        return _pack(self.forger, msg), LINK
+
+    def _h_position_nan(self) -> tuple[bytes, str]:
+        n, e = self.local()
+        fields = [n, e, 0.0, 0.0]
+        fields[self.rng.randint(0, 3)] = self._wf()
+        msg = M.MAVLink_local_position_ned_message(
+            self.boot_ms, fields[0], fields[1], 0, fields[2], fields[3], 0
+        )
+        return self._from_ap(msg)
+
+    def _h_position_10km(self) -> tuple[bytes, str]:
+        n, e = self.local()
+        a = self.rng.uniform(-math.pi, math.pi)
+        far = M.MAVLink_local_position_ned_message(
+            self.boot_ms, n + 1e4 * math.cos(a), e + 1e4 * math.sin(a), 0, 0, 0, 0
+        )
+        check = SERVICE if self.service.pose._local_gate.ref is not None else NO_CHECK
+        return self._from_ap(far)[0], check
+
+    def _h_position_fast(self) -> tuple[bytes, str]:
+        n, e = self.local()
+        msg = M.MAVLink_local_position_ned_message(self.boot_ms, n, e, 0, 1e3, -1e3, 0)
+        return self._from_ap(msg)
+
+    def _h_time_backwards(self) -> tuple[bytes, str]:
+        """time_boot_ms back by less than 1 s: reordering, not a reboot (a step of
+        more is the daemon's reboot rule, exercised by the genuine reboots)."""
+        # Frames are built before the tick's genuine ones are fed (in a random order):
+        # by then the newest time seen is this tick's, and the last position's is
+        # at least what it is now.
+        last = self.service.pose._local_ms
+        n, e = self.local()
+        lo, hi = self.boot_ms - 999, min(last or 0, self.boot_ms) - 1
+        # Checked only when the last position's time is of this boot (not during a
+        # reboot's re-acquisition, when it still is the old boot's).
+        usable = last is not None and 0 <= lo <= hi and last - 1000 <= lo
+        t_ms = self.rng.randint(lo, hi) if usable else 0
+        msg = M.MAVLink_local_position_ned_message(t_ms, n, e, 0, 0, 0, 0)
+        data = self._from_ap(msg)[0]
+        return data, SERVICE if t_ms else NO_CHECK
+
+    def _h_attitude_nan(self) -> tuple[bytes, str]:
+        yaw, rate = (self._wf(), 0.0) if self.rng.random() < 0.5 else (self.yaw, self._wf())
+        return self._from_ap(M.MAVLink_attitude_message(self.boot_ms, 0, 0, yaw, 0, 0, rate))
+
+    def _h_attitude_range(self) -> tuple[bytes, str]:
+        yaw = self.rng.choice([100.0, -7.0, 3.4e38])
+        rate = 0.0 if self.rng.random() < 0.5 else self.rng.choice([1e3, -60.0])
+        if rate:
+            yaw = self.yaw
+        return self._from_ap(M.MAVLink_attitude_message(self.boot_ms, 0, 0, yaw, 0, 0, rate))
+
+    def _h_odd_but_valid(self) -> tuple[bytes, str]:
+        """Values that are legal and must be taken (or ignored) without harm: a NaN
+        in a field the service does not use, a reading at 0 m, UINT16_MAX, a
+        DISTANCE_SENSOR beyond max ("nothing seen"), a scan of zeros."""
+        ms, (n, e) = self.boot_ms, self.local()
+        choice = self.rng.randint(0, 4)
+        if choice == 0:
+            msg = M.MAVLink_local_position_ned_message(ms, n, e, math.nan, 0, 0, math.inf)
+        elif choice == 1:
+            msg = M.MAVLink_attitude_message(ms, math.nan, math.inf, self.yaw, math.nan, 0, 0)
+        elif choice == 2:
+            msg = M.MAVLink_distance_sensor_message(ms, 0, RF_MAX_CM, 0, 0, 0, 0, 0)
+        elif choice == 3:
+            far = UINT16_MAX
+            msg = M.MAVLink_distance_sensor_message(ms, RF_MIN_CM, RF_MAX_CM, far, 0, 0, 0, 0)
+        else:
+            msg = M.MAVLink_obstacle_distance_message(0, 0, [0] * 72, 5, 0, 1200, 0.0, 0.0, 12)
+            return _pack(self.lidar, msg), NO_CHECK
+        return _pack(self.ap, msg), NO_CHECK
+
+    def _lidar_scan(self, increment: int, increment_f: float, offset: float) -> Any:
+        return M.MAVLink_obstacle_distance_message(
+            0, 0, [300] * 72, increment, 5, 1200, increment_f, offset, 12
+        )
+
+    def _h_scan_increment_0(self) -> tuple[bytes, str]:
+        return _pack(self.lidar, self._lidar_scan(0, 0.0, 0.0)), SERVICE
+
+    def _h_scan_nan(self) -> tuple[bytes, str]:
+        if self.rng.random() < 0.5:
+            msg = self._lidar_scan(5, self._wf(), 0.0)
+        else:
+            msg = self._lidar_scan(5, 0.0, self._wf())
+        return _pack(self.lidar, msg), SERVICE
+
+    def _h_scan_no_data(self) -> tuple[bytes, str]:
+        msg = M.MAVLink_obstacle_distance_message(0, 0, [UINT16_MAX] * 72, 5, 5, 1200, 0.0, 0.0, 12)
+        return _pack(self.lidar, msg), SERVICE
+
+    def _h_range_orientation(self) -> tuple[bytes, str]:
+        orientation = self.rng.choice([1, 2, 4, 7, 8, 24, 25, 100, 255])
+        msg = M.MAVLink_distance_sensor_message(self.boot_ms, 20, 700, 100, 0, 0, orientation, 0)
+        return self._from_ap(msg)
+
+    def _h_range_out_of_range(self) -> tuple[bytes, str]:
+        cm, lo, hi = self.rng.choice([(0, 20, 700), (10, 20, 700), (300, 500, 100)])
+        msg = M.MAVLink_distance_sensor_message(self.boot_ms, lo, hi, cm, 0, 0, 0, 0)
+        return self._from_ap(msg)
+
+    def _h_range_invalid_signal(self) -> tuple[bytes, str]:
+        msg = M.MAVLink_distance_sensor_message(
+            self.boot_ms, 20, 700, 100, 0, 0, 0, 0, signal_quality=1
+        )
+        return self._from_ap(msg)
+
+    def _h_other_system(self) -> tuple[bytes, str]:
+        enc = self.rng.choice([self.other_vehicle, self.gcs])
+        return self._intruder(enc, self._intruder_message())
+
+    def _intruder_message(self) -> Any:
+        ms, (n, e) = self.boot_ms, self.local()
+        choice = self.rng.randint(0, 3)
+        if choice == 0:
+            base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED  # "disarmed, in HOLD": would stop us
+            return M.MAVLink_heartbeat_message(10, 3, base, 4, M.MAV_STATE_ACTIVE, 3)
+        if choice == 1:
+            return M.MAVLink_local_position_ned_message(ms, n + 50, e, 0, 0, 0, 0)
+        if choice == 2:  # a spoofed wall right ahead
+            return M.MAVLink_obstacle_distance_message(0, 0, [40] * 72, 5, 5, 1200, 0, 0, 12)
+        return M.MAVLink_distance_sensor_message(ms, 20, 700, 30, 0, 0, 0, 0)
+
+    def _h_second_autopilot(self) -> tuple[bytes, str]:
+        if self.rng.random() < 0.5:
+            return self._intruder(self.second_ap, self._intruder_message())
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        hb = M.MAVLink_heartbeat_message(10, 3, base, 4, M.MAV_STATE_ACTIVE, 3)
+        return self._intruder(self.second_ap, hb)
+
+    def _h_ack_for_another(self) -> tuple[bytes, str]:
+        ack = M.MAVLink_command_ack_message(511, 0, 0, 0, 255, 190)
+        return self._from_ap(ack)
+
+
+# Relative frequencies of the hostile kinds. Link-level damage dominates, as on a
+# noisy serial line; every kind gets thousands of frames in a million.
+HOSTILE_WEIGHTS: dict[str, float] = {
+    "garbage": 10,
+    "truncated": 5,
+    "bad_crc": 8,
+    "wrong_length": 5,
+    "unknown_id": 4,
+    "bad_flags": 3,
+    "unsigned": 4,
+    "bad_signature": 4,
+    "position_nan": 3,
+    "position_10km": 3,
+    "position_fast": 1,
+    "time_backwards": 2,
+    "attitude_nan": 2,
+    "attitude_range": 1,
+    "odd_but_valid": 3,
+    "scan_increment_0": 2,
+    "scan_nan": 2,
+    "scan_no_data": 1,
+    "range_orientation": 2,
+    "range_out_of_range": 2,
+    "range_invalid_signal": 1,
+    "other_system": 4,
+    "second_autopilot": 3,
+    "ack_for_another": 1,
+}
+
+
+def format_report(rep: FuzzReport) -> str:
+    def table(title: str, counts: dict[str, int] | Counter[str]) -> list[str]:
+        lines = [f"{title}:"]
+        for key, value in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])):
+            lines.append(f"  {key:<28} {value:>9}")
+        return lines
+
+    rate = rep.frames / rep.elapsed_s if rep.elapsed_s else 0.0
+    lines = [
+        f"fuzz: seed {rep.seed}, signing {'required' if rep.signing else 'off'}: "
+        f"{rep.frames} frames in {rep.elapsed_s:.1f} s ({rate:,.0f} frames/s), "
+        f"{rep.ticks} ticks ({rep.ticks * PERIOD_S:.0f} s of vehicle time)",
+        *table("frames fed, by kind", rep.by_kind),
+        *table("link rx_bad (codec drops), by reason", rep.rx_bad),
+        *table("service ignored, by reason", rep.ignored),
+        *table("pose dropped, by reason", rep.pose_dropped),
+        *table("range dropped, by reason", rep.range_dropped),
+        f"bad frames whose drop was verified one by one: {rep.checked}; "
+        f"unaccounted: {sum(rep.unaccounted.values())} {dict(rep.unaccounted) or ''}; "
+        f"corrupted frames passing the 16-bit CRC: {rep.crc_collisions}",
+        f"setpoints checked: {rep.setpoints} ({rep.moving_setpoints} moving), "
+        f"violations: {len(rep.violations)}; distance driven: {rep.distance_m:.0f} m",
+        f"genuine EKF resets/reboots: {rep.resets}, pose re-acquisitions: {rep.reacquired}, "
+        f"slowest re-acquisition: {rep.max_reacquire_ticks} ticks",
+        f"exceptions: {rep.exceptions}, guidance faults: {rep.guidance_faults}, "
+        f"callback errors: {rep.rx_bad.get('callback_error', 0)}",
+        "result: " + ("OK" if rep.ok else "FAILED"),
+    ]
+    lines += [f"  example: {x}" for x in rep.examples[:5]]
+    lines += [f"  violation: {x}" for x in rep.violations[:5]]
+    if rep.first_traceback:
+        lines.append(rep.first_traceback)
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m smz_rover.bench fuzz")
+    parser.add_argument("--frames", type=int, default=1_000_000)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--signing", action="store_true", help="require signing; genuine frames are signed"
+    )
+    parser.add_argument(
+        "--trace-resets",
+        action="store_true",
+        help="one line per genuine EKF reset/reboot; the positions after any that was "
+        "not re-acquired",
+    )
+    args = parser.parse_args(argv)
+    fuzzer = Fuzzer(args.seed, signing=args.signing, trace_resets=args.trace_resets)
+    rep = fuzzer.run(args.frames)
+    for tr in fuzzer.traces:
+        print("\n".join(tr.lines()) if tr.counted and tr.reacquired_tick is None else tr.summary())
+    print(format_report(rep))
+    return 0 if rep.ok else 1

@@ -1,0 +1,34 @@
+"""MAVLink 2 signing keys: one file, 32 raw bytes or 64 hex digits.
+
+The same file (and rules) for the service (``mavlink.signing_key_file``) and the
+simulator (``--signing-key-file``). Make one with, e.g.,
+``python3 -c "import secrets; print(secrets.token_hex(32))" > key`` and load the same
+32 bytes into the autopilot (MAVProxy ``signing setup``, Mission Planner).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+KEY_BYTES = 32
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """The key in ``path``. Raises ValueError, one line without the path, when the
+    file cannot be read or does not hold exactly 32 bytes (or 64 hex digits)."""
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise ValueError(f"cannot read: {exc.strerror or exc}") from None
+    text = raw.strip()
+    key = raw
+    if len(text) == 2 * KEY_BYTES:
+        try:
+            key = bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            key = raw
+    if len(key) != KEY_BYTES:
+        raise ValueError(
+            f"needs {KEY_BYTES} bytes (or {2 * KEY_BYTES} hex digits), got {len(key)} bytes"
+        )
+    return key
