@@ -22,6 +22,10 @@ FloatArray = npt.NDArray[np.float64]
 _EMPTY: FloatArray = np.zeros((0, 2))
 ARC_SPACING_M = 0.05  # between impacts on a neighbour's disc
 MAX_EXTRAPOLATION_S = 2.0  # never dead-reckon further than this, whatever max_age says
+# Review fix: no rover is this big; a larger footprint (a bug or a hostile state) made
+# _disc_arc build ~r/ARC_SPACING_M points in the tick (1e6 m: 1e8 points; 1e308: an
+# OverflowError in math.ceil).
+MAX_FOOTPRINT_M = 100.0
 
 # Following (our addition): behind a rover going the same way, slower.
 FOLLOW_CONE = math.radians(30.0)  # it is ahead: within this of our heading
@@ -53,16 +57,23 @@ class FleetParams:
 def predicted_centre(n: Neighbour, now: float) -> tuple[float, float, float]:
     """(x, y, age): the neighbour's position dead-reckoned over its message's age.
 
-    A stamp from the future (clock skew) counts as age 0: no extrapolation backwards.
+    A stamp a little in the future (clock skew) counts as age 0: no extrapolation
+    backwards. (One more than max_age_s ahead is refused by ``fresh``.)
     """
     age = max(now - n.stamp, 0.0)
     lead = min(age, MAX_EXTRAPOLATION_S)
     return n.x + n.vx * lead, n.y + n.vy * lead, age
 
 
+def fresh(n: Neighbour, now: float, max_age_s: float) -> bool:
+    """Neither too old nor from too far in the future: a clock that runs ahead would
+    otherwise keep a rover that has gone silent in the readings for ever."""
+    return -max_age_s <= now - n.stamp <= max_age_s
+
+
 def usable(n: Neighbour) -> bool:
     values = (n.x, n.y, n.vx, n.vy, n.footprint_m, n.stamp)
-    return all(math.isfinite(v) for v in values) and n.footprint_m >= 0.0
+    return all(math.isfinite(v) for v in values) and 0.0 <= n.footprint_m <= MAX_FOOTPRINT_M
 
 
 def neighbour_impacts(
@@ -73,9 +84,9 @@ def neighbour_impacts(
     for n in neighbours:
         if not usable(n):
             continue
-        cx, cy, age = predicted_centre(n, now)
-        if age > params.max_age_s:
+        if not fresh(n, now, params.max_age_s):
             continue
+        cx, cy, _ = predicted_centre(n, now)
         grown = params.own_footprint_m + n.footprint_m
         dx, dy = x - cx, y - cy
         dist = math.hypot(dx, dy)
@@ -130,9 +141,9 @@ def follow_speed(
     for n in neighbours:
         if not usable(n):
             continue
-        cx, cy, age = predicted_centre(n, now)
+        cx, cy, _ = predicted_centre(n, now)
         speed = math.hypot(n.vx, n.vy)
-        if age > params.max_age_s or speed < FOLLOW_MIN_SPEED_M_S:
+        if not fresh(n, now, params.max_age_s) or speed < FOLLOW_MIN_SPEED_M_S:
             continue
         dx, dy = cx - x, cy - y
         dist = math.hypot(dx, dy)

@@ -104,6 +104,7 @@ def step(
     cruise = gains.cruise_speed_m_s
     smz = state.smz
     law_s1, law_y1, law_theta, law_psi_f = s1, y1, theta, p.psi_f
+    past_end = False
     if not path.closed:
         end = path.point(path.length)
         tol = gains.goal_tolerance_m
@@ -124,6 +125,7 @@ def step(
             # cannot move back, and the law only ever drives along the path's direction,
             # so the rover would creep away. Follow the end's tangent reversed instead
             # (the same Frenet errors in a frame turned by pi), back to the last waypoint.
+            past_end = True
             law_s1, law_y1, law_theta, law_psi_f = (
                 -s1,
                 -y1,
@@ -135,7 +137,7 @@ def step(
     else:
         reached = False
 
-    curvature = p.curvature if law_psi_f == p.psi_f else 0.0  # the end's tangent is straight
+    curvature = 0.0 if past_end else p.curvature  # the end's tangent is straight
     pf = saturated_law(law_s1, law_y1, law_theta, curvature, cruise, vehicle, gains)
     psi_pf = law_psi_f + pf.delta  # (6)
 

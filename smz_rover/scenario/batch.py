@@ -280,11 +280,14 @@ def _row(r: dict[str, Any]) -> list[str]:
 
 def write_tables(results: list[dict[str, Any]], out: FsPath) -> None:
     tot = totals(results)
+    # The fleets' column only when there is a fleet run: single-rover tables as before.
+    width = len(COLUMNS) if any(r.get("min_gap_m") is not None for r in results) else -1
+    columns = COLUMNS[:width]
     with open(out / "results.csv", "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
-        w.writerow(COLUMNS)
+        w.writerow(columns)
         for r in results:
-            w.writerow(_row(r))
+            w.writerow(_row(r)[:width])
         w.writerow(
             [
                 "TOTAL",
@@ -299,13 +302,13 @@ def write_tables(results: list[dict[str, Any]], out: FsPath) -> None:
                 "",
                 "",
                 "",
-            ]
+            ][:width]
         )
     lines = [
-        "| " + " | ".join(COLUMNS) + " |",
-        "|" + "---|" * len(COLUMNS),
+        "| " + " | ".join(columns) + " |",
+        "|" + "---|" * len(columns),
     ]
-    lines += ["| " + " | ".join(_row(r)) + " |" for r in results]
+    lines += ["| " + " | ".join(_row(r)[:width]) + " |" for r in results]
     score = (
         "" if tot["mean_barn_score"] is None else f" mean BARN score {tot['mean_barn_score']:.4f},"
     )

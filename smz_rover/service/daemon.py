@@ -536,6 +536,9 @@ class Service:
         if r_s != self.params.r_s_m:
             # The SMZ state carries over: C_OA, side and winding do not depend on r_S.
             self.params = replace(self.params, r_s_m=r_s)
+            # The sensors must now see 2 r_S of the grown circle ahead, or the rover stops.
+            self.blind_ahead = self.cfg.sensors.blind_ahead(2.0 * r_s)
+            self.sensors_reach = not self.blind_ahead
             self.log.info(
                 "r_S = %.3f m for a measured link latency of %.0f ms",
                 r_s,
@@ -904,25 +907,31 @@ class Service:
         points = self.ranges.world_points(now, range_timeout)
         rover_from = None
         params = self.params
-        if self.fleet is not None and self.telemetry is not None:
-            # Other rovers enter the readings after the sensors' impacts (core.fleet).
-            others = to_neighbours(self.telemetry.neighbours(), self.pose.origin)
-            stamp = fleet_stamp(now, self.lockstep)
-            rovers, self.fleet_in_view = neighbour_impacts(
-                pose.x, pose.y, others, stamp, self.fleet
-            )
-            if self.fleet_in_view:
-                rover_from = len(points)
-                points = np.concatenate([points, rovers])
-                # Behind a slower rover going our way: follow it, beyond the SMZ's reach.
-                cruise = params.gains.cruise_speed_m_s
-                gap = 2.0 * params.r_s_m + params.gains.safety_margin_m
-                cap = follow_speed(pose.x, pose.y, pose.psi, others, stamp, self.fleet, gap, cruise)
-                if cap < cruise:
-                    params = replace(params, gains=replace(params.gains, cruise_speed_m_s=cap))
-        if self.gstate is None:
-            self.gstate = initial_state(self.path, pose)
+        # Review fix: the fleet block is inside the guidance's try, so that a fault in it
+        # (e.g. a neighbour's state that overflows core.fleet) stops the rover like any
+        # guidance fault, instead of escaping the tick with no setpoint sent at all.
         try:
+            if self.fleet is not None and self.telemetry is not None:
+                # Other rovers enter the readings after the sensors' impacts (core.fleet).
+                others = to_neighbours(self.telemetry.neighbours(), self.pose.origin)
+                stamp = fleet_stamp(now, self.lockstep)
+                rovers, self.fleet_in_view = neighbour_impacts(
+                    pose.x, pose.y, others, stamp, self.fleet
+                )
+                if self.fleet_in_view:
+                    rover_from = len(points)
+                    points = np.concatenate([points, rovers])
+                    # Behind a slower rover going our way: follow it, beyond the SMZ's reach.
+                    cruise = params.gains.cruise_speed_m_s
+                    gap = 2.0 * params.r_s_m + params.gains.safety_margin_m
+                    cap = follow_speed(
+                        pose.x, pose.y, pose.psi, others, stamp, self.fleet, gap, cruise
+                    )
+                    if cap < cruise:
+                        gains = replace(params.gains, cruise_speed_m_s=cap)
+                        params = replace(params, gains=gains)
+            if self.gstate is None:
+                self.gstate = initial_state(self.path, pose)
             bearings, distances = relative(points, pose)
             self.gstate, cmd = step(
                 params,

@@ -36,6 +36,7 @@ HEALTH_CHECK_S = 1.0
 _ERROR_LOG_EVERY = 1000
 _DUE_MAX = 4096  # samples held by an injected delay (10 s at 50 Hz, with room)
 _NEIGHBOUR_FIELDS = ("stamp", "north", "east", "footprint_m")
+_NEIGHBOURS_MAX = 256  # rovers remembered; a fleet is far smaller
 
 
 class TelemetryPublisher:
@@ -229,6 +230,11 @@ class TelemetryPublisher:
         if old is not None and old["stamp"] > message["stamp"]:
             self.fleet_stats["out_of_order"] += 1  # zenoh keeps order; a restarted rover may not
         self._neighbours[vehicle_id] = message
+        if len(self._neighbours) > _NEIGHBOURS_MAX:
+            # Many ids (a misbehaving publisher): forget the stalest, keep memory bounded.
+            stalest = min(self._neighbours, key=lambda k: self._neighbours[k]["stamp"])
+            del self._neighbours[stalest]
+            self.fleet_stats["forgotten"] += 1
 
     # ---- worker thread -------------------------------------------------------------
 
@@ -389,6 +395,13 @@ def _neighbour_ok(message: object) -> bool:
     """A state another rover may be avoided by: finite numbers where they matter."""
     if not isinstance(message, dict):
         return False
+    try:
+        return _neighbour_fields_ok(message)
+    except OverflowError:  # review fix: a JSON integer too big for a float (10**400)
+        return False
+
+
+def _neighbour_fields_ok(message: dict[str, Any]) -> bool:
     for name in _NEIGHBOUR_FIELDS:
         v = message.get(name)
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):

@@ -89,8 +89,10 @@ def test_stale_far_and_broken_states_are_ignored() -> None:
     nan = Neighbour("d", math.nan, 0.0, 0.0, 0.0, 0.3, 10.0)
     inf_speed = Neighbour("e", 2.0, 0.0, math.inf, 0.0, 0.3, 10.0)
     negative = Neighbour("f", 2.0, 0.0, 0.0, 0.0, -1.0, 10.0)
+    future = Neighbour("g", 2.0, 0.0, 0.0, 0.0, 0.3, 11.1)  # a clock 1.1 s ahead
+    huge = Neighbour("h", 2.0, 0.0, 0.0, 0.0, 1e6, 10.0)  # would be 6e7 points
     _, used = neighbour_impacts(
-        0.0, 0.0, [fresh, stale, far, nan, inf_speed, negative], 10.0, params
+        0.0, 0.0, [fresh, stale, far, nan, inf_speed, negative, future, huge], 10.0, params
     )
     assert used == 1
     _, used = neighbour_impacts(0.0, 0.0, [stale], 10.0, params)
