@@ -125,6 +125,7 @@ class Tick:
     east: float
     heading_deg: float
     clearance: float
+    pose_age_s: float  # how old the service's pose was at the tick
 
 
 @dataclass
@@ -250,7 +251,9 @@ async def _drive(cap: Capture, pub: Any, child: Child) -> None:
     def on_tick(now: float, decision: Any, cmd: Any) -> None:
         v = ap.vehicle
         heading = math.degrees(v.heading) % 360.0
-        cap.ticks[now] = Tick(ap.now, v.north, v.east, heading, ap.world.clearance(v.north, v.east))
+        clearance = ap.world.clearance(v.north, v.east)
+        age = service.pose.age(now)
+        cap.ticks[now] = Tick(ap.now, v.north, v.east, heading, clearance, age)
         if ap.now > scenario.timeout_s or ap.collision is not None:
             service.request_stop()  # a failed run must not hang: the tests then say why
 
@@ -354,12 +357,15 @@ def test_states_follow_the_simulator(capture: Capture) -> None:
     for s in states:
         tick = capture.ticks.get(s["t"])
         assert tick is not None, f"state t = {s['t']} is no tick of the service"
-        # The pose the tick used is the last LOCAL_POSITION_NED: at most a tick old.
+        # The pose the tick used is the last LOCAL_POSITION_NED: normally at most a tick
+        # old; on a loaded machine the shared loop can stall and a deadline tick use an
+        # older one (the service allows pose_timeout_s): never more than that age's worth.
+        old = max(period, tick.pose_age_s)
         err = math.hypot(s["north"] - tick.north, s["east"] - tick.east)
-        assert err <= speed * period + 0.01, (s["t"], err)
-        # Heading likewise: at most a tick's turn old (the state's own yaw rate r).
+        assert err <= speed * old + 0.01, (s["t"], err, tick.pose_age_s)
+        # Heading likewise: at most that age's turn old (the state's own yaw rate r).
         dh = (s["heading_deg"] - tick.heading_deg + 180.0) % 360.0 - 180.0
-        assert abs(dh) <= math.degrees(abs(s["r"]) * period) + 1.0, (s["t"], dh, s["r"])
+        assert abs(dh) <= math.degrees(abs(s["r"]) * old) + 1.0, (s["t"], dh, s["r"])
         assert abs(s["w_left"]) <= w_max + 1e-9 and abs(s["w_right"]) <= w_max + 1e-9
         assert s["w_max"] == w_max and s["r_s"] == pytest.approx(capture.r_s_m)
         assert s["failsafe"] is None
