@@ -199,6 +199,7 @@ class Service:
         self._auto_guided_done = False
         self._armed_once = False
         self._last_boot_ms: int | None = None
+        self._last_boot_seen_t = -math.inf  # service time of that message
         self._stopping = False  # set by _shutdown: no tick may send after the final stop
         # Measured link latency (s): what we receive is at most one round trip older
         # than its arrival, so the freshness checks add it (a stream delayed by 200 ms
@@ -584,8 +585,16 @@ class Service:
     }
 
     def _observe_boot_time(self, time_boot_ms: int) -> None:
+        now = self.clock.now()
         last, self._last_boot_ms = self._last_boot_ms, int(time_boot_ms)
-        if last is not None and time_boot_ms + _REBOOT_STEP_BACK_MS < last:
+        silent, self._last_boot_seen_t = now - self._last_boot_seen_t, now
+        # A new boot: time_boot_ms back by more than 1 s, or back at all after a silence
+        # longer than that (a reboot during a link outage, quicker than the old boot's
+        # uptime + 1 s: its first messages are only a little "older" than the last ones).
+        if last is not None and (
+            time_boot_ms + _REBOOT_STEP_BACK_MS < last
+            or (time_boot_ms < last and silent * 1000.0 > _REBOOT_STEP_BACK_MS)
+        ):
             self._autopilot_restarted(last, int(time_boot_ms))
         if self.lockstep:
             self.clock.observe_timesync(time_boot_ms / 1000.0)
@@ -605,6 +614,7 @@ class Service:
             SEV_WARNING,
         )
         self.ap_mode, self.ap_armed = None, False
+        self.pose.new_boot()
         self._armed_once = False
         self._auto_guided_done = False
         self._hold_requested_for = None

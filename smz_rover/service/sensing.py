@@ -183,6 +183,11 @@ class PoseTracker:
         self._attitude_ms: int | None = None
         self._on_reacquired = on_reacquired
 
+    def new_boot(self) -> None:
+        """The autopilot restarted: its time_boot_ms starts again; the old one is no
+        reference for "time going backwards" any more."""
+        self._local_ms = self._attitude_ms = None
+
     def _drop(self, reason: str) -> bool:
         self.dropped[reason] += 1
         return False

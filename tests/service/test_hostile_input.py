@@ -293,3 +293,22 @@ def test_spoofed_positions_between_the_genuine_ones_do_not_hold_off_a_reset() ->
             spoof = _lpn(1000 + 50 * k, 1e4 * math.cos(a), 1e4 * math.sin(a))
             assert not pose.on_local_position(spoof, t)
     assert pose.reacquired == 1 and pose.north == 30.0
+
+
+def test_a_reboot_during_a_silence_is_a_new_boot_even_if_quicker_than_1_s() -> None:
+    """time_boot_ms back by less than 1 s is reordering, unless the autopilot was silent
+    for longer than that: then it rebooted (during a link outage, say, after less than
+    a second of uptime), and arm_at_start / engage: auto must apply again. Found as a
+    1-in-4 flake of test_failsafes' restarted simulator."""
+    for silence_s, rebooted in ((0.05, False), (2.5, True)):
+        service = Service(CFG, lockstep=True)
+        link = FakeLink()
+        service.link = link  # type: ignore[assignment]
+        service.clock.observe_timesync(1.0)
+        service._on_message(_from_autopilot(_heartbeat(True, 15)))
+        service._observe_boot_time(900)
+        service.clock.observe_timesync(1.0 + silence_s)
+        service._observe_boot_time(400)  # 0.5 s "back"
+        assert (service.ap_mode is None) == rebooted, silence_s
+        stops = [m for m in link.sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+        assert (len(stops) == 1 and stops[0].vx == 0.0) == rebooted, silence_s
