@@ -363,9 +363,13 @@ def test_states_follow_the_simulator(capture: Capture) -> None:
         old = max(period, tick.pose_age_s)
         err = math.hypot(s["north"] - tick.north, s["east"] - tick.east)
         assert err <= speed * old + 0.01, (s["t"], err, tick.pose_age_s)
-        # Heading likewise: at most that age's turn old (the state's own yaw rate r).
+        # Heading likewise: at most that age's turn old. The state's r is the new
+        # command; the vehicle turned at the previous ones, never faster than the law's
+        # bound k3 + k_k/2 (eq 10).
+        gains = capture.cfg.guidance
+        yaw_rate_bound = max(abs(s["r"]), gains.k3 + gains.k_k / 2.0)
         dh = (s["heading_deg"] - tick.heading_deg + 180.0) % 360.0 - 180.0
-        assert abs(dh) <= math.degrees(abs(s["r"]) * old) + 1.0, (s["t"], dh, s["r"])
+        assert abs(dh) <= math.degrees(yaw_rate_bound * old) + 1.0, (s["t"], dh, s["r"])
         assert abs(s["w_left"]) <= w_max + 1e-9 and abs(s["w_right"]) <= w_max + 1e-9
         assert s["w_max"] == w_max and s["r_s"] == pytest.approx(capture.r_s_m)
         assert s["failsafe"] is None
