@@ -387,11 +387,22 @@ def test_states_follow_the_simulator(capture: Capture) -> None:
         assert box_w - 2 * capture.r_s_m - speed < s["east"] < box_e + 2 * capture.r_s_m
         assert s["target"] == "avoid" and s["side"] in (1, -1)
         n, e = s["c_oa_ne"]
-        assert capture.world.clearance(n, e) <= 0.05, s["c_oa_ne"]  # C_OA is on the box
+        on_box = 0.05 + speed * _stall_s(capture)  # C_OA is on the box
+        assert capture.world.clearance(n, e) <= on_box, (s["c_oa_ne"], on_box)
     for s in driving:
         if s["east"] < box_w - 2 * capture.r_s_m - speed:
             assert not s["avoiding"] and s["side"] == 0
     assert driving[-1]["target"] == "none"  # the end of the path
+
+
+def _stall_s(capture: Capture) -> float:
+    """The longest the shared loop stalled beyond one tick (real time, loaded machine):
+    a scan or pose waiting in a socket that long is placed with a pose dead-reckoned
+    over the stall, so geometric tolerances grow by the cruise speed times it."""
+    times = sorted(capture.ticks)
+    period = 1.0 / capture.cfg.guidance.rate_hz
+    worst = max((b - a for a, b in itertools.pairwise(times)), default=period)
+    return max(worst - period, 0.0)
 
 
 def test_ranges_lie_on_the_obstacles(capture: Capture) -> None:
@@ -403,7 +414,8 @@ def test_ranges_lie_on_the_obstacles(capture: Capture) -> None:
     # No sensor noise in box.yaml: off the geometry by OBSTACLE_DISTANCE's cm steps,
     # plus what dead-reckoning the pose to the scan's arrival leaves (real time here).
     worst = max(capture.world.clearance(n, e) for n, e in points)
-    assert worst <= 0.06, worst
+    stall = _stall_s(capture)
+    assert worst <= 0.06 + capture.cfg.guidance.cruise_speed_m_s * stall, (worst, stall)
     assert any(len(r["points_ne"]) > 5 for r in ranges)
 
 
