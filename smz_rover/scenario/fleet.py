@@ -35,7 +35,6 @@ caps simulated seconds per wall second (off by default; docs/fleet.md).
 from __future__ import annotations
 
 import asyncio
-import collections
 import contextlib
 import csv
 import itertools
@@ -67,10 +66,11 @@ from smz_rover.scenario.runner import (
     run_config,
 )
 from smz_rover.service.cli import make_telemetry
-from smz_rover.service.daemon import Service, Telemetry
+from smz_rover.service.daemon import Service
 from smz_rover.service.supervisor import Action, Decision
 from smz_rover.sim.autopilot import Autopilot
 from smz_rover.sim.run import run_sim
+from smz_rover.telemetry.publisher import TelemetryPublisher
 
 log = logging.getLogger(__name__)
 
@@ -137,33 +137,22 @@ class FleetView:
     up to tick k, whatever zenoh's threads did meanwhile: a run is repeatable, and the
     age a service sees is that of a network delivering within a tick.
 
-    It also tracks which states the publisher releases (``released_stamp``), by the
-    publisher's own rule: a sample every 1/rate_hz of the state's ``t`` (a quarter
-    period early allowed), released ``inject_delay_s`` after it was taken.
+    Which states the publisher has released is its own ``released_stamp``.
     """
 
-    def __init__(self, inner: Telemetry, rate_hz: float, delay_s: float) -> None:
+    def __init__(self, inner: TelemetryPublisher) -> None:
         self.inner = inner
         self.snapshot: list[dict[str, Any]] = []
-        self.released_stamp = -math.inf
-        self._period = 1.0 / rate_hz
-        self._delay = delay_s
-        self._next_sample_t = -math.inf
-        self._due: collections.deque[tuple[float, float]] = collections.deque()
+
+    @property
+    def released_stamp(self) -> float:
+        return self.inner.released_stamp
 
     def start(self) -> bool:
         return self.inner.start()
 
     def offer_state(self, state: dict[str, Any]) -> None:
         self.inner.offer_state(state)
-        t = state.get("t")
-        if not isinstance(t, int | float) or not math.isfinite(t):
-            return
-        if t >= self._next_sample_t:
-            self._next_sample_t = max(self._next_sample_t + self._period, t + 0.75 * self._period)
-            self._due.append((t + self._delay, float(state.get("stamp", t))))
-        while self._due and self._due[0][0] <= t:
-            self.released_stamp = self._due.popleft()[1]
 
     def offer_ranges(self, points_ne: Any) -> None:
         self.inner.offer_ranges(points_ne)
@@ -594,9 +583,9 @@ async def _run(
             )
             run.cfg = cfg
             telemetry = make_telemetry(cfg)
-            if telemetry is None:
+            if not isinstance(telemetry, TelemetryPublisher):
                 raise ConfigError("fleet runs need zenoh (the telemetry extra)")
-            run.view = FleetView(telemetry, cfg.telemetry.rate_hz, cfg.telemetry.inject_delay_s)
+            run.view = FleetView(telemetry)
             run.service = Service(
                 cfg,
                 lockstep=True,

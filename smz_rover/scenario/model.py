@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path as FsPath
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -135,17 +135,25 @@ class Scenario(_Strict):
         return Path(self.path.waypoints, self.path.fillet_radius_m, self.path.closed)
 
 
-def parse_scenario(
-    data: Any, source: str = "scenario", overrides: dict[str, Any] | None = None
-) -> Scenario:
+_M = TypeVar("_M", bound=BaseModel)
+
+
+def _validated(model: type[_M], data: Any, source: str, overrides: dict[str, Any] | None) -> _M:
+    """A mapping (with ``overrides`` merged in) as ``model``; mistakes as one line."""
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: top level must be a mapping")
     if overrides:
         data = _merge(data, overrides)
     try:
-        sc = Scenario.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(f"{source}: {format_validation_error(exc)}") from None
+
+
+def parse_scenario(
+    data: Any, source: str = "scenario", overrides: dict[str, Any] | None = None
+) -> Scenario:
+    sc = _validated(Scenario, data, source, overrides)
     if len(sc.path.waypoints) < 2:
         raise ConfigError(f"{source}: path.waypoints: need at least two waypoints")
     try:
@@ -259,14 +267,7 @@ def _rover_scenario(fleet: FleetScenario, index: int, source: str) -> Scenario:
 def parse_fleet(
     data: Any, source: str = "fleet", overrides: dict[str, Any] | None = None
 ) -> FleetScenario:
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: top level must be a mapping")
-    if overrides:
-        data = _merge(data, overrides)
-    try:
-        fleet = FleetScenario.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(f"{source}: {format_validation_error(exc)}") from None
+    fleet = _validated(FleetScenario, data, source, overrides)
     seen: set[str] = set()
     for i, rover in enumerate(fleet.rovers):
         if rover.id in seen:

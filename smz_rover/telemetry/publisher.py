@@ -61,6 +61,10 @@ class TelemetryPublisher:
             collections.deque(maxlen=_DUE_MAX)
         )
         self._next_sample_t = -math.inf
+        # The stamp of the newest state released for publication (service time), for a
+        # runner that waits until it has reached the others (scenario/fleet.py).
+        self.released_stamp = -math.inf
+        self._releases: collections.deque[tuple[float, float]] = collections.deque(maxlen=_DUE_MAX)
         self._neighbours: dict[str, dict[str, Any]] = {}
         self.fleet_stats: collections.Counter[str] = collections.Counter()
         self._path: dict[str, Any] | None = None
@@ -170,7 +174,11 @@ class TelemetryPublisher:
         if t >= self._next_sample_t:
             # A tick's jitter must not skip a sample: allow a quarter period early.
             self._next_sample_t = max(self._next_sample_t + period, t + 0.75 * period)
-            self._due.append((t + self.cfg.inject_delay_s, state, self._ranges))
+            release_t = t + self.cfg.inject_delay_s
+            self._due.append((release_t, state, self._ranges))
+            self._releases.append((release_t, float(state.get("stamp", t))))
+        while self._releases and self._releases[0][0] <= t:
+            self.released_stamp = self._releases.popleft()[1]
         if self._due and self._due[0][0] <= t:
             self._wake.set()
 

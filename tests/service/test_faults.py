@@ -36,6 +36,7 @@ from svc_harness import (
     within,
 )
 
+from smz_rover.scenario.model import Scenario
 from smz_rover.service.supervisor import Action
 from smz_rover.sim.autopilot import GUIDED, HOLD, Autopilot
 from smz_rover.sim.faults import parse_fault
@@ -74,6 +75,22 @@ def _check_end(sim: SimHarness, svc: ServiceRun) -> float:
     clearance = min(r.clearance for r in ap.truth)
     assert clearance >= sim.sc.guidance.safety_margin_m
     return clearance
+
+
+async def _drive_to_end(
+    sim: SimHarness, sc: Scenario, tmp_path: Path
+) -> tuple[Autopilot, ServiceRun]:
+    """Start the faulted simulator and the service in lockstep; run to the path's end."""
+    await sim.start()
+    cfg = config_from(service_config(sc, f"udpout:127.0.0.1:{sim.port}"), tmp_path)
+    svc = ServiceRun(cfg, lockstep=True)
+    svc.start()
+    await within(sim.when(lambda ap: ap.mode == HOLD), 90.0, "the end of the path")
+    ap = sim.ap
+    assert ap is not None
+    await sim.close()
+    await svc.close()
+    return ap, svc
 
 
 def _report(name: str, **figures: float | str) -> None:
@@ -196,15 +213,8 @@ def test_lidar_stops_and_comes_back(tmp_path: Path) -> None:
         sim = SimHarness(
             sc, lockstep_period_s=period, faults=[parse_fault("lidar_off@moving+1:1.5")]
         )
-        await sim.start()
-        cfg = config_from(service_config(sc, f"udpout:127.0.0.1:{sim.port}"), tmp_path)
-        svc = ServiceRun(cfg, lockstep=True)
-        svc.start()
-        await within(sim.when(lambda ap: ap.mode == HOLD), 90.0, "the end of the path")
-        ap = sim.ap
-        assert ap is not None
-        await sim.close()
-        await svc.close()
+        ap, svc = await _drive_to_end(sim, sc, tmp_path)
+        cfg = svc.cfg
         t_off, t_on = sim.schedule.started("lidar_off"), sim.schedule.ended("lidar_off")
         assert t_off is not None and t_on is not None
 
@@ -259,15 +269,8 @@ def test_link_drops_for_5_s(tmp_path: Path) -> None:
             faults=[parse_fault("link_drop@moving+1:5")],
             guid_timeout_s=1.0,
         )
-        await sim.start()
-        cfg = config_from(service_config(sc, f"udpout:127.0.0.1:{sim.port}"), tmp_path)
-        svc = ServiceRun(cfg, lockstep=True)
-        svc.start()
-        await within(sim.when(lambda ap: ap.mode == HOLD), 90.0, "the end of the path")
-        ap = sim.ap
-        assert ap is not None
-        await sim.close()
-        await svc.close()
+        ap, svc = await _drive_to_end(sim, sc, tmp_path)
+        cfg = svc.cfg
         t_cut, t_back = sim.schedule.started("link_drop"), sim.schedule.ended("link_drop")
         assert t_cut is not None and t_back is not None
         assert ap.cut_rx > 0 and ap.cut_tx > 0

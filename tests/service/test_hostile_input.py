@@ -159,18 +159,8 @@ def test_the_harness_drives_on_good_input() -> None:
     service._load_configured_path()
     service._schedule_from(0.05)
     service._on_message(_from_autopilot(_heartbeat(True, 15)))
-    free = [UINT16_MAX - 1] * 72  # > max_distance: nothing seen, in every sector
     for k in range(1, 41):
-        t_ms = 50 * k
-        for msg, comp in (
-            (M.MAVLink_local_position_ned_message(t_ms, 0.0, 0.1 * k, 0, 0, 2.0, 0), 1),
-            (M.MAVLink_attitude_message(t_ms, 0, 0, math.pi / 2, 0, 0, 0), 1),
-            (M.MAVLink_obstacle_distance_message(0, 0, free, 5, 5, 1200, 0, 0, 12), 158),
-            (M.MAVLink_distance_sensor_message(t_ms, 20, 700, 800, 0, 0, 0, 0), 1),
-            (M.MAVLink_distance_sensor_message(t_ms, 20, 700, 800, 0, 0, 2, 0), 1),
-            (M.MAVLink_timesync_message(0, t_ms * 1_000_000), 1),
-        ):
-            service._on_message(_from_autopilot(msg, comp))
+        _feed_tick(service, k, 0.0, 0.1 * k)
     moving = [
         m for m in link.sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.vx > 0.5
     ]
@@ -209,7 +199,7 @@ def test_time_going_backwards_is_dropped_but_a_reboot_is_not() -> None:
 def _feed_tick(service: Service, k: int, north: float, east: float) -> None:
     """One 20 Hz tick of a vehicle driving east: pose, a free scan, then time."""
     t_ms = 50 * k
-    free = [UINT16_MAX - 1] * 72
+    free = [UINT16_MAX - 1] * 72  # > max_distance: nothing seen, in every sector
     if k % 20 == 0:
         service._on_message(_from_autopilot(_heartbeat(True, 15)))  # the link stays up
     for msg, comp in (
