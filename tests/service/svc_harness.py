@@ -142,6 +142,14 @@ def distance_to_goal(sc: Scenario, north: float, east: float) -> float:
     return math.hypot(north - gn, east - ge)
 
 
+def at_goal(ap: Autopilot, sc: Scenario) -> float:
+    """The run ended at the goal without a collision (truth); its minimum clearance."""
+    assert ap.collision is None, f"collision {ap.collision}"
+    v = ap.vehicle
+    assert distance_to_goal(sc, v.north, v.east) <= sc.guidance.goal_tolerance_m + 0.2
+    return min(r.clearance for r in ap.truth)
+
+
 # -- processes --------------------------------------------------------------------------
 
 

@@ -26,8 +26,8 @@ from svc_harness import (
     ServiceRun,
     SimHarness,
     Tick,
+    at_goal,
     config_from,
-    distance_to_goal,
     operator_arm,
     operator_mode,
     run_async,
@@ -68,11 +68,8 @@ def _check_end(sim: SimHarness, svc: ServiceRun) -> float:
     the minimum clearance."""
     ap = sim.ap
     assert ap is not None and svc.service is not None
-    assert ap.collision is None, f"collision {ap.collision}"
     assert svc.service.reached
-    v = ap.vehicle
-    assert distance_to_goal(sim.sc, v.north, v.east) <= sim.sc.guidance.goal_tolerance_m + 0.2
-    clearance = min(r.clearance for r in ap.truth)
+    clearance = at_goal(ap, sim.sc)
     assert clearance >= sim.sc.guidance.safety_margin_m
     return clearance
 

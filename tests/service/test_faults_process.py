@@ -16,7 +16,7 @@ from svc_harness import (
     EPS,
     REPO,
     SimHarness,
-    distance_to_goal,
+    at_goal,
     free_udp_port,
     run_async,
     service_config,
@@ -135,10 +135,7 @@ def test_sigkill_while_moving_then_restart_takes_over(tmp_path: Path) -> None:
         up = [t for t, text in sim.texts if t >= t_restart and "link up" in text]
         assert up and up[0] <= first_motion.t
         # ... and reaches the goal, clear of the pillar.
-        assert ap.collision is None
-        v = ap.vehicle
-        assert distance_to_goal(sc, v.north, v.east) <= sc.guidance.goal_tolerance_m + 0.2
-        clearance = min(r.clearance for r in ap.truth)
+        clearance = at_goal(ap, sc)
         assert clearance >= sc.guidance.safety_margin_m
         print(
             f"\nFAULT sigkill: t_kill={t_kill:.3f}, last setpoint {last_rx:.3f}, "

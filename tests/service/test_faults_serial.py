@@ -15,8 +15,8 @@ from svc_harness import (
     SerialCable,
     ServiceRun,
     SimHarness,
+    at_goal,
     config_from,
-    distance_to_goal,
     run_async,
     scenario,
     service_config,
@@ -126,10 +126,8 @@ def test_serial_device_disappears_and_reappears(tmp_path: Path) -> None:
         )
         assert first_motion.t >= fresh - EPS
         assert service.link is not None and service.link.stats.reconnects >= 1
-        assert ap.collision is None and service.reached
-        v = ap.vehicle
-        assert distance_to_goal(sc, v.north, v.east) <= sc.guidance.goal_tolerance_m + 0.2
-        clearance = min(r.clearance for r in ap.truth)
+        assert service.reached
+        clearance = at_goal(ap, sc)
         assert clearance >= sc.guidance.safety_margin_m
         print(
             f"\nFAULT serial: unplug {t_unplug:.3f}, hang-up seen +{hangup_ms:.1f} ms, "
