@@ -372,7 +372,10 @@ def test_states_follow_the_simulator(capture: Capture) -> None:
         assert abs(dh) <= math.degrees(yaw_rate_bound * old) + 1.0, (s["t"], dh, s["r"])
         assert abs(s["w_left"]) <= w_max + 1e-9 and abs(s["w_right"]) <= w_max + 1e-9
         assert s["w_max"] == w_max and s["r_s"] == pytest.approx(capture.r_s_m)
-        assert s["failsafe"] is None
+        if s["failsafe"] is not None:
+            # Only a stale input, and only when the shared loop really stalled that long.
+            assert s["failsafe"].startswith(("pose stale", "range stale")), s["failsafe"]
+            assert _stall_s(capture) >= 0.2, (s["failsafe"], _stall_s(capture))
     # Sampled at rate_hz on the wall clock: consecutive states ~1/rate_hz apart.
     gaps = sorted(b["t"] - a["t"] for a, b in itertools.pairwise(driving))
     assert gaps[len(gaps) // 2] == pytest.approx(1.0 / TELEMETRY_HZ, abs=period)
