@@ -8,6 +8,7 @@ admissibility conditions (10) and (18) are checked here too, with their numbers.
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path as FsPath
 from typing import Annotated, Any, Literal
 
@@ -187,6 +188,13 @@ def _valid_path(text: str) -> str:
 FsPathText = Annotated[str, AfterValidator(_valid_path)]
 
 
+def _valid_host_port(text: str) -> str:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host.strip("[]") or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError("expected HOST:PORT, e.g. 127.0.0.1:8765 (port 0: any free port)")
+    return text
+
+
 class MavlinkConfig(_Strict):
     endpoint: Annotated[str, AfterValidator(_valid_endpoint)] = "udpin:127.0.0.1:14550"
     system_id: SysId = 1  # our own system id (a companion shares the vehicle's)
@@ -235,6 +243,18 @@ class TelemetryConfig(_Strict):
     # Fault injection (fleet tests): hold each state sample this long, in service
     # time, before publishing it. Never set on a rover.
     inject_delay_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.0
+    # A Foxglove WebSocket server (foxglove-sdk) with the same channels as the MCAP
+    # recording, live: "HOST:PORT", off by default (docs/records.md).
+    foxglove: Annotated[str, AfterValidator(_valid_host_port)] | None = None
+
+
+class RecordConfig(_Strict):
+    """Logs of a run (docs/records.md): relative paths are inside service.state_dir."""
+
+    tlog: FsPathText | None = None  # every MAVLink frame sent and received
+    mcap: FsPathText | None = None  # the telemetry in Foxglove's schemas (foxglove-sdk)
+    max_bytes: Annotated[int, Field(ge=64 * 1024, le=1 << 40)] = 64 * 1024 * 1024
+    keep: Annotated[int, Field(ge=1, le=1000)] = 10  # rotated files kept per log
 
 
 class FleetConfig(_Strict):
@@ -255,6 +275,7 @@ class Config(_Strict):
     service: ServiceConfig = ServiceConfig()
     telemetry: TelemetryConfig = TelemetryConfig()
     fleet: FleetConfig = FleetConfig()
+    record: RecordConfig = RecordConfig()
 
     @model_validator(mode="after")
     def _fleet_needs_telemetry(self) -> Config:
@@ -262,6 +283,31 @@ class Config(_Strict):
             raise ValueError(
                 "fleet.enabled = True: needs telemetry.enabled = true "
                 "(the other rovers' states come over the telemetry's zenoh session)"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _records_inside_state_dir(self) -> Config:
+        for name in ("tlog", "mcap"):
+            text = getattr(self.record, name)
+            if text is not None and record_path(self, text) is None:
+                raise ValueError(
+                    f"record.{name} = {text!r}: must be inside service.state_dir = "
+                    f"{self.service.state_dir!r} (the only place the systemd unit lets "
+                    "the service write)"
+                )
+        needs_sdk = [
+            f"{key} = {value!r}"
+            for key, value in (
+                ("record.mcap", self.record.mcap),
+                ("telemetry.foxglove", self.telemetry.foxglove),
+            )
+            if value is not None
+        ]
+        if needs_sdk and not foxglove_available():
+            raise ValueError(
+                f"{needs_sdk[0]}: needs the foxglove-sdk package, which is not installed "
+                "(pip install 'smz-rover[record]')"
             )
         return self
 
@@ -290,6 +336,23 @@ class Config(_Strict):
             clearance_guard=g.clearance_guard,
             impact_expiry_s=g.impact_expiry_s,
         )
+
+
+def record_path(cfg: Config, text: str) -> str | None:
+    """A record path made absolute (relative ones are in service.state_dir), or None
+    when it points outside the state directory."""
+    state_dir = os.path.abspath(cfg.service.state_dir)
+    path = os.path.normpath(os.path.join(state_dir, text))
+    return path if path.startswith(state_dir.rstrip(os.sep) + os.sep) else None
+
+
+def foxglove_available() -> bool:
+    """foxglove-sdk (the ``record`` extra) importable: MCAP and the live server need it."""
+    try:
+        import foxglove  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def check_admissible(vehicle: Vehicle, gains: Gains) -> None:

@@ -200,6 +200,9 @@ class MavLink:
         self._serial: Any = None  # serial.Serial
         self._serial_fd = -1
         self._txbuf = bytearray()
+        # A recorder of every good frame received and every frame sent (frame, sent),
+        # e.g. mavlink.tlog.TlogRecorder.record; it must not block or raise.
+        self.on_frame: Callable[[bytes, bool], None] | None = None
 
     # ------------------------------------------------------------------ public
 
@@ -458,6 +461,8 @@ class MavLink:
             self._bad("unknown_id", msg.get_type())
             return False
         self.stats.rx_msgs += 1
+        if self.on_frame is not None:
+            self.on_frame(bytes(msg.get_msgbuf()), False)
         try:
             self._on_message(msg)
         except Exception:
@@ -635,4 +640,6 @@ class MavLink:
             return False
         self.stats.tx_msgs += 1
         self.stats.tx_bytes += len(buf)
+        if self.on_frame is not None:
+            self.on_frame(buf, True)
         return True

@@ -15,7 +15,8 @@ from smz_rover.config import ConfigError, load_config, read_yaml
 from smz_rover.scenario import barn
 from smz_rover.scenario.batch import default_jobs, run_batch, scenario_files, totals
 from smz_rover.scenario.model import is_fleet_data, load_fleet, load_scenario
-from smz_rover.scenario.runner import run_scenario, write_outputs
+from smz_rover.scenario.outdir import ensure_out_dir
+from smz_rover.scenario.runner import MCAP_FILE, TLOG_FILE, run_scenario, write_outputs
 
 
 def _progress(name: str) -> Callable[[float, float], None]:
@@ -50,6 +51,7 @@ def _run_fleet(args: argparse.Namespace, path: FsPath) -> int:
 
     fleet = load_fleet(path)
     base = load_config(args.config) if args.config else None
+    out = ensure_out_dir(FsPath(args.out))
     if args.seed is not None:
         fleet = fleet.model_copy(update={"seed": args.seed})
     result = asyncio.run(
@@ -65,7 +67,6 @@ def _run_fleet(args: argparse.Namespace, path: FsPath) -> int:
         )
     )
     sys.stderr.write("\n")
-    out = FsPath(args.out)
     write_fleet_outputs(result, fleet, out, plot=not args.no_plot)
     print(one_line(result))
     csvs = ", ".join(f"trajectory-{rid}.csv" for rid in result.ids)
@@ -88,37 +89,44 @@ def _run(args: argparse.Namespace) -> int:
         )
     scenario = load_scenario(path)
     base = load_config(args.config) if args.config else None
+    out = ensure_out_dir(FsPath(args.out))  # before the run, not after it
     progress = _progress(scenario.name)
 
     result = asyncio.run(
         run_scenario(
-            scenario, seed=args.seed, rate_hz=args.rate, base_config=base, progress=progress
+            scenario,
+            seed=args.seed,
+            rate_hz=args.rate,
+            base_config=base,
+            progress=progress,
+            record_dir=None if args.no_record else out,
         )
     )
     sys.stderr.write("\n")
     ref = barn.reference_for(path)
     if ref is not None:
         result.barn = barn.score(result.outcome == "reached", result.duration_s, ref)
-    out = FsPath(args.out)
     write_outputs(result, scenario, out, plot=not args.no_plot)
     s = result.summary()
     print(
         f"{s['name']}: {s['outcome']} in {s['duration_s']:.2f} s; min clearance "
-        f"{s['min_clearance_m']:.3f} m (B_S {scenario.guidance.safety_margin_m:g}); max wheel "
+        f"{s['min_clearance_m']:.3f} m (B_S {result.safety_margin_m:g}); max wheel "
         f"ratio {s['max_wheel_ratio']:.3f}; intrusion {s['max_intrusion_m']:.3f} m "
         f"(bound {s['intrusion_bound_m']:.3f}); {s['real_time_factor']:.0f}x real time"
     )
-    print(
-        f"wrote {out}/summary.json, trajectory.csv" + ("" if args.no_plot else ", trajectory.png")
-    )
+    written = ["summary.json", "trajectory.csv"] + ([] if args.no_plot else ["trajectory.png"])
+    if not args.no_record:
+        written += [name for name in (TLOG_FILE, MCAP_FILE) if (out / name).exists()]
+    print(f"wrote {out}/" + ", ".join(written))
     return 0
 
 
 def _batch(args: argparse.Namespace) -> int:
     files = scenario_files(args.paths)
+    out = ensure_out_dir(FsPath(args.out))
     results = run_batch(
         files,
-        FsPath(args.out),
+        out,
         jobs=args.jobs,
         config_file=args.config,
         seed=args.seed,
@@ -149,6 +157,11 @@ def add_scenario_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     )
     r.add_argument("file")
     common(r)
+    r.add_argument(
+        "--no-record",
+        action="store_true",
+        help=f"skip {TLOG_FILE} and {MCAP_FILE} (the MAVLink and Foxglove recordings)",
+    )
     r.add_argument(
         "--fleet", choices=["on", "off"], help="fleet files: override every rover's fleet.enabled"
     )

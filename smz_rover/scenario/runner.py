@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
 
-from smz_rover.config import Config, parse_config
+from smz_rover.config import Config, foxglove_available, parse_config
 from smz_rover.core.guidance import TARGET_NONE, Command
 from smz_rover.mavlink.protocol import mode_name
 from smz_rover.scenario.model import Scenario
@@ -55,6 +55,8 @@ TRAJECTORY_FIELDS = (
 )
 STILL_SPEED_M_S = 0.02
 STILL_FOR_S = 10.0
+TLOG_FILE = "mavlink.tlog"  # every MAVLink frame of the run (mavlogdump.py, MAVExplorer)
+MCAP_FILE = "telemetry.mcap"  # the telemetry in Foxglove's schemas (foxglove-sdk)
 
 
 @dataclass
@@ -102,6 +104,7 @@ class RunResult:
     real_time_factor: float
     engagements: list[dict[str, float]] = field(default_factory=list)
     barn: dict[str, Any] | None = None
+    safety_margin_m: float = math.nan  # B_S the service used (the scenario's or --config's)
     rows: list[TickRow] = field(default_factory=list, repr=False)
 
     def summary(self) -> dict[str, Any]:
@@ -133,9 +136,15 @@ async def run_scenario(
     rate_hz: float | None = None,
     base_config: Config | None = None,
     progress: Progress | None = None,
+    record_dir: FsPath | None = None,
 ) -> RunResult:
+    """``record_dir``: write the run's MAVLink .tlog there, and its .mcap when the
+    foxglove-sdk is installed (the folder must exist)."""
     scenario = scenario.effective(base_config)
     cfg = run_config(scenario, rate_hz, base_config)
+    sink = None
+    if record_dir is not None:
+        cfg, sink = _recording(cfg, record_dir)
     period = 1.0 / cfg.guidance.rate_hz
     stop = asyncio.Event()
     ready: asyncio.Future[tuple[Autopilot, int]] = asyncio.get_running_loop().create_future()
@@ -169,8 +178,15 @@ async def run_scenario(
     ended: list[str] = []
     still_since: list[float] = [math.inf]
 
+    moving_world = any(
+        ob.vanish_s < math.inf or ob.appear_s > 0 or any(ob.velocity)
+        for ob in scenario.world.obstacles
+    )
+
     def on_tick(now: float, decision: Decision, cmd: Command | None) -> None:
         record_tick(ap, now, decision, cmd, rows, engagements)
+        if sink is not None:
+            sink.offer_world(now, ap.world.geometry_at(now), moving_world)
         speed = ap.vehicle.speed
         if progress is not None:
             progress(now, scenario.timeout_s)
@@ -189,7 +205,9 @@ async def run_scenario(
             stop.set()
             service.request_stop()
 
-    service = Service(cfg, lockstep=True, on_tick=on_tick, logger=log.getChild(scenario.name))
+    service = Service(
+        cfg, lockstep=True, on_tick=on_tick, logger=log.getChild(scenario.name), telemetry=sink
+    )
     svc_task = asyncio.create_task(service.run())
     try:
         await sim_task
@@ -199,6 +217,31 @@ async def run_scenario(
     wall = time.perf_counter() - wall0
     outcome = ended[0] if ended else ("collision" if ap.collision else "timeout")
     return _result(scenario, cfg, service, ap, rows, engagements, outcome, wall, seed)
+
+
+def _recording(cfg: Config, record_dir: FsPath) -> tuple[Config, Any]:
+    """The run's config with record.tlog in ``record_dir``, and the MCAP sink (None
+    without the foxglove-sdk: then the run says so and writes the .tlog only)."""
+    folder = str(record_dir.resolve())
+    data = cfg.model_dump()
+    data["service"]["state_dir"] = folder  # record paths live in the state directory
+    data["record"]["tlog"] = TLOG_FILE
+    data["record"]["max_bytes"] = 1 << 40  # one run, one file
+    cfg = parse_config(data, "scenario run")
+    if not foxglove_available():
+        log.warning(
+            "no %s: foxglove-sdk is not installed (pip install 'smz-rover[record]')", MCAP_FILE
+        )
+        return cfg, None
+    from smz_rover.telemetry.foxglove_sink import FoxgloveSink
+
+    sink = FoxgloveSink(
+        cfg.vehicle_id,
+        mcap_path=str(record_dir.resolve() / MCAP_FILE),
+        max_bytes=1 << 40,
+        logger=log.getChild("foxglove"),
+    )
+    return cfg, sink
 
 
 def record_tick(
@@ -282,6 +325,7 @@ def _result(
         wall_time_s=wall,
         real_time_factor=sim_time / wall if wall > 0 else math.inf,
         engagements=engagements,
+        safety_margin_m=cfg.guidance.safety_margin_m,
         rows=rows,
     )
 

@@ -58,6 +58,7 @@ import yaml
 from smz_rover.config import ConfigError
 from smz_rover.core.design import design
 from smz_rover.scenario.model import Obstacle, Scenario, parse_scenario
+from smz_rover.scenario.outdir import ensure_out_dir
 from smz_rover.scenario.runner import run_scenario
 
 Pt = tuple[float, float]
@@ -1314,8 +1315,7 @@ def soak_command(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"--long-minutes = {args.long_minutes}: use 0 (none) or >= {LONG_MIN_S / 60:.2f}"
         )
-    if opts.out.exists() and not opts.out.is_dir():
-        raise ConfigError(f"--out {opts.out}: exists and is not a directory")
+    ensure_out_dir(opts.out)  # a folder that cannot be written: one line, before the soak
     report = run_soak(opts)
     print(summary_text(report))
     print(f"wrote {opts.out}/soak.json, runs.csv, scenarios/")

@@ -30,7 +30,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from smz_rover import __version__
-from smz_rover.config import Config, ConfigError, check_admissible
+from smz_rover.config import Config, ConfigError, check_admissible, record_path
 from smz_rover.core.angles import psi_to_heading_ned
 from smz_rover.core.design import DesignReport, design
 from smz_rover.core.fleet import FleetParams, follow_speed, neighbour_impacts
@@ -56,6 +56,7 @@ from smz_rover.mavlink.protocol import (
     mode_of,
 )
 from smz_rover.mavlink.signing import load_signing_key
+from smz_rover.mavlink.tlog import TlogRecorder
 from smz_rover.service.clock import Clock, LockstepClock, MonotonicClock, Timer
 from smz_rover.service.fleet import fleet_stamp, to_neighbours
 from smz_rover.service.mission import MissionDownload
@@ -179,6 +180,8 @@ class Service:
             StateWriter(cfg.service.state_dir, self.status, self.log) if write_state else None
         )
 
+        self.tlog = self._tlog_recorder()
+
         # Autopilot state.
         self.ap_heartbeat_t = -math.inf
         self.ap_mode: int | None = None
@@ -277,6 +280,8 @@ class Service:
             logger=self.log.getChild("link"),
             accept_peer=self._from_autopilot,
         )
+        if self.tlog is not None and await asyncio.to_thread(self.tlog.start):
+            self.link.on_frame = self.tlog.record  # the link's only view of the recorder
         if self.telemetry is not None:
             self.telemetry.set_status_provider(self.status)
             # zenoh.open can take a while: not on the loop. The path set before is
@@ -332,6 +337,8 @@ class Service:
                 self._send_setpoint(0.0, 0.0)
                 self._statustext(SEV_NOTICE, "smz-rover: stopping, rover stopped")
             await self.link.close()
+        if self.tlog is not None:
+            await asyncio.to_thread(self.tlog.close)  # after the final stop: it is in the log
         if self.telemetry is not None:
             await asyncio.to_thread(self.telemetry.close)  # joins its worker thread
         if self._state is not None:
@@ -346,6 +353,22 @@ class Service:
             return load_signing_key(path)
         except ValueError as exc:
             raise ConfigError(f"mavlink.signing_key_file = {path!r}: {exc}") from None
+
+    def _tlog_recorder(self) -> TlogRecorder | None:
+        """record.tlog: every MAVLink frame, stamped in Unix time (in lockstep the
+        simulator's time from the wall clock at start, so a replay has its pace)."""
+        rec = self.cfg.record
+        path = record_path(self.cfg, rec.tlog) if rec.tlog is not None else None
+        if path is None:
+            return None
+        clock_us = None
+        if self.lockstep:
+            epoch = time.time()
+            clock_us = lambda: int((epoch + self.clock.now()) * 1e6)  # noqa: E731
+        log = self.log.getChild("tlog")
+        return TlogRecorder(
+            path, max_bytes=rec.max_bytes, keep=rec.keep, clock_us=clock_us, logger=log
+        )
 
     def _every(self, period: float, fn: Callable[[], None]) -> None:
         def fire() -> None:

@@ -292,18 +292,13 @@ class TelemetryPublisher:
 
     def _state_message(self, state: dict[str, Any]) -> dict[str, Any]:
         self._state_seq += 1
-        message = {k: state.get(k) for k in keys.STATE_FIELDS}
+        message = state_report(state)
         message["seq"] = self._state_seq
         return message
 
     @staticmethod
     def _ranges_message(ranges: PointsNE, state: dict[str, Any] | None) -> dict[str, Any]:
-        pts = np.asarray(ranges, dtype=np.float64).reshape(-1, 2)
-        pts = pts[np.isfinite(pts).all(axis=1)]
-        return {
-            "t": state.get("t") if state is not None else None,
-            "points_ne": np.round(pts, 3).tolist(),  # mm is plenty and halves the JSON
-        }
+        return ranges_report(ranges, state)
 
     def _put(self, leaf: str, message: Any) -> None:
         try:
@@ -397,6 +392,22 @@ class TelemetryPublisher:
         except Exception as exc:
             self.stats["errors"] += 1
             self.log.warning("telemetry: reply to %s failed: %s", query, exc)
+
+
+def state_report(state: dict[str, Any]) -> dict[str, Any]:
+    """The state message of docs/telemetry.md (without ``seq``) from the service's dict;
+    the Foxglove recorder (telemetry/foxglove_sink.py) builds on the same report."""
+    return {k: state.get(k) for k in keys.STATE_FIELDS}
+
+
+def ranges_report(ranges: PointsNE, state: dict[str, Any] | None) -> dict[str, Any]:
+    """The ranges message of docs/telemetry.md: finite world points, to the millimetre."""
+    pts = np.asarray(ranges, dtype=np.float64).reshape(-1, 2)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    return {
+        "t": state.get("t") if state is not None else None,
+        "points_ne": np.round(pts, 3).tolist(),  # mm is plenty and halves the JSON
+    }
 
 
 def _neighbour_ok(message: object) -> bool:
