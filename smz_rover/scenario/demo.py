@@ -15,19 +15,25 @@ import asyncio
 import contextlib
 import logging
 import math
+import os
 import signal
 import socket
 from importlib import resources
 from pathlib import Path as FsPath
 from typing import Any
 
+from pydantic import ValidationError
+
+from smz_rover.config import Config, ConfigError, TelemetryConfig, foxglove_available, parse_config
 from smz_rover.core.guidance import Command
 from smz_rover.scenario.model import Scenario, load_scenario, parse_scenario
-from smz_rover.scenario.runner import run_config
+from smz_rover.scenario.outdir import ensure_out_dir
+from smz_rover.scenario.runner import MCAP_FILE, TLOG_FILE, run_config
 from smz_rover.service.daemon import Service, Telemetry
 from smz_rover.service.supervisor import Action, Decision
 from smz_rover.sim.autopilot import Autopilot
 from smz_rover.sim.run import run_sim
+from smz_rover.telemetry.fanout import TelemetryFanout
 
 log = logging.getLogger("smz_rover.demo")
 
@@ -53,7 +59,15 @@ def _free_port(kind: int = socket.SOCK_STREAM) -> int:
         return port
 
 
-async def run_demo(scenario: Scenario, *, dashboard: bool, http_port: int, linger_s: float) -> int:
+async def run_demo(
+    scenario: Scenario,
+    *,
+    dashboard: bool,
+    http_port: int,
+    linger_s: float,
+    record_dir: FsPath | None = None,
+    foxglove: tuple[str, int] | None = None,
+) -> int:
     loop = asyncio.get_running_loop()
     sim_stop, dash_stop = asyncio.Event(), asyncio.Event()
     ready: asyncio.Future[tuple[Autopilot, int]] = loop.create_future()
@@ -69,6 +83,22 @@ async def run_demo(scenario: Scenario, *, dashboard: bool, http_port: int, linge
     cfg = run_config(scenario, None, None)
     zenoh_port = _free_port()
     telemetry: Telemetry | None = None
+    sinks: list[Telemetry] = []
+    if record_dir is not None:
+        cfg, mcap = _recording(cfg, record_dir)
+        print(f"recording MAVLink to {record_dir / TLOG_FILE}", flush=True)
+        if mcap is not None:
+            print(f"recording Foxglove MCAP to {mcap}", flush=True)
+    else:
+        mcap = None
+    if mcap is not None or foxglove is not None:
+        if foxglove_available():
+            from smz_rover.telemetry.foxglove_sink import FoxgloveSink
+
+            fox = FoxgloveSink(cfg.vehicle_id, mcap_path=mcap, live=foxglove, max_bytes=1 << 40)
+            sinks.append(fox)
+        else:
+            print("Foxglove off: foxglove-sdk is not installed (pip install 'smz-rover[record]')")
     dash_task: asyncio.Task[None] | None = None
     if dashboard:
         try:
@@ -85,16 +115,23 @@ async def run_demo(scenario: Scenario, *, dashboard: bool, http_port: int, linge
                 }
             )
             cfg = cfg.model_copy(update={"telemetry": tcfg})
-            telemetry = TelemetryPublisher(tcfg, cfg.vehicle_id)
+            sinks.insert(0, TelemetryPublisher(tcfg, cfg.vehicle_id))
+            endpoint = f"tcp/127.0.0.1:{zenoh_port}"
+
+            def dash_ready(url: str) -> None:
+                print(f"dashboard: {url}", flush=True)
+                print(f"zenoh: {endpoint}, keys smz/{cfg.vehicle_id}/**; subscribe with:")
+                print(f"  python -m smz_rover.telemetry.echo --connect {endpoint}", flush=True)
+
             dash_task = asyncio.create_task(
                 serve_dashboard(
-                    [f"tcp/127.0.0.1:{zenoh_port}"],
-                    "127.0.0.1",
-                    http_port,
-                    on_ready=lambda url: print(f"dashboard: {url}", flush=True),
-                    stop=dash_stop,
+                    [endpoint], "127.0.0.1", http_port, on_ready=dash_ready, stop=dash_stop
                 )
             )
+    if len(sinks) == 1:
+        telemetry = sinks[0]
+    elif sinks:
+        telemetry = TelemetryFanout(*sinks)
     cfg = cfg.model_copy(
         update={"mavlink": cfg.mavlink.model_copy(update={"endpoint": f"udpout:127.0.0.1:{port}"})}
     )
@@ -123,6 +160,9 @@ async def run_demo(scenario: Scenario, *, dashboard: bool, http_port: int, linge
 
     service = Service(cfg, telemetry=telemetry, on_tick=on_tick, logger=log.getChild("service"))
     svc_task = asyncio.create_task(service.run())
+    for sink in sinks:
+        if foxglove is not None and getattr(sink, "live", None) is not None:
+            asyncio.get_running_loop().call_later(0.5, _print_live, sink)
     await asyncio.sleep(0)  # let the service install its signal handlers, then take them over
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -154,6 +194,24 @@ async def run_demo(scenario: Scenario, *, dashboard: bool, http_port: int, linge
     return 0 if service.reached and code == 0 else 1
 
 
+def _print_live(sink: Any) -> None:
+    port = sink.live_port
+    if port is not None:
+        host = sink.live[0]
+        print(f"foxglove: ws://{host}:{port} (Foxglove: Open connection > Foxglove WebSocket)")
+
+
+def _recording(cfg: Config, record_dir: FsPath) -> tuple[Config, str | None]:
+    """record.tlog in ``record_dir`` (the service writes it), and where the MCAP goes."""
+    folder = str(record_dir.resolve())
+    data = cfg.model_dump()
+    data["service"]["state_dir"] = folder
+    data["record"]["tlog"] = TLOG_FILE
+    data["record"]["max_bytes"] = 1 << 40
+    mcap = os.path.join(folder, MCAP_FILE) if foxglove_available() else None
+    return parse_config(data, "demo"), mcap
+
+
 async def _ctrl_c(loop: asyncio.AbstractEventLoop) -> None:
     event = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -165,6 +223,16 @@ async def _ctrl_c(loop: asyncio.AbstractEventLoop) -> None:
 def demo_command(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     scenario = load_scenario(FsPath(args.scenario)) if args.scenario else default_scenario()
+    record_dir = None if args.no_record else ensure_out_dir(FsPath(args.out))
+    live = None
+    if args.foxglove is not None:
+        try:
+            live_text = TelemetryConfig(foxglove=args.foxglove).foxglove
+        except ValidationError:
+            raise ConfigError(f"--foxglove {args.foxglove!r}: expected HOST:PORT") from None
+        assert live_text is not None
+        host, _, port = live_text.rpartition(":")
+        live = (host.strip("[]"), int(port))
     print(f"smz-rover demo: {scenario.name}: {scenario.description.strip() or 'built-in scenario'}")
     print("simulator and service start now; progress every 2 s of simulated time", flush=True)
     return asyncio.run(
@@ -173,6 +241,8 @@ def demo_command(args: argparse.Namespace) -> int:
             dashboard=not args.no_dashboard,
             http_port=args.http_port,
             linger_s=args.linger,
+            record_dir=record_dir,
+            foxglove=live,
         )
     )
 
@@ -183,4 +253,15 @@ def add_demo_parser(sub: Any) -> None:
     p.add_argument("--no-dashboard", action="store_true", help="no telemetry, no web page")
     p.add_argument("--http-port", type=int, default=8765, help="dashboard port on 127.0.0.1")
     p.add_argument("--linger", type=float, default=0.0, help="keep the dashboard up S seconds")
+    p.add_argument(
+        "--out",
+        default="out/demo",
+        help=f"where {TLOG_FILE} and {MCAP_FILE} go (default out/demo)",
+    )
+    p.add_argument("--no-record", action="store_true", help="no .tlog, no .mcap")
+    p.add_argument(
+        "--foxglove",
+        metavar="HOST:PORT",
+        help="also serve the telemetry live to Foxglove (e.g. 127.0.0.1:8766)",
+    )
     p.set_defaults(handler=demo_command)

@@ -7,7 +7,7 @@ import asyncio
 import logging
 import sys
 
-from smz_rover.config import Config, ConfigError, load_config
+from smz_rover.config import Config, ConfigError, load_config, record_path
 from smz_rover.service.daemon import Service, Telemetry, fault_hang_after_ticks
 from smz_rover.service.notify import Notifier
 
@@ -21,16 +21,47 @@ def setup_logging(level: str) -> None:
 
 
 def make_telemetry(cfg: Config) -> Telemetry | None:
-    """The zenoh publisher (and the fleet's subscriber), or None when it is off."""
-    if not cfg.telemetry.enabled:
+    """The zenoh publisher (and the fleet's subscriber) and the Foxglove sink
+    (record.mcap, telemetry.foxglove), or None when all are off."""
+    sinks: list[Telemetry] = []
+    if cfg.telemetry.enabled:
+        try:
+            from smz_rover.telemetry.publisher import TelemetryPublisher
+        except ImportError as exc:  # eclipse-zenoh not installed: guidance carries on
+            logging.getLogger("smz_rover.service").warning("telemetry off: %s", exc)
+        else:
+            sinks.append(TelemetryPublisher(cfg.telemetry, cfg.vehicle_id, fleet=cfg.fleet))
+    foxglove = foxglove_sink(cfg)
+    if foxglove is not None:
+        sinks.append(foxglove)
+    if len(sinks) <= 1:
+        return sinks[0] if sinks else None
+    from smz_rover.telemetry.fanout import TelemetryFanout
+
+    return TelemetryFanout(*sinks)
+
+
+def foxglove_sink(cfg: Config) -> Telemetry | None:
+    """record.mcap and/or telemetry.foxglove (the config checked foxglove-sdk is there)."""
+    rec, live = cfg.record, cfg.telemetry.foxglove
+    mcap = record_path(cfg, rec.mcap) if rec.mcap is not None else None
+    if mcap is None and live is None:
         return None
-    try:
-        from smz_rover.telemetry.publisher import TelemetryPublisher
-    except ImportError as exc:  # eclipse-zenoh not installed: guidance carries on
-        logging.getLogger("smz_rover.service").warning("telemetry off: %s", exc)
-        return None
-    publisher: Telemetry = TelemetryPublisher(cfg.telemetry, cfg.vehicle_id, fleet=cfg.fleet)
-    return publisher
+    from smz_rover.telemetry.foxglove_sink import FoxgloveSink
+
+    address = None
+    if live is not None:
+        host, _, port = live.rpartition(":")
+        address = (host.strip("[]"), int(port))
+    sink: Telemetry = FoxgloveSink(
+        cfg.vehicle_id,
+        mcap_path=mcap,
+        max_bytes=rec.max_bytes,
+        keep=rec.keep,
+        live=address,
+        logger=logging.getLogger("smz_rover.service.foxglove"),
+    )
+    return sink
 
 
 def run_command(args: argparse.Namespace) -> int:
