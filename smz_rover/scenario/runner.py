@@ -137,14 +137,16 @@ async def run_scenario(
     base_config: Config | None = None,
     progress: Progress | None = None,
     record_dir: FsPath | None = None,
+    record_max_bytes: int = 1 << 40,
 ) -> RunResult:
     """``record_dir``: write the run's MAVLink .tlog there, and its .mcap when the
-    foxglove-sdk is installed (the folder must exist)."""
+    foxglove-sdk is installed (the folder must exist), rotating at ``record_max_bytes``
+    (by default one file each)."""
     scenario = scenario.effective(base_config)
     cfg = run_config(scenario, rate_hz, base_config)
     sink = None
     if record_dir is not None:
-        cfg, sink = _recording(cfg, record_dir)
+        cfg, sink = _recording(cfg, record_dir, record_max_bytes)
     period = 1.0 / cfg.guidance.rate_hz
     stop = asyncio.Event()
     ready: asyncio.Future[tuple[Autopilot, int]] = asyncio.get_running_loop().create_future()
@@ -219,14 +221,14 @@ async def run_scenario(
     return _result(scenario, cfg, service, ap, rows, engagements, outcome, wall, seed)
 
 
-def _recording(cfg: Config, record_dir: FsPath) -> tuple[Config, Any]:
+def _recording(cfg: Config, record_dir: FsPath, max_bytes: int) -> tuple[Config, Any]:
     """The run's config with record.tlog in ``record_dir``, and the MCAP sink (None
     without the foxglove-sdk: then the run says so and writes the .tlog only)."""
     folder = str(record_dir.resolve())
     data = cfg.model_dump()
     data["service"]["state_dir"] = folder  # record paths live in the state directory
     data["record"]["tlog"] = TLOG_FILE
-    data["record"]["max_bytes"] = 1 << 40  # one run, one file
+    data["record"]["max_bytes"] = max_bytes
     cfg = parse_config(data, "scenario run")
     if not foxglove_available():
         log.warning(
@@ -238,7 +240,7 @@ def _recording(cfg: Config, record_dir: FsPath) -> tuple[Config, Any]:
     sink = FoxgloveSink(
         cfg.vehicle_id,
         mcap_path=str(record_dir.resolve() / MCAP_FILE),
-        max_bytes=1 << 40,
+        max_bytes=max_bytes,
         logger=log.getChild("foxglove"),
     )
     return cfg, sink

@@ -83,6 +83,7 @@ LONG_SAMPLE_EVERY_S = 20.0
 # hang (the lockstep runs at 10-50x real time; 1x would already be a stall).
 HANG_GRACE_S = 120.0
 LONG_MIN_S = 10.0  # a long run shorter than this measures nothing
+RECORD_ROTATE_BYTES = 4 * 1024 * 1024  # --record: a 10 min long run rotates a few times
 
 WORLD_2RS = "2rs"
 WORLD_DYNAMIC = "dynamic"
@@ -661,9 +662,11 @@ def run_one(
     margin_m: float = DEFAULT_MARGIN_M,
     gen: Generated | None = None,
     progress: Callable[[float, float], None] | None = None,
+    record_dir: FsPath | None = None,
 ) -> dict[str, Any]:
     """Generate scenario ``index``, write it to ``out_dir/scenarios``, run it; the row
-    for runs.csv. Any exception, and any ERROR logged, is a crash with its text."""
+    for runs.csv. Any exception, and any ERROR logged, is a crash with its text.
+    ``record_dir``: the run records its .tlog and .mcap there, rotating at 4 MB."""
     logs = _install_log_counter()
     logs.take()
     row: dict[str, Any] = {"index": index, "name": f"soak-{seed}-{index:04d}"}
@@ -679,7 +682,16 @@ def run_one(
         # and logging keeps every logger forever (two per name, ~2 KB: this soak found
         # it); with unique names that is growth of the harness, not of the service.
         running = gen.scenario.model_copy(update={"name": "soak"})
-        result = asyncio.run(run_scenario(running, progress=progress))
+        if record_dir is not None:
+            record_dir.mkdir(parents=True, exist_ok=True)
+        result = asyncio.run(
+            run_scenario(
+                running,
+                progress=progress,
+                record_dir=record_dir,
+                record_max_bytes=RECORD_ROTATE_BYTES,
+            )
+        )
         result.rows.clear()  # the trajectory is the runner's, not ours to keep
         row.update(
             outcome=result.outcome,
@@ -794,7 +806,7 @@ def long_warmup_s(rate_hz: float, duration_s: float) -> float:
 
 def run_long(
     seed: int, minutes: float, out_dir: FsPath, *, trace: bool = False,
-    margin_m: float = DEFAULT_MARGIN_M,
+    margin_m: float = DEFAULT_MARGIN_M, record: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     """One service lapping a loop for ``minutes`` of simulated time, sampled during the
     run: the bytes reachable from the Service instance (the verdict), RSS and heaps
@@ -830,7 +842,11 @@ def run_long(
 
     if trace:
         tracemalloc.start(1)
-    row = run_one(seed, LONG_INDEX, out_dir, margin_m=margin_m, gen=gen, progress=progress)
+    record_dir = out_dir / "long-records" if record else None
+    row = run_one(
+        seed, LONG_INDEX, out_dir, margin_m=margin_m, gen=gen, progress=progress,
+        record_dir=record_dir,
+    )  # fmt: skip
     if trace:
         tracemalloc.stop()
     warmup = long_warmup_s(LONG_RATE_HZ, duration)
@@ -844,6 +860,7 @@ def run_long(
         "duration_s": duration,
         "ticks": row.get("ticks"),
         "tracemalloc": trace,
+        "record": record,
         "fit": fit,
         "verdict_on": ["service_mb"],
         "flat": growth_verdict(fit, ["service_mb"], LONG_MIN_FIT_SPAN_S),
@@ -851,8 +868,10 @@ def run_long(
     }
 
 
-def _long_main(conn: Connection, seed: int, minutes: float, trace: bool, out_dir: str) -> None:
-    conn.send(run_long(seed, minutes, FsPath(out_dir), trace=trace))
+def _long_main(
+    conn: Connection, seed: int, minutes: float, trace: bool, out_dir: str, record: bool
+) -> None:
+    conn.send(run_long(seed, minutes, FsPath(out_dir), trace=trace, record=record))
 
 
 # -- the soak: processes, budget, report ------------------------------------------------
@@ -877,6 +896,7 @@ class SoakOptions:
     margin_m: float = DEFAULT_MARGIN_M
     long_minutes: float = 10.0
     long_trace: bool = False
+    long_record: bool = False  # the long run records .tlog and .mcap (rotating)
     quiet: bool = False
 
 
@@ -905,6 +925,7 @@ def run_soak(opts: SoakOptions) -> dict[str, Any]:
                 opts.long_minutes,
                 opts.long_trace,
                 str(opts.out),
+                opts.long_record,
             )
             proc = ctx.Process(target=_long_main, args=args, daemon=True)
         else:
@@ -1309,6 +1330,7 @@ def soak_command(args: argparse.Namespace) -> int:
         margin_m=_positive(args.margin, "--margin", allow_zero=True),
         long_minutes=_positive(args.long_minutes, "--long-minutes", allow_zero=True),
         long_trace=args.long_tracemalloc,
+        long_record=args.record,
         quiet=args.quiet,
     )
     if 0.0 < opts.long_minutes * 60.0 < LONG_MIN_S:
@@ -1345,6 +1367,12 @@ def add_soak_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--long-tracemalloc",
         action="store_true",
         help="attribute the long run's memory to the code that allocated it (6x slower)",
+    )
+    p.add_argument(
+        "--record",
+        action="store_true",
+        help="the long run records its .tlog and .mcap (rotating at 4 MB) in DIR/long-records: "
+        "the memory verdict then covers recording",
     )
     p.add_argument("--quiet", action="store_true", help="no line per run on stderr")
     p.set_defaults(handler=soak_command)

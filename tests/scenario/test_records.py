@@ -1,0 +1,210 @@
+"""What a scenario run records beside summary.json: the MAVLink .tlog and the MCAP.
+
+Both are read back with other tools than the ones that wrote them: the MCAP with the
+``mcap`` package's reader (protobuf messages decoded from the schemas in the file by
+``mcap-protobuf-support``, not by the Foxglove SDK that wrote them), the .tlog with
+pymavlink's ``mavutil.mavlink_connection`` and its ``mavlogdump.py``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+from pymavlink import mavutil
+
+from smz_rover.cli import main
+from smz_rover.scenario.model import load_scenario
+from smz_rover.scenario.runner import MCAP_FILE, TLOG_FILE
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "sitl" / "scenarios"
+NAME = "moving-crossing"  # a moving pillar: the world changes, the SMZ engages
+VID = "rover1"
+PER_STATE = {  # one message per state the service published (every tick with a pose)
+    f"smz/{VID}/telemetry/state": "smz.State",
+    f"smz/{VID}/telemetry/plot": "smz.Plot",
+    f"smz/{VID}/telemetry/tf": "foxglove.FrameTransform",
+    f"smz/{VID}/telemetry/pose": "foxglove.PoseInFrame",
+    f"smz/{VID}/telemetry/smz": "foxglove.SceneUpdate",
+}
+OTHERS = {
+    f"smz/{VID}/telemetry/trail": "foxglove.PosesInFrame",
+    f"smz/{VID}/telemetry/ranges": "foxglove.PointCloud",
+    f"smz/{VID}/path": "foxglove.SceneUpdate",
+    f"smz/{VID}/events": "foxglove.Log",
+    "sim/world/obstacles": "foxglove.SceneUpdate",
+}
+# LOCAL_POSITION_NED carries float32: the service's pose is the truth rounded to that.
+F32_REL = 2.0**-24
+
+
+@pytest.fixture(scope="module")
+def outputs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One `smz-rover scenario run` (recording is on by default)."""
+    out = tmp_path_factory.mktemp("records")
+    assert main(["scenario", "run", str(SCENARIOS / f"{NAME}.yaml"), "--out", str(out)]) == 0
+    return out
+
+
+def _rows(out: Path) -> list[dict[str, str]]:
+    with (out / "trajectory.csv").open(newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _mcap(out: Path) -> tuple[dict[str, str], list[tuple[str, int, Any]]]:
+    """(topic -> schema name, [(topic, log_time, decoded)]) in file order."""
+    with (out / MCAP_FILE).open("rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None
+        schemas = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
+        messages = []
+        for schema, channel, message in reader.iter_messages():
+            if channel.message_encoding == "json":
+                decoded: Any = json.loads(message.data)
+            else:
+                assert channel.message_encoding == "protobuf" and schema is not None
+                decoded = _protobuf(schema, message.data)
+            messages.append((channel.topic, message.log_time, decoded))
+    return schemas, messages
+
+
+_decoders: dict[int, Any] = {}
+
+
+def _protobuf(schema: Any, data: bytes) -> Any:
+    decoder = _decoders.get(schema.id)
+    if decoder is None:
+        decoder = _decoders[schema.id] = DecoderFactory().decoder_for("protobuf", schema)
+    return decoder(data)
+
+
+def test_the_mcap_has_the_telemetry_in_foxglove_schemas(outputs: Path) -> None:
+    schemas, messages = _mcap(outputs)
+    assert schemas == {**PER_STATE, **OTHERS}
+    counts = Counter(topic for topic, _, _ in messages)
+    rows = _rows(outputs)
+    states = [m for topic, _, m in messages if topic == f"smz/{VID}/telemetry/state"]
+    # Every tick from the first pose on published one state, and nothing else did: the
+    # states' service times are the trajectory's tick times from there on, one for one.
+    first = next(i for i, r in enumerate(rows) if float(r["t"]) == states[0]["t"])
+    assert [s["t"] for s in states] == [float(r["t"]) for r in rows[first:]]
+    assert first <= 2  # the first pose comes within a tick or two of the start
+    for topic in PER_STATE:
+        assert counts[topic] == len(states), topic
+    assert counts[f"smz/{VID}/telemetry/ranges"] > len(states) / 3  # lidar at 10 Hz of 20
+    kinds = [m.name.split("/")[-1] for topic, _, m in messages if topic == f"smz/{VID}/events"]
+    assert {"path", "link", "engage", "avoid_on", "avoid_off"} <= set(kinds)
+    # log times are the states' stamps (the simulator's time in lockstep), in order
+    times = [t for topic, t, _ in messages if topic in PER_STATE]
+    assert times == sorted(times)
+
+
+def test_the_mcap_poses_are_the_trajectory(outputs: Path) -> None:
+    _, messages = _mcap(outputs)
+    rows = _rows(outputs)
+    states = [m for topic, _, m in messages if topic == f"smz/{VID}/telemetry/state"]
+    tfs = [(t, m) for topic, t, m in messages if topic == f"smz/{VID}/telemetry/tf"]
+    poses = [m for topic, _, m in messages if topic == f"smz/{VID}/telemetry/pose"]
+    first = next(i for i, r in enumerate(rows) if float(r["t"]) == states[0]["t"])
+    assert len(tfs) == len(poses) == len(rows) - first > 100
+    for row, (log_time, tf), pose in zip(rows[first:], tfs, poses, strict=True):
+        assert log_time == round(float(row["t"]) * 1e9)  # the stamp: simulator time
+        north, east = float(row["north"]), float(row["east"])
+        assert tf.parent_frame_id == "map" and tf.child_frame_id == VID
+        # x east, y north (ENU): the truth, rounded to float32 by LOCAL_POSITION_NED
+        assert tf.translation.x == pytest.approx(east, abs=F32_REL * max(abs(east), 1.0))
+        assert tf.translation.y == pytest.approx(north, abs=F32_REL * max(abs(north), 1.0))
+        assert pose.pose.position.x == tf.translation.x
+        assert pose.pose.position.y == tf.translation.y
+        # ENU yaw = 90 deg - compass heading; ATTITUDE's yaw is float32 too
+        q = tf.rotation
+        yaw = math.degrees(2.0 * math.atan2(q.z, q.w))
+        error = (90.0 - yaw - float(row["heading_deg"]) + 180.0) % 360.0 - 180.0
+        assert abs(error) <= 1e-4
+
+
+def test_the_mcap_shows_the_moving_obstacle_where_it_was(outputs: Path) -> None:
+    scenario = load_scenario(SCENARIOS / f"{NAME}.yaml")
+    moving = [ob for ob in scenario.world.obstacles if any(ob.velocity)]
+    assert len(moving) == 1 and moving[0].circle is not None
+    ob = moving[0]
+    assert ob.circle is not None
+    _, messages = _mcap(outputs)
+    worlds = [(t, m) for topic, t, m in messages if topic == "sim/world/obstacles"]
+    assert len(worlds) > 100  # a moving world is logged with every state
+    # the cylinders are the world's circles, in the scenario's order
+    k = [o for o in scenario.world.obstacles if o.circle is not None].index(ob)
+    for log_time, update in worlds:
+        t = log_time / 1e9
+        cyl = update.entities[0].cylinders[k]
+        north = ob.circle.center[0] + ob.velocity[0] * t
+        east = ob.circle.center[1] + ob.velocity[1] * t
+        assert cyl.pose.position.x == pytest.approx(east, abs=1e-9)
+        assert cyl.pose.position.y == pytest.approx(north, abs=1e-9)
+        assert cyl.size.x == pytest.approx(2 * ob.circle.radius)
+
+
+def test_the_mcap_smz_scene_follows_the_avoidance(outputs: Path) -> None:
+    _, messages = _mcap(outputs)
+    states = [m for topic, _, m in messages if topic == f"smz/{VID}/telemetry/state"]
+    scenes = [m for topic, _, m in messages if topic == f"smz/{VID}/telemetry/smz"]
+    plots = [m for topic, _, m in messages if topic == f"smz/{VID}/telemetry/plot"]
+    assert any(s["avoiding"] for s in states)
+    for state, scene, plot in zip(states, scenes, plots, strict=True):
+        entity = scene.entities[0]
+        assert plot["avoiding"] == int(state["avoiding"])
+        assert plot["u"] == state["u"] and plot["w_left"] == state["w_left"]
+        if state["avoiding"]:
+            # C_OA and its SMZ circle of radius r_S
+            (circle,) = entity.lines
+            c_n, c_e = state["c_oa_ne"]
+            radii = [math.hypot(p.x - c_e, p.y - c_n) for p in circle.points]
+            assert radii == pytest.approx([state["r_s"]] * len(radii), abs=1e-9)
+        else:
+            assert not entity.lines
+
+
+def test_the_tlog_reads_back_with_pymavlink(outputs: Path) -> None:
+    log = mavutil.mavlink_connection(str(outputs / TLOG_FILE))
+    sent: Counter[str] = Counter()
+    received: Counter[str] = Counter()
+    last = -math.inf
+    while (msg := log.recv_match()) is not None:
+        assert msg.get_type() != "BAD_DATA"
+        assert msg._timestamp >= last  # monotonic
+        last = msg._timestamp
+        (sent if msg._link == 3 else received)[msg.get_type()] += 1
+    assert set(sent) == {
+        "HEARTBEAT",
+        "COMMAND_LONG",
+        "TIMESYNC",
+        "SET_POSITION_TARGET_LOCAL_NED",
+        "STATUSTEXT",
+    }
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "OBSTACLE_DISTANCE"} <= set(received)
+    summary = json.loads((outputs / "summary.json").read_text())
+    # every setpoint of the run, plus the final stop at shutdown
+    assert sent["SET_POSITION_TARGET_LOCAL_NED"] >= summary["setpoints"]
+
+
+def test_mavlogdump_opens_the_tlog(outputs: Path) -> None:
+    tool = shutil.which("mavlogdump.py") or str(Path(sys.executable).parent / "mavlogdump.py")
+    args = [sys.executable, tool, "--types", "SET_POSITION_TARGET_LOCAL_NED"]
+    proc = subprocess.run(
+        [*args, str(outputs / TLOG_FILE)], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = [ln for ln in proc.stdout.splitlines() if "SET_POSITION_TARGET_LOCAL_NED" in ln]
+    summary = json.loads((outputs / "summary.json").read_text())
+    assert len(lines) >= summary["setpoints"]
