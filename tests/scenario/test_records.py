@@ -208,3 +208,18 @@ def test_mavlogdump_opens_the_tlog(outputs: Path) -> None:
     lines = [ln for ln in proc.stdout.splitlines() if "SET_POSITION_TARGET_LOCAL_NED" in ln]
     summary = json.loads((outputs / "summary.json").read_text())
     assert len(lines) >= summary["setpoints"]
+
+
+def test_recording_keeps_the_service_memory_flat(tmp_path: Path) -> None:
+    """The soak's rule (scenario/soak.py: under 1 MB/h of simulated driving after the
+    warm-up, bytes reachable from the Service instance) over a 10-minute 50 Hz loop with
+    the .tlog and the .mcap on, rotating at 4 MB. Broken on purpose: a sink that keeps
+    every state it was offered (a list in offer_state) fails it."""
+    from smz_rover.scenario import soak
+
+    long = soak.run_long(0, 10.0, tmp_path, record=True)
+    assert long["run"]["outcome"] in ("timeout", "stopped"), long["run"]  # a loop never ends
+    assert long["flat"] is True, long["fit"]
+    records = tmp_path / "long-records"
+    names = {p.name for p in records.iterdir()}
+    assert {TLOG_FILE, MCAP_FILE, "mavlink.1.tlog", "telemetry.1.mcap"} <= names

@@ -81,6 +81,8 @@ def test_the_service_writes_only_its_state_directory(tmp_path: Path) -> None:
             f"udpout:127.0.0.1:{sim.port}",
             service={"state_dir": str(state), "state_interval_s": 1.0},
         )
+        # Recording on: the .tlog (and the MCAP) inside the state directory too.
+        doc["record"] = {"tlog": "logs/flight.tlog", "mcap": "logs/flight.mcap"}
         cfg = write_config(doc, tmp_path / "service.yaml")
         # No .pyc writes: under systemd the venv is read-only (ProtectSystem=strict).
         env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}
@@ -126,7 +128,14 @@ def test_the_service_writes_only_its_state_directory(tmp_path: Path) -> None:
     # The hook saw the writes (not vacuous): the directory, the temporary file, renames.
     assert ["os.mkdir", inside] in records
     assert ["os.rename", f"{inside}/.status.json.tmp", f"{inside}/{STATUS_FILE}"] in records
-    assert sorted(p.name for p in state.iterdir()) == [STATUS_FILE]  # no temporary left
+    # The recorder's writes went through the hook too (the MCAP is written by the
+    # Foxglove SDK's native code, which Python's audit hook does not see: its path is
+    # the config's, checked to be inside state_dir, and it is found there).
+    assert ["open", f"{inside}/logs/flight.tlog"] in records
+    assert ["os.mkdir", f"{inside}/logs"] in records
+    assert sorted(p.name for p in state.iterdir()) == ["logs", STATUS_FILE]  # no temporary
+    assert sorted(p.name for p in (state / "logs").iterdir()) == ["flight.mcap", "flight.tlog"]
+    assert (state / "logs" / "flight.tlog").stat().st_size > 0
     final = json.loads((state / STATUS_FILE).read_text())
     assert final["running"] is False and final["exit_code"] == 0
     assert final["pid"] > 0 and final["schema"] == 1
