@@ -9,6 +9,7 @@ import logging
 import math
 import multiprocessing
 import os
+import shutil
 import sys
 import time
 import traceback
@@ -180,7 +181,6 @@ def run_batch(
             results[i]["name"] = names[i]
             done += 1
             _progress(done, len(tasks), results[i], time.perf_counter() - t0)
-    sys.stderr.write("\n")
     write_tables(results, out)
     return results
 
@@ -203,14 +203,26 @@ def _unique_names(files: list[FsPath]) -> list[str]:
 
 
 def _progress(done: int, total: int, res: dict[str, Any], elapsed: float) -> None:
+    tty = sys.stderr.isatty()
+    columns = shutil.get_terminal_size().columns if tty else 0
+    sys.stderr.write(progress_line(done, total, res, elapsed, columns))
+    sys.stderr.flush()
+
+
+def progress_line(done: int, total: int, res: dict[str, Any], elapsed: float, columns: int) -> str:
+    """The batch's progress: on a terminal (``columns`` > 0) one line rewritten in place,
+    cut to the terminal's width so that it never wraps (a wrapped line cannot be
+    rewritten with a carriage return); in a log (0) a plain line per finished run."""
     width = 30
     filled = int(width * done / total)
-    line = (
-        f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} "
+    text = (
+        f"[{'#' * filled}{'.' * (width - filled)}] {done}/{total} "
         f"{elapsed:6.1f} s  last: {res.get('name', '?')} {res.get('outcome', '?')}"
     )
-    sys.stderr.write(line[:120].ljust(120) if sys.stderr.isatty() else line.strip() + "\n")
-    sys.stderr.flush()
+    if columns <= 0:
+        return text + "\n"
+    room = max(columns - 1, 1)  # the last column would wrap on some terminals
+    return "\r" + text[:room].ljust(room) + ("\n" if done == total else "")
 
 
 def totals(results: list[dict[str, Any]]) -> dict[str, Any]:

@@ -29,7 +29,7 @@ AVOID = "#d62728"
 def plot_run(scenario: Scenario, result: RunResult, path: FsPath) -> None:
     fig, ax = plt.subplots(figsize=(9, 6), dpi=110)
     # Axes: east to the right, north up, as a map.
-    _draw_obstacles(ax, scenario.world.obstacles)
+    _draw_obstacles(ax, scenario.world.obstacles, result.duration_s)
     line = scenario.build_path().polyline_ne(0.1)
     ax.plot([e for _, e in line], [n for n, _ in line], "--", color="0.55", lw=1, label="path")
     rows = result.rows
@@ -70,17 +70,53 @@ def plot_run(scenario: Scenario, result: RunResult, path: FsPath) -> None:
     plt.close(fig)
 
 
-def _draw_obstacles(ax: Axes, obstacles: list[Obstacle]) -> None:
+TRACK_SNAPSHOTS = 6  # a moving obstacle drawn this many times along its track
+
+
+def obstacle_track(ob: Obstacle, t_end: float, n: int = TRACK_SNAPSHOTS) -> list[float]:
+    """When to draw an obstacle: once for a static one (at its appearance), else ``n``
+    instants from its appearance to its vanishing or the end of the run."""
+    t0 = ob.appear_s
+    if not any(ob.velocity):
+        return [t0]
+    t1 = max(min(ob.vanish_s, t_end), t0)
+    return [t0 + (t1 - t0) * k / (n - 1) for k in range(n)]
+
+
+def _moved(points: list[tuple[float, float]], ob: Obstacle, t: float) -> list[tuple[float, float]]:
+    vn, ve = ob.velocity
+    return [(n + vn * t, e + ve * t) for n, e in points]
+
+
+def _draw_obstacles(ax: Axes, obstacles: list[Obstacle], t_end: float = 0.0) -> None:
+    """Obstacles as the run saw them: a moving one along its track (faint at first, solid
+    at the end of the run or when it vanished, its centre's path dotted, times marked);
+    a timed one labelled with when it was there."""
     for ob in obstacles:
-        if ob.circle is not None:
-            (n, e), rad = ob.circle.center, ob.circle.radius
-            ax.add_patch(Circle((e, n), rad, color="0.25", zorder=2))
-        elif ob.polygon is not None:
-            ax.add_patch(Polygon([(e, n) for n, e in ob.polygon], color="0.25", zorder=2))
-        elif ob.wall is not None:
-            ax.plot([e for _, e in ob.wall], [n for n, _ in ob.wall], color="0.1", lw=2, zorder=2)
-        if ob.vanish_s < float("inf") or ob.appear_s > 0 or any(ob.velocity):
-            ax.annotate("timed/moving", xy=_anchor(ob), fontsize=7, color="0.4")
+        times = obstacle_track(ob, t_end)
+        for k, t in enumerate(times):
+            alpha = 1.0 if len(times) == 1 else 0.2 + 0.8 * k / (len(times) - 1)
+            if ob.circle is not None:
+                ((n, e),) = _moved([(ob.circle.center[0], ob.circle.center[1])], ob, t)
+                ax.add_patch(Circle((e, n), ob.circle.radius, color="0.25", alpha=alpha, zorder=2))
+            elif ob.polygon is not None:
+                pts = _moved([(p[0], p[1]) for p in ob.polygon], ob, t)
+                ax.add_patch(Polygon([(e, n) for n, e in pts], color="0.25", alpha=alpha, zorder=2))
+            elif ob.wall is not None:
+                pts = _moved([(p[0], p[1]) for p in ob.wall], ob, t)
+                ax.plot([e for _, e in pts], [n for n, _ in pts], color="0.1", lw=2, alpha=alpha,
+                        zorder=2)  # fmt: skip
+        anchor = _anchor(ob)
+        if len(times) > 1:
+            ve, vn = ob.velocity[1], ob.velocity[0]
+            xs = [anchor[0] + ve * t for t in times]
+            ys = [anchor[1] + vn * t for t in times]
+            ax.plot(xs, ys, ":", color="0.4", lw=1, zorder=2)
+            for t, x, y in ((times[0], xs[0], ys[0]), (times[-1], xs[-1], ys[-1])):
+                ax.annotate(f"t={t:.0f}s", xy=(x, y), fontsize=7, color="0.3")
+        elif ob.vanish_s < float("inf") or ob.appear_s > 0:
+            until = "" if ob.vanish_s == float("inf") else f"{ob.vanish_s:g}"
+            ax.annotate(f"t {ob.appear_s:g}-{until} s", xy=anchor, fontsize=7, color="0.4")
 
 
 def plot_fleet(fleet: FleetScenario, result: FleetResult, path: FsPath) -> None:
@@ -89,7 +125,9 @@ def plot_fleet(fleet: FleetScenario, result: FleetResult, path: FsPath) -> None:
     fig, (ax, sep) = plt.subplots(
         2, 1, figsize=(9, 9), dpi=110, gridspec_kw={"height_ratios": [3, 1]}
     )
-    _draw_obstacles(ax, fleet.world.obstacles)
+    _draw_obstacles(
+        ax, fleet.world.obstacles, max((r.rows[-1].t for r in result.rovers if r.rows), default=0.0)
+    )
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for k, (rover, run) in enumerate(zip(fleet.rovers, result.rovers, strict=True)):
         colour = colours[k % len(colours)]
