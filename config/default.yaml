@@ -81,8 +81,15 @@ telemetry:
   config_file: null
   queue_size: 64
   inject_delay_s: 0.0           # tests only: hold each state sample this long before sending
+  foxglove: null                # HOST:PORT: a live Foxglove WebSocket server (record extra; docs/records.md)
 
 fleet:                          # other rovers' telemetry states as SMZ obstacles (docs/fleet.md)
   enabled: false                # needs telemetry.enabled: the states come over its zenoh session
   range_m: 10.0                 # rovers farther than this (edge to edge) are ignored
   max_age_s: 1.0                # states older than this are ignored
+
+record:                         # logs of the run (docs/records.md); paths relative to service.state_dir
+  tlog: null                    # e.g. flight.tlog: every MAVLink frame sent and received (MAVProxy's format)
+  mcap: null                    # e.g. flight.mcap: the telemetry in Foxglove's schemas (record extra)
+  max_bytes: 67108864           # rotate at this size: flight.tlog -> flight.1.tlog -> ...
+  keep: 10                      # rotated files kept per log; older ones are deleted

@@ -35,13 +35,29 @@ def _free_udp_port() -> int:
         return port
 
 
-async def _measure(rate_hz: float, seconds: float, scenario_file: Path) -> dict[str, float]:
+async def _measure(
+    rate_hz: float, seconds: float, scenario_file: Path, record: Path | None = None
+) -> dict[str, float]:
     scenario = load_scenario(scenario_file)
     port = _free_udp_port()
     cfg = run_config(scenario, rate_hz, None)
     cfg = cfg.model_copy(
         update={"mavlink": cfg.mavlink.model_copy(update={"endpoint": f"udpin:127.0.0.1:{port}"})}
     )
+    telemetry = None
+    if record is not None:
+        # What a rover with record.tlog and record.mcap does: the service records its
+        # MAVLink, a Foxglove sink beside it writes the MCAP (both off the tick).
+        from smz_rover.config import parse_config
+        from smz_rover.telemetry.foxglove_sink import FoxgloveSink
+
+        record.mkdir(parents=True, exist_ok=True)
+        data = cfg.model_dump()
+        data["service"]["state_dir"] = str(record.resolve())
+        data["record"].update(tlog=f"bench-{rate_hz:g}.tlog", mcap=f"bench-{rate_hz:g}.mcap")
+        cfg = parse_config(data, "bench")
+        mcap = str(record.resolve() / f"bench-{rate_hz:g}.mcap")
+        telemetry = FoxgloveSink(cfg.vehicle_id, mcap_path=mcap, max_bytes=cfg.record.max_bytes)
     sim = subprocess.Popen(
         [
             sys.executable,
@@ -58,7 +74,7 @@ async def _measure(rate_hz: float, seconds: float, scenario_file: Path) -> dict[
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    service = Service(cfg)
+    service = Service(cfg, telemetry=telemetry)
     task = asyncio.create_task(service.run())
     try:
         # Warm up until driving, then measure a window of `seconds`.
@@ -99,9 +115,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--rates", type=float, nargs="+", default=[20.0, 50.0])
     parser.add_argument("--scenario", type=Path, default=SCENARIO)
+    parser.add_argument(
+        "--record",
+        type=Path,
+        metavar="DIR",
+        help="record .tlog and .mcap into DIR while measuring (recording's cost on the tick)",
+    )
     args = parser.parse_args(argv)
     print(
         f"service vs simulator (separate process, UDP loopback), {args.seconds:.0f} s per rate, "
+        f"recording {'.tlog + .mcap to ' + str(args.record) if args.record else 'off'}, "
         f"{platform.python_implementation()} {platform.python_version()}, "
         f"{os.cpu_count()} CPUs, {platform.machine()}"
     )
@@ -110,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{'jit max':>8} {'CPU %':>6} {'late':>5} {'deadl.':>6}"
     )
     for rate in args.rates:
-        r = asyncio.run(_measure(rate, args.seconds, args.scenario))
+        r = asyncio.run(_measure(rate, args.seconds, args.scenario, args.record))
         print(
             f"{r['rate_hz']:>4.0f}Hz {r['ticks']:>6.0f} {r['latency_median_ms']:>6.3f}ms "
             f"{r['latency_p99_ms']:>6.3f}ms {r['jitter_p99_ms']:>6.3f}ms "
