@@ -12,15 +12,15 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from smz_rover.config import ConfigError, TelemetryConfig
+from smz_rover.config import ConfigError, TelemetryConfig, foxglove_available
 
 DEFAULT_HTTP = "127.0.0.1:8765"
 
 
-def parse_host_port(text: str) -> tuple[str, int]:
+def parse_host_port(text: str, flag: str = "--listen") -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise ConfigError(f"--listen {text!r}: expected HOST:PORT, e.g. {DEFAULT_HTTP}")
+        raise ConfigError(f"{flag} {text!r}: expected HOST:PORT, e.g. {DEFAULT_HTTP}")
     return host.strip("[]"), int(port)
 
 
@@ -35,8 +35,11 @@ async def serve_dashboard(
     zenoh_config_file: str | None = None,
     on_ready: Callable[[str], None] | None = None,
     stop: asyncio.Event | None = None,
+    foxglove: tuple[str, int] | None = None,
+    on_foxglove: Callable[[int], None] | None = None,
 ) -> None:
-    """Serve until ``stop`` is set or the task is cancelled; ``on_ready(url)`` once up."""
+    """Serve until ``stop`` is set or the task is cancelled; ``on_ready(url)`` once up.
+    ``foxglove``: also bridge smz/** into a Foxglove server there (``on_foxglove(port)``)."""
     from smz_rover.telemetry.webapp import Dashboard
 
     zcfg = TelemetryConfig.model_validate(
@@ -49,16 +52,41 @@ async def serve_dashboard(
         }
     )
     dash = Dashboard(zcfg, listen_host, listen_port)
+    bridge = None
     try:
         url = await dash.start()
+        if foxglove is not None:
+            from smz_rover.telemetry.foxglove_bridge import FoxgloveBridge
+
+            bridge = FoxgloveBridge(*foxglove)
+            try:
+                port = bridge.start(dash.session)
+            except RuntimeError as exc:  # the SDK's FoxgloveError: a taken port, mostly
+                bridge = None
+                raise OSError(f"foxglove {foxglove[0]}:{foxglove[1]}: {exc}") from None
+            if on_foxglove is not None:
+                on_foxglove(port)
         (on_ready or print)(url)
         await (stop or asyncio.Event()).wait()
     finally:
+        if bridge is not None:
+            bridge.close()
         await dash.close()
+
+
+def host_of(address: tuple[str, int] | None) -> str:
+    return address[0] if address is not None else ""
 
 
 def _run(args: argparse.Namespace) -> int:
     host, port = parse_host_port(args.listen)
+    fox = None
+    if args.foxglove is not None:
+        fox = parse_host_port(args.foxglove, "--foxglove")
+        if not foxglove_available():
+            raise ConfigError(
+                "--foxglove: needs the foxglove-sdk package (pip install 'smz-rover[record]')"
+            )
     try:
         import aiohttp  # noqa: F401
         import zenoh
@@ -83,6 +111,10 @@ def _run(args: argparse.Namespace) -> int:
                 scouting=args.scouting,
                 zenoh_config_file=args.zenoh_config,
                 on_ready=ready,
+                foxglove=fox,
+                on_foxglove=lambda p: print(
+                    f"smz-rover dashboard: foxglove ws://{host_of(fox)}:{p}"
+                ),
             )
         )
     except OSError as exc:  # the HTTP port is taken, mostly
@@ -123,5 +155,10 @@ def add_dashboard_parser(subparsers: argparse._SubParsersAction[Any]) -> argpars
     )
     p.add_argument("--scouting", action="store_true", help="enable zenoh multicast scouting")
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config (replaces the above)")
+    p.add_argument(
+        "--foxglove",
+        metavar="HOST:PORT",
+        help="also serve every rover's telemetry to Foxglove (WebSocket) there (record extra)",
+    )
     p.set_defaults(handler=_run)
     return p

@@ -111,6 +111,11 @@ class Dashboard:
         log.info("dashboard: serving %s (zenoh session %s)", self.url, s.zid())
         return self.url
 
+    @property
+    def session(self) -> Any:
+        """The zenoh session once started (the Foxglove bridge subscribes on it too)."""
+        return self._session
+
     async def close(self) -> None:
         if self._runner is not None:
             await self._runner.cleanup()
