@@ -257,6 +257,15 @@ def test_record_mcap_without_the_foxglove_sdk_is_one_config_error(tmp_path: Path
     assert proc.returncode == 2 and "telemetry.foxglove" in proc.stderr, proc.stderr
     # With the SDK the same file is fine (the error was the SDK, not the file).
     assert _cli(["check-config", str(cfg)]).returncode == 0
+    # Without the SDK, the service and a .tlog need nothing of it.
+    doc["telemetry"] = {}
+    doc["record"] = {"tlog": "flight.tlog"}
+    tlog_only = write_config(doc, tmp_path / "tlog.yaml")
+    proc = _cli(["check-config", str(tlog_only)], pre=missing)
+    assert proc.returncode == 0, proc.stderr
+    code = f"import sys\n{missing}\nimport smz_rover.service.cli, smz_rover.service.daemon\nprint('ok')"
+    proc = subprocess.run([PY, "-c", code], capture_output=True, text=True, timeout=60, check=False)
+    assert proc.stdout.strip() == "ok", proc.stderr
 
 
 def test_a_record_path_outside_the_state_directory_is_refused(tmp_path: Path) -> None:

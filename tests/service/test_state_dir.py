@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from mcap.reader import make_reader
 from svc_harness import (
     PY,
     REPO,
@@ -136,6 +137,8 @@ def test_the_service_writes_only_its_state_directory(tmp_path: Path) -> None:
     assert sorted(p.name for p in state.iterdir()) == ["logs", STATUS_FILE]  # no temporary
     assert sorted(p.name for p in (state / "logs").iterdir()) == ["flight.mcap", "flight.tlog"]
     assert (state / "logs" / "flight.tlog").stat().st_size > 0
+    with (state / "logs" / "flight.mcap").open("rb") as fh:  # finished at SIGTERM
+        assert make_reader(fh).get_summary() is not None
     final = json.loads((state / STATUS_FILE).read_text())
     assert final["running"] is False and final["exit_code"] == 0
     assert final["pid"] > 0 and final["schema"] == 1
