@@ -189,6 +189,9 @@ FsPathText = Annotated[str, AfterValidator(_valid_path)]
 
 
 def _valid_host_port(text: str) -> str:
+    """HOST:PORT, or a bare PORT (":PORT") bound to loopback."""
+    if text.lstrip(":").isdigit():
+        text = "127.0.0.1:" + text.lstrip(":")
     host, sep, port = text.rpartition(":")
     if not sep or not host.strip("[]") or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise ValueError("expected HOST:PORT, e.g. 127.0.0.1:8765 (port 0: any free port)")

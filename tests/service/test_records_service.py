@@ -263,7 +263,8 @@ def test_record_mcap_without_the_foxglove_sdk_is_one_config_error(tmp_path: Path
     tlog_only = write_config(doc, tmp_path / "tlog.yaml")
     proc = _cli(["check-config", str(tlog_only)], pre=missing)
     assert proc.returncode == 0, proc.stderr
-    code = f"import sys\n{missing}\nimport smz_rover.service.cli, smz_rover.service.daemon\nprint('ok')"
+    imports = "import smz_rover.service.cli, smz_rover.service.daemon"
+    code = f"import sys\n{missing}\n{imports}\nprint('ok')"
     proc = subprocess.run([PY, "-c", code], capture_output=True, text=True, timeout=60, check=False)
     assert proc.stdout.strip() == "ok", proc.stderr
 
