@@ -223,3 +223,21 @@ def test_recording_keeps_the_service_memory_flat(tmp_path: Path) -> None:
     records = tmp_path / "long-records"
     names = {p.name for p in records.iterdir()}
     assert {TLOG_FILE, MCAP_FILE, "mavlink.1.tlog", "telemetry.1.mcap"} <= names
+
+
+def test_mavexplorer_loads_the_tlog(outputs: Path) -> None:
+    """MAVExplorer's own loader (`loadfile` in MAVProxy/tools/MAVExplorer.py: a
+    progress callback makes pymavlink read a .tlog with its memory-mapped reader, a
+    second parser) sees every frame and the flight: MANUAL, then GUIDED (engage: auto)
+    until the end (the runner stops as the rover reaches the goal)."""
+    path = str(outputs / TLOG_FILE)
+    mlog = mavutil.mavlink_connection(
+        path, notimestamps=False, zero_time_base=False, progress_callback=lambda _pct: None
+    )
+    plain = mavutil.mavlink_connection(path)
+    count = 0
+    while plain.recv_match() is not None:
+        count += 1
+    assert mlog._count == count
+    modes = [mode for mode, _t0, _t1 in mlog.flightmode_list()]
+    assert modes[-2:] == ["MANUAL", "GUIDED"]
