@@ -112,8 +112,13 @@ def _start_dashboard(zenoh_ep: str) -> subprocess.Popen[str]:
 
 
 async def _measure(
-    scenario_file: Path, rate_hz: float, seconds: float, telemetry_hz: float | None
+    scenario_file: Path,
+    rate_hz: float,
+    seconds: float,
+    telemetry_hz: float | None,
+    record_dir: Path | None = None,
 ) -> Result:
+    """``record_dir``: instead of zenoh, record .tlog and .mcap there (recording's cost)."""
     from smz_rover.core.guidance import Command
     from smz_rover.service.supervisor import Decision
 
@@ -144,6 +149,15 @@ async def _measure(
         cfg = cfg.model_copy(update={"telemetry": tcfg})
         publisher = TelemetryPublisher(tcfg, cfg.vehicle_id)
         telemetry = publisher
+    elif record_dir is not None:
+        from smz_rover.config import parse_config
+        from smz_rover.telemetry.foxglove_sink import FoxgloveSink
+
+        data = cfg.model_dump()
+        data["service"]["state_dir"] = str(record_dir)
+        data["record"]["tlog"] = "bench.tlog"
+        cfg = parse_config(data, "bench")
+        telemetry = FoxgloveSink(cfg.vehicle_id, mcap_path=str(record_dir / "bench.mcap"))
     sim = _spawn(["sim", "--scenario", str(scenario_file), "--connect", f"udpout:127.0.0.1:{port}"])
     loop = asyncio.get_running_loop()
     driving = asyncio.Event()
@@ -240,11 +254,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=20.0, help="measured per run")
     parser.add_argument("--rate", type=float, default=50.0, help="guidance rate, Hz")
     parser.add_argument("--telemetry-rate", type=float, default=10.0, help="telemetry.rate_hz")
+    parser.add_argument(
+        "--record",
+        action="store_true",
+        help="'on' records the .tlog and the .mcap (every tick) instead of zenoh telemetry",
+    )
     args = parser.parse_args(argv)
     period = 1.0 / args.rate
+    what = (
+        "recording .tlog + .mcap"
+        if args.record
+        else f"telemetry ({args.telemetry_rate:g} Hz to a dashboard process)"
+    )
     print(
-        f"guidance tick at {args.rate:g} Hz, telemetry off vs on ({args.telemetry_rate:g} Hz "
-        f"to a dashboard process), {args.seconds:g} s each; simulator in its own process; "
+        f"guidance tick at {args.rate:g} Hz, off vs {what}, "
+        f"{args.seconds:g} s each; simulator in its own process; "
         f"{platform.python_implementation()} {platform.python_version()}, "
         f"{os.cpu_count()} CPUs, {platform.machine()}",
         flush=True,
@@ -253,9 +277,13 @@ def main(argv: list[str] | None = None) -> int:
         scenario_file = Path(tmp) / "telemetry-bench.yaml"
         scenario_file.write_text(yaml.safe_dump(SCENARIO), encoding="utf-8")
         results = []
-        for hz in (None, args.telemetry_rate):
-            print(f"running with telemetry {'off' if hz is None else 'on'} ...", flush=True)
-            results.append(asyncio.run(_measure(scenario_file, args.rate, args.seconds, hz)))
+        for enabled in (False, True):
+            print(f"running with {what} {'on' if enabled else 'off'} ...", flush=True)
+            hz = args.telemetry_rate if enabled and not args.record else None
+            record = Path(tmp) if enabled and args.record else None
+            results.append(
+                asyncio.run(_measure(scenario_file, args.rate, args.seconds, hz, record))
+            )
     off, on = results
     width = max(len(name) for name, _ in ROWS)
     print(f"\n{'':{width}}  {'off':>10}  {'on':>10}")

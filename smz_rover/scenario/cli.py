@@ -64,15 +64,23 @@ def _run_fleet(args: argparse.Namespace, path: FsPath) -> int:
             max_real_time_factor=args.max_rtf,
             zenoh_listen=args.zenoh_listen or None,
             progress=_progress(fleet.name),
+            record_dir=None if args.no_record else out,
         )
     )
     sys.stderr.write("\n")
     write_fleet_outputs(result, fleet, out, plot=not args.no_plot)
     print(one_line(result))
     csvs = ", ".join(f"trajectory-{rid}.csv" for rid in result.ids)
+    records = [
+        name
+        for rid in result.ids
+        for name in (f"mavlink-{rid}.tlog", f"telemetry-{rid}.mcap")
+        if not args.no_record and (out / name).exists()
+    ]
     print(
         f"wrote {out}/summary.json, {csvs}, separation.csv"
         + ("" if args.no_plot else ", trajectory.png")
+        + "".join(f", {name}" for name in records)
     )
     return 0
 

@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
 
-from smz_rover.config import Config, ConfigError, parse_config
+from smz_rover.config import Config, ConfigError, foxglove_available, parse_config
 from smz_rover.core.guidance import Command
 from smz_rover.mavlink.link import MavLink
 from smz_rover.scenario.model import FleetScenario, Scenario
@@ -70,6 +70,7 @@ from smz_rover.service.daemon import Service
 from smz_rover.service.supervisor import Action, Decision
 from smz_rover.sim.autopilot import Autopilot
 from smz_rover.sim.run import run_sim
+from smz_rover.telemetry.fanout import TelemetryFanout
 from smz_rover.telemetry.publisher import TelemetryPublisher
 
 log = logging.getLogger(__name__)
@@ -197,6 +198,8 @@ class RoverRun:
     still_since: float = math.inf
     ages: list[float] = field(default_factory=list)  # telemetry age at arrival (sim s)
     delay_s: float = 0.0
+    sink: Any = None  # record_dir: this rover's MCAP sink (telemetry/foxglove_sink.py)
+    moving_world: bool = False
 
 
 @dataclass
@@ -337,13 +340,15 @@ async def run_fleet(
     zenoh_connect: Sequence[str] = (),
     baseline: FleetResult | None = None,
     progress: Callable[[float, float], None] | None = None,
+    record_dir: FsPath | None = None,
 ) -> FleetResult:
     """Run ``fleet`` (see the module doc). ``fleet_enabled`` overrides every rover's
     ``fleet.enabled``; ``inject_delay`` maps rover ids to ``telemetry.inject_delay_s``.
     ``zenoh_listen`` replaces the router's loopback endpoint (the first is the one the
     rovers connect to), ``zenoh_connect`` makes it connect out too (to a dashboard
     that listens). ``baseline``, the same fleet run without delays, turns the
-    summary's ``delay`` block on: the degradation of the minimum gap."""
+    summary's ``delay`` block on: the degradation of the minimum gap. ``record_dir``:
+    each rover records ``mavlink-<id>.tlog`` and ``telemetry-<id>.mcap`` there."""
     if max_real_time_factor is not None and not max_real_time_factor > 0.0:
         raise ConfigError(f"max real-time factor must be > 0, not {max_real_time_factor}")
     delays = dict(inject_delay or {})
@@ -385,7 +390,9 @@ async def run_fleet(
                 f"shared clock), not {sorted(rates)}"
             )
         pacing = Pacing(max_real_time_factor, delivery_wait_s)
-        return await _run(fleet, runs, router, endpoint, wall0, pacing, baseline, progress)
+        return await _run(
+            fleet, runs, router, endpoint, wall0, pacing, baseline, progress, record_dir
+        )
     finally:
         await asyncio.to_thread(router.close)
 
@@ -399,6 +406,7 @@ async def _run(
     pacing: Pacing,
     baseline: FleetResult | None,
     progress: Callable[[float, float], None] | None,
+    record_dir: FsPath | None = None,
 ) -> FleetResult:
     max_rtf, delivery_wait_s = pacing.max_real_time_factor, pacing.delivery_wait_s
     by_id = {r.rover_id: r for r in runs}
@@ -581,15 +589,24 @@ async def _run(
                     )
                 }
             )
-            run.cfg = cfg
             telemetry = make_telemetry(cfg)
             if not isinstance(telemetry, TelemetryPublisher):
                 raise ConfigError("fleet runs need zenoh (the telemetry extra)")
             run.view = FleetView(telemetry)
+            service_telemetry: Any = run.view
+            if record_dir is not None:
+                cfg, run.sink = _rover_recording(cfg, record_dir, run.rover_id)
+                run.moving_world = any(
+                    ob.vanish_s < math.inf or ob.appear_s > 0 or any(ob.velocity)
+                    for ob in fleet.world.obstacles
+                )
+                if run.sink is not None:
+                    service_telemetry = TelemetryFanout(run.view, run.sink)
+            run.cfg = cfg
             run.service = Service(
                 cfg,
                 lockstep=True,
-                telemetry=run.view,
+                telemetry=service_telemetry,
                 on_tick=_recorder(run),
                 logger=log.getChild(f"{fleet.name}.{run.rover_id}"),
             )
@@ -629,12 +646,30 @@ async def _run(
     )
 
 
+def _rover_recording(cfg: Config, record_dir: FsPath, rover_id: str) -> tuple[Config, Any]:
+    """Rover ``rover_id``'s config with its .tlog in ``record_dir``, and its MCAP sink
+    (None without the foxglove-sdk)."""
+    folder = record_dir.resolve()
+    data = cfg.model_dump()
+    data["service"]["state_dir"] = str(folder)
+    data["record"].update(tlog=f"mavlink-{rover_id}.tlog", max_bytes=1 << 40)
+    cfg = parse_config(data, f"fleet rover {rover_id}")
+    if not foxglove_available():
+        return cfg, None
+    from smz_rover.telemetry.foxglove_sink import FoxgloveSink
+
+    mcap = str(folder / f"telemetry-{rover_id}.mcap")
+    return cfg, FoxgloveSink(rover_id, mcap_path=mcap, max_bytes=1 << 40)
+
+
 def _recorder(run: RoverRun) -> Callable[[float, Decision, Command | None], None]:
     def on_tick(now: float, decision: Decision, cmd: Command | None) -> None:
         ap = run.ap
         if ap is None or run.outcome is not None:
             return  # after its outcome a rover only parks (or drifts): not its run any more
         record_tick(ap, now, decision, cmd, run.rows, run.engagements)
+        if run.sink is not None:
+            run.sink.offer_world(now, ap.world.geometry_at(now), run.moving_world)
         moving = abs(ap.vehicle.speed) > STILL_SPEED_M_S or decision.action is Action.IDLE
         run.still_since = math.inf if moving else min(run.still_since, now)
 
@@ -844,9 +879,12 @@ async def run_fleet_compared(
     summary's ``delay`` block says what the delay cost."""
     delays = injected_delays(fleet, inject_delay)
     baseline = None
+    record_dir = kwargs.pop("record_dir", None)  # the run itself records, not its baseline
     if any(d > 0.0 for d in delays.values()):
         baseline = await run_fleet(fleet, inject_delay=dict.fromkeys(delays, 0.0), **kwargs)
-    return await run_fleet(fleet, inject_delay=delays, baseline=baseline, **kwargs)
+    return await run_fleet(
+        fleet, inject_delay=delays, baseline=baseline, record_dir=record_dir, **kwargs
+    )
 
 
 def batch_summary(result: FleetResult) -> dict[str, Any]:

@@ -241,3 +241,30 @@ def test_mavexplorer_loads_the_tlog(outputs: Path) -> None:
     assert mlog._count == count
     modes = [mode for mode, _t0, _t1 in mlog.flightmode_list()]
     assert modes[-2:] == ["MANUAL", "GUIDED"]
+
+
+def test_a_fleet_run_records_every_rover(tmp_path: Path) -> None:
+    """Each rover of a fleet file: its own .tlog (its setpoints) and .mcap (its own
+    topics, one state per tick of its trajectory-<id>.csv from its first pose)."""
+    fleet = SCENARIOS.parent / "fleet" / "head-on.yaml"
+    assert main(["scenario", "run", str(fleet), "--out", str(tmp_path), "--no-plot"]) == 0
+    for rid in ("west", "east"):
+        with (tmp_path / f"telemetry-{rid}.mcap").open("rb") as fh:
+            reader = make_reader(fh)
+            topics = Counter(ch.topic for _, ch, _ in reader.iter_messages())
+        assert {t.split("/")[1] for t in topics if t.startswith("smz/")} == {rid}
+        with (tmp_path / f"trajectory-{rid}.csv").open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+        states = topics[f"smz/{rid}/telemetry/state"]
+        assert len(rows) - 2 <= states <= len(rows)
+        frames = _tlog_types(tmp_path / f"mavlink-{rid}.tlog")
+        driving = sum(r["action"] in ("drive", "stop") for r in rows)  # a setpoint each
+        assert driving > 100 and frames["SET_POSITION_TARGET_LOCAL_NED"] >= driving
+
+
+def _tlog_types(path: Path) -> Counter[str]:
+    log = mavutil.mavlink_connection(str(path))
+    out: Counter[str] = Counter()
+    while (msg := log.recv_match()) is not None:
+        out[msg.get_type()] += 1
+    return out
