@@ -11,7 +11,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from smz_rover import __version__
-from smz_rover.config import ConfigError, load_config
+from smz_rover.config import Config, ConfigError, load_config
 from smz_rover.designtool import as_json, as_text, report_for
 
 EXIT_USAGE = 2
@@ -28,10 +28,27 @@ def _design(args: argparse.Namespace) -> int:
 
 def _check_config(args: argparse.Namespace) -> int:
     cfg = load_config(args.file)
+    _check_fleet_security(cfg, args.file)
     report = report_for(cfg)
     print(f"{args.file}: ok")
     print(as_json(cfg, report) if args.json else as_text(cfg, report))
     return 0
+
+
+def _check_fleet_security(cfg: Config, source: str) -> None:
+    """The telemetry's credentials (one-line errors) and a fleet left open (warnings)."""
+    if not cfg.telemetry.enabled:
+        return
+    from smz_rover.telemetry.credentials import check_credentials, fleet_security_warnings
+
+    try:
+        if cfg.telemetry.tls is not None and not cfg.telemetry.config_file:
+            check_credentials(cfg.telemetry.tls, cfg.vehicle_id)
+        warnings = fleet_security_warnings(cfg)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    for line in warnings:
+        print(f"{source}: {line}", file=sys.stderr)
 
 
 def build_parser() -> argparse.ArgumentParser:

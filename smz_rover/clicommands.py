@@ -15,6 +15,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from smz_rover.scenario.soak import add_soak_parser
     from smz_rover.service.cli import add_run_parser
     from smz_rover.sim.cli import add_sim_parser, sim_command
+    from smz_rover.telemetry.certs import add_fleet_certs_parser
     from smz_rover.telemetry.dashboard import add_dashboard_parser
 
     add_demo_parser(sub)
@@ -23,3 +24,4 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     add_scenario_parser(sub)
     add_dashboard_parser(sub)
     add_soak_parser(sub)
+    add_fleet_certs_parser(sub)

@@ -223,6 +223,35 @@ class ServiceConfig(_Strict):
     state_interval_s: Annotated[float, Field(ge=1.0, le=3600.0)] = 30.0
 
 
+MemberId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")]
+
+
+class TlsConfig(_Strict):
+    """Mutual TLS for every zenoh link (docs/fleet.md, "Fleet security")."""
+
+    ca: FsPathText  # the fleet CA's certificate (PEM)
+    cert: FsPathText  # this member's certificate, common name = vehicle_id
+    key: FsPathText  # its private key: no permission for other users
+
+
+class AccessControlConfig(_Strict):
+    """The fleet's members, by certificate common name: zenoh access control from them
+    (smz_rover/telemetry/acl.py)."""
+
+    rovers: list[MemberId] = Field(min_length=1)
+    dashboards: list[MemberId] = []
+    routers: list[MemberId] = []
+
+    @model_validator(mode="after")
+    def _distinct(self) -> AccessControlConfig:
+        seen: set[str] = set()
+        for name in [*self.rovers, *self.dashboards, *self.routers]:
+            if name in seen:
+                raise ValueError(f"telemetry.access_control: {name!r} is listed twice")
+            seen.add(name)
+        return self
+
+
 class TelemetryConfig(_Strict):
     enabled: bool = False
     rate_hz: Annotated[float, Field(gt=0.0, le=50.0)] = 10.0
@@ -235,6 +264,31 @@ class TelemetryConfig(_Strict):
     # Fault injection (fleet tests): hold each state sample this long, in service
     # time, before publishing it. Never set on a rover.
     inject_delay_s: Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)] = 0.0
+    tls: TlsConfig | None = None
+    access_control: AccessControlConfig | None = None
+
+    @model_validator(mode="after")
+    def _security(self) -> TelemetryConfig:
+        if self.access_control is not None and self.tls is None:
+            raise ValueError(
+                "telemetry.access_control: needs telemetry.tls (its subjects are "
+                "certificate common names)"
+            )
+        ac = self.access_control
+        if ac is not None and self.mode == "client" and not ac.routers:
+            raise ValueError(
+                "telemetry.access_control.routers = []: a client's router must be named "
+                "(its certificate's common name), or this session denies all it sends"
+            )
+        if self.tls is not None:
+            for which in ("connect", "listen"):
+                for ep in getattr(self, which):
+                    if ep.split("/", 1)[0] not in ("tcp", "tls"):
+                        raise ValueError(
+                            f"telemetry.{which} = {ep!r}: with telemetry.tls every endpoint "
+                            "is TLS (write tcp/HOST:PORT or tls/HOST:PORT)"
+                        )
+        return self
 
 
 class FleetConfig(_Strict):
@@ -262,6 +316,12 @@ class Config(_Strict):
             raise ValueError(
                 "fleet.enabled = True: needs telemetry.enabled = true "
                 "(the other rovers' states come over the telemetry's zenoh session)"
+            )
+        ac = self.telemetry.access_control
+        if ac is not None and self.vehicle_id not in ac.rovers:
+            raise ValueError(
+                f"vehicle_id = {self.vehicle_id!r}: not among "
+                f"telemetry.access_control.rovers {ac.rovers}"
             )
         return self
 

@@ -24,6 +24,10 @@ def make_telemetry(cfg: Config) -> Telemetry | None:
     """The zenoh publisher (and the fleet's subscriber), or None when it is off."""
     if not cfg.telemetry.enabled:
         return None
+    if cfg.telemetry.tls is not None and not cfg.telemetry.config_file:
+        from smz_rover.telemetry.credentials import check_credentials
+
+        check_credentials(cfg.telemetry.tls, cfg.vehicle_id)  # ConfigError: one line, exit 2
     try:
         from smz_rover.telemetry.publisher import TelemetryPublisher
     except ImportError as exc:  # eclipse-zenoh not installed: guidance carries on
@@ -46,9 +50,9 @@ def run_command(args: argparse.Namespace) -> int:
             hang_after_ticks=fault_hang_after_ticks(),
             write_state=True,  # the rover's process keeps status.json in service.state_dir
         )
+        service.telemetry = make_telemetry(cfg)
     except ConfigError as exc:
         raise ConfigError(f"{args.config}: {exc}") from None
-    service.telemetry = make_telemetry(cfg)
     return asyncio.run(service.run())
 
 

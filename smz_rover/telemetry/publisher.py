@@ -232,8 +232,12 @@ class TelemetryPublisher:
             self.fleet_stats["bad"] += 1
             return
         assert isinstance(message, dict)
+        if message.get("vehicle_id") != vehicle_id:
+            # Published under another rover's key (or by a rover that does not say who
+            # it is): a ghost of that rover, whatever the router let through.
+            self.fleet_stats["not_own"] += 1
+            return
         self.fleet_stats["received"] += 1
-        message["vehicle_id"] = vehicle_id
         old = self._neighbours.get(vehicle_id)
         if old is not None and old["stamp"] > message["stamp"]:
             self.fleet_stats["out_of_order"] += 1  # zenoh keeps order; a restarted rover may not
@@ -294,6 +298,7 @@ class TelemetryPublisher:
         self._state_seq += 1
         message = {k: state.get(k) for k in keys.STATE_FIELDS}
         message["seq"] = self._state_seq
+        message["vehicle_id"] = self.vehicle_id  # receivers check it against the key
         return message
 
     @staticmethod

@@ -3,21 +3,23 @@
 from __future__ import annotations
 
 import json
+from typing import Any
 
 import zenoh
 
 from smz_rover.config import TelemetryConfig
+from smz_rover.telemetry.acl import zenoh_settings
 
 
 def zenoh_config(cfg: TelemetryConfig) -> zenoh.Config:
     """A zenoh JSON5 file, when given, replaces the other settings entirely."""
     if cfg.config_file:
         return zenoh.Config.from_file(cfg.config_file)
+    return config_from(zenoh_settings(cfg))
+
+
+def config_from(settings: dict[str, Any]) -> zenoh.Config:
     conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(cfg.mode))
-    if cfg.connect:
-        conf.insert_json5("connect/endpoints", json.dumps(cfg.connect))
-    if cfg.listen:
-        conf.insert_json5("listen/endpoints", json.dumps(cfg.listen))
-    conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.scouting))
+    for path, value in settings.items():
+        conf.insert_json5(path, json.dumps(value))
     return conf

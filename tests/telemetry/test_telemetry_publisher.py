@@ -148,7 +148,7 @@ def test_publishes_each_kind_in_process(endpoint: str, open_session: Any) -> Non
     finally:
         pub.close()
     state = seen["smz/r1/telemetry/state"]
-    assert set(state) == {*keys.STATE_FIELDS, "seq"}
+    assert set(state) == {*keys.STATE_FIELDS, "seq", "vehicle_id"}
     assert seen["smz/r1/path"]["points_ne"] == [[0.0, 0.0], [0.0, 24.0]]
     assert pub.stats["published"] >= 4 and pub.stats["errors"] == 0
 

@@ -30,7 +30,7 @@ def test_each_kind_arrives_as_json(remote_capture: dict[str, Any]) -> None:
     assert alive[0] == "PUT" and alive[-1] == "DELETE"
 
     states = _messages(remote_capture, keys.STATE)
-    assert all(list(s) == [*keys.STATE_FIELDS, "seq"] for s in states)
+    assert all(list(s) == [*keys.STATE_FIELDS, "seq", "vehicle_id"] for s in states)
     assert [s["seq"] for s in states] == sorted(s["seq"] for s in states)
     avoiding = [s for s in states if s["avoiding"]]
     assert avoiding and all(s["c_oa_ne"] is not None and s["target"] == "avoid" for s in avoiding)
