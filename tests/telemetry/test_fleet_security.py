@@ -1,0 +1,336 @@
+"""Fleet security over loopback: mutual TLS and zenoh access control, with real zenoh
+sessions and a router from the eclipse-zenoh wheel (``mode: router``), credentials made
+by ``smz-rover fleet-certs`` (docs/fleet.md, "Fleet security").
+
+Each test that shows something is refused also shows, on the same links, that the
+allowed traffic passes (and is the marker that ends the wait): a refusal is never
+inferred from a silence that a slow machine could also produce.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from smz_rover.config import FleetConfig, TelemetryConfig
+from smz_rover.telemetry import keys
+from smz_rover.telemetry.acl import router_settings
+from smz_rover.telemetry.certs import make_fleet_certs
+from smz_rover.telemetry.publisher import TelemetryPublisher
+from smz_rover.telemetry.zconfig import config_from
+
+ROVERS = ("rover1", "rover2", "rover3")
+DASHBOARD = "ops"
+ROUTER = "router"
+WAIT_S = 20.0  # for a link or a first delivery, on a loaded two-core machine
+
+
+@pytest.fixture(scope="module")
+def fleet_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("fleet")
+    make_fleet_certs(out, ROVERS, [DASHBOARD], router=ROUTER)
+    return out
+
+
+@pytest.fixture(scope="module")
+def other_fleet_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Another fleet's CA and a rover1 of its own: the same names, another CA."""
+    out = tmp_path_factory.mktemp("other")
+    make_fleet_certs(out, ["rover1"])
+    return out
+
+
+def telemetry(fleet: Path, member: str, **kw: Any) -> TelemetryConfig:
+    return TelemetryConfig.model_validate(
+        {
+            "enabled": True,
+            "mode": "client",
+            "rate_hz": 50,
+            "tls": {
+                "ca": str(fleet / "ca.pem"),
+                "cert": str(fleet / f"{member}.pem"),
+                "key": str(fleet / f"{member}.key"),
+            },
+            "access_control": {
+                "rovers": list(ROVERS),
+                "dashboards": [DASHBOARD],
+                "routers": [ROUTER],
+            },
+            **kw,
+        }
+    )
+
+
+@pytest.fixture
+def sessions() -> Iterator[list[Any]]:
+    opened: list[Any] = []
+    yield opened
+    for s in reversed(opened):
+        s.close()
+
+
+@pytest.fixture
+def router(fleet_dir: Path, endpoint: str, sessions: list[Any]) -> str:
+    """The fleet's router with TLS and the generated access control; its tls endpoint."""
+    settings = router_settings(
+        telemetry(fleet_dir, "rover1"),
+        [endpoint],
+        str(fleet_dir / f"{ROUTER}.pem"),
+        str(fleet_dir / f"{ROUTER}.key"),
+    )
+    sessions.append(zenoh.open(config_from(settings)))
+    return str(settings["listen/endpoints"][0])
+
+
+def raw_client(
+    router: str, ca: Path, cert: Path | None, key: Path | None, sessions: list[Any]
+) -> Any:
+    """A bare zenoh client (no smz-rover code), with or without a client certificate."""
+    tls: dict[str, Any] = {"root_ca_certificate": str(ca), "enable_mtls": cert is not None}
+    if cert is not None and key is not None:
+        tls |= {"connect_certificate": str(cert), "connect_private_key": str(key)}
+    conf = config_from(
+        {
+            "mode": "client",
+            "connect/endpoints": [router],
+            "scouting/multicast/enabled": False,
+            "transport/link/tls": tls,
+        }
+    )
+    s = zenoh.open(conf)
+    sessions.append(s)
+    return s
+
+
+def member(fleet: Path, name: str, router: str, sessions: list[Any]) -> Any:
+    return raw_client(
+        router, fleet / "ca.pem", fleet / f"{name}.pem", fleet / f"{name}.key", sessions
+    )
+
+
+def _state(t: float, vehicle_id: str, north: float) -> dict[str, Any]:
+    return {
+        "t": t,
+        "north": north,
+        "east": 1.0,
+        "stamp": 1000.0 + t,
+        "footprint_m": 0.3,
+        "v_ne": [0.0, 0.0],
+        "origin": None,
+        "vehicle_id": vehicle_id,
+    }
+
+
+def wait_for(what: str, done: Callable[[], bool], tick: Callable[[], None] | None = None) -> None:
+    deadline = time.monotonic() + WAIT_S
+    while not done():
+        assert time.monotonic() < deadline, f"not within {WAIT_S} s: {what}"
+        if tick is not None:
+            tick()
+        time.sleep(0.01)  # polling pace, not synchronisation
+
+
+# ---- who may connect ------------------------------------------------------------------
+
+
+def test_fleet_members_connect_over_mutual_tls(
+    fleet_dir: Path, router: str, sessions: list[Any]
+) -> None:
+    """The positive control of the refusals below: the same router, the fleet's own
+    credentials, a link."""
+    for name in (*ROVERS, DASHBOARD):
+        s = member(fleet_dir, name, router, sessions)
+        assert len(list(s.info.routers_zid())) == 1, name
+
+
+def test_a_peer_without_a_certificate_cannot_connect(
+    fleet_dir: Path, router: str, sessions: list[Any]
+) -> None:
+    """It trusts the fleet's CA (so it would accept the router) but presents nothing:
+    the router requires a client certificate (enable_mtls) and the link never opens.
+    Break: ``enable_mtls: False`` in acl.tls_block -> the session opens (observed)."""
+    with pytest.raises(zenoh.ZError, match="Unable to connect"):
+        raw_client(router, fleet_dir / "ca.pem", None, None, sessions)
+
+
+def test_a_peer_with_a_certificate_from_another_ca_cannot_connect(
+    fleet_dir: Path, other_fleet_dir: Path, router: str, sessions: list[Any]
+) -> None:
+    """Another fleet's rover1, trusting our CA (it accepts our router), presenting its
+    own CA's certificate with the right common name: refused by the router."""
+    with pytest.raises(zenoh.ZError, match="Unable to connect"):
+        raw_client(
+            router,
+            fleet_dir / "ca.pem",
+            other_fleet_dir / "rover1.pem",
+            other_fleet_dir / "rover1.key",
+            sessions,
+        )
+
+
+def test_plain_tcp_cannot_connect(router: str, sessions: list[Any]) -> None:
+    conf = config_from(
+        {
+            "mode": "client",
+            "connect/endpoints": [router.replace("tls/", "tcp/")],
+            "scouting/multicast/enabled": False,
+        }
+    )
+    with pytest.raises(zenoh.ZError, match="Unable to connect"):
+        sessions.append(zenoh.open(conf))
+
+
+# ---- what members may do ------------------------------------------------------------
+
+
+def test_rover2_cannot_publish_as_rover1(
+    fleet_dir: Path, router: str, endpoint: str, sessions: list[Any]
+) -> None:
+    """rover2's credentials put on smz/rover1/**: the router denies it, and rover1's
+    neighbours (rover3's service subscriber, and a dashboard) never see it, while
+    rover2's own states, put after the forged ones on the same link, reach them.
+    Break: drop ``access_control`` from router_settings -> rover3 hears the forged
+    rover1 at north = -99 (observed)."""
+    rover1 = TelemetryPublisher(
+        telemetry(fleet_dir, "rover1", connect=[endpoint]),
+        "rover1",
+        fleet=FleetConfig(enabled=True),
+    )
+    rover3 = TelemetryPublisher(
+        telemetry(fleet_dir, "rover3", connect=[endpoint]),
+        "rover3",
+        fleet=FleetConfig(enabled=True),
+    )
+    try:
+        assert rover1.start() and rover3.start()
+        dash = member(fleet_dir, DASHBOARD, router, sessions)
+        seen: queue.Queue[tuple[str, dict[str, Any]]] = queue.Queue()
+        dash.declare_subscriber(
+            f"{keys.ROOT}/**",
+            lambda s: seen.put((str(s.key_expr), json.loads(s.payload.to_bytes()))),
+        )
+        forger = member(fleet_dir, "rover2", router, sessions)
+        t = [0.0]
+
+        def tick() -> None:
+            t[0] += 0.02
+            rover1.offer_state(_state(t[0], "rover1", north=5.0))
+            rover3.offer_state(_state(t[0], "rover3", north=-5.0))
+            for leaf in (keys.STATE, keys.EVENTS, "anything"):
+                forger.put(
+                    keys.vehicle_key("rover1", leaf),
+                    json.dumps(_state(t[0], "rover1", north=-99.0)),
+                )
+            forger.put(
+                keys.vehicle_key("rover2", keys.STATE),
+                json.dumps(_state(t[0], "rover2", north=7.0)),
+            )
+
+        heard = lambda: {n["vehicle_id"]: n for n in rover3.neighbours()}  # noqa: E731
+        wait_for(
+            "rover3 hears rover1 and rover2", lambda: {"rover1", "rover2"} <= set(heard()), tick
+        )
+        for _ in range(50):  # more forgeries, each followed by rover2's own state
+            tick()
+        marker = t[0]
+        wait_for(
+            "rover2's last state reaches rover3",
+            lambda: heard()["rover2"]["t"] >= marker,
+        )
+        wait_for("rover1's states reach rover3", lambda: heard()["rover1"]["t"] > 0)
+        assert heard()["rover1"]["north"] == 5.0
+        assert rover3.fleet_stats["not_own"] == 0
+        dash_seen = []
+        while not seen.empty():
+            dash_seen.append(seen.get())
+        assert any(k.startswith("smz/rover2/") for k, _ in dash_seen)
+        forged = [k for k, m in dash_seen if isinstance(m, dict) and m.get("north") == -99.0]
+        assert forged == []
+    finally:
+        rover1.close()
+        rover3.close()
+
+
+def test_a_dashboard_cannot_put_anything(
+    fleet_dir: Path, router: str, endpoint: str, sessions: list[Any]
+) -> None:
+    """The dashboard's credentials put on its own key, on a rover's and on keys outside
+    smz/: nothing reaches a subscriber on the router's other side; the same session's
+    query (sent after the puts, on the same link) is answered.
+    Break: 'put' added to the dashboard's ingress rule -> rover1's subscriber sees
+    the puts (observed)."""
+    listener = member(fleet_dir, "rover1", router, sessions)
+    got: queue.Queue[str] = queue.Queue()
+    listener.declare_subscriber(
+        f"{keys.ROOT}/*/telemetry/state", lambda s: got.put(str(s.key_expr))
+    )
+    listener.declare_queryable(
+        keys.vehicle_key("rover1", keys.STATUS),
+        lambda q: q.reply(keys.vehicle_key("rover1", keys.STATUS), "{}"),
+    )
+    dash = member(fleet_dir, DASHBOARD, router, sessions)
+    answered: list[str] = []
+    deadline = time.monotonic() + WAIT_S
+    while not answered:
+        assert time.monotonic() < deadline, "the dashboard's query was never answered"
+        for key in (
+            keys.vehicle_key(DASHBOARD, keys.STATE),
+            keys.vehicle_key("rover1", keys.STATE),
+            keys.vehicle_key("rover2", keys.STATE),
+        ):
+            dash.put(key, json.dumps(_state(1.0, "rover1", north=-99.0)))
+        for reply in dash.get(keys.vehicle_key("rover1", keys.STATUS), timeout=2.0):
+            if reply.ok is not None:
+                answered.append(str(reply.ok.key_expr))
+    assert answered == [keys.vehicle_key("rover1", keys.STATUS)]
+    assert got.empty(), got.get()
+
+
+def test_a_state_not_the_senders_own_is_refused_and_counted(
+    fleet_dir: Path, router: str, endpoint: str, sessions: list[Any]
+) -> None:
+    """Beyond the router: rover2 puts on its own key (allowed) states that say they are
+    rover1's, or say nothing: rover3's service refuses them, counts them (status),
+    and still takes rover2's genuine ones.
+    Break: remove the vehicle_id check in publisher._on_neighbour -> rover3 has
+    rover2 at north = -99 (observed)."""
+    rover3 = TelemetryPublisher(
+        telemetry(fleet_dir, "rover3", connect=[endpoint]),
+        "rover3",
+        fleet=FleetConfig(enabled=True),
+    )
+    try:
+        assert rover3.start()
+        rover2 = member(fleet_dir, "rover2", router, sessions)
+        key = keys.vehicle_key("rover2", keys.STATE)
+        t = [0.0]
+        no_id = _state(0.0, "rover2", north=-99.0)
+        del no_id["vehicle_id"]
+
+        def tick() -> None:
+            t[0] += 0.02
+            rover2.put(key, json.dumps(_state(t[0], "rover1", north=-99.0)))
+            rover2.put(key, json.dumps({**no_id, "t": t[0]}))
+            rover2.put(key, json.dumps(_state(t[0], "rover2", north=7.0)))
+
+        wait_for(
+            "rover3 hears rover2 and counts the others",
+            lambda: (
+                rover3.fleet_stats["not_own"] >= 20
+                and any(n["vehicle_id"] == "rover2" for n in rover3.neighbours())
+            ),
+            tick,
+        )
+        heard = {n["vehicle_id"]: n for n in rover3.neighbours()}
+        assert set(heard) == {"rover2"} and heard["rover2"]["north"] == 7.0
+        counters = rover3.status()["fleet"]["counters"]
+        assert counters["not_own"] >= 20 and counters["received"] >= 1
+    finally:
+        rover3.close()
