@@ -62,6 +62,7 @@ def _run_fleet(args: argparse.Namespace, path: FsPath) -> int:
             max_real_time_factor=args.max_rtf,
             zenoh_listen=args.zenoh_listen or None,
             progress=_progress(fleet.name),
+            secure=args.secure,
         )
     )
     sys.stderr.write("\n")
@@ -173,6 +174,12 @@ def add_scenario_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]
         metavar="ENDPOINT",
         help="fleet files: the zenoh router's endpoint (default a free tcp/127.0.0.1 port), "
         "e.g. for `smz-rover dashboard --mode client --connect ENDPOINT`",
+    )
+    r.add_argument(
+        "--secure",
+        action="store_true",
+        help="fleet files: fresh fleet credentials; the router and every rover on mutual "
+        "TLS with zenoh access control (docs/fleet.md, 'Fleet security')",
     )
     r.set_defaults(handler=_run)
 

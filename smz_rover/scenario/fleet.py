@@ -52,6 +52,7 @@ from typing import Any
 from smz_rover.config import Config, ConfigError, parse_config
 from smz_rover.core.guidance import Command
 from smz_rover.mavlink.link import MavLink
+from smz_rover.scenario.fleet_security import FleetSecurity
 from smz_rover.scenario.model import FleetScenario, Scenario
 from smz_rover.scenario.runner import (
     STILL_FOR_S,
@@ -224,6 +225,7 @@ class FleetResult:
     late_deliveries: int  # barriers where a rover's state was still missing after the wait
     router: str
     delay: dict[str, Any] | None = None  # degradation vs the same fleet without delay
+    secure: bool = False  # mutual TLS and access control on (fleet_security.py)
     rovers: list[RunResult] = field(default_factory=list, repr=False)
     separation: list[tuple[float, float, float, str]] = field(default_factory=list, repr=False)
 
@@ -247,23 +249,32 @@ def free_port() -> int:
 
 
 def open_router(
-    listen: Sequence[str] | None = None, connect: Sequence[str] = ()
+    listen: Sequence[str] | None = None,
+    connect: Sequence[str] = (),
+    security: FleetSecurity | None = None,
 ) -> tuple[Any, str]:
     """A zenoh session in router mode, scouting off; returns it and its loopback endpoint.
 
     With no ``listen`` a free loopback port is picked (and re-picked if another process
-    takes it between the pick and the bind)."""
+    takes it between the pick and the bind). With ``security``: TLS only, client
+    certificates required, the fleet's access control (scenario/fleet_security.py)."""
     import zenoh
 
     last: Exception | None = None
     for _ in range(ROUTER_OPEN_ATTEMPTS):
         endpoints = list(listen) if listen else [f"tcp/127.0.0.1:{free_port()}"]
         conf = zenoh.Config()
-        conf.insert_json5("mode", json.dumps("router"))
-        conf.insert_json5("listen/endpoints", json.dumps(endpoints))
-        if connect:
-            conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-        conf.insert_json5("scouting/multicast/enabled", "false")
+        if security is not None:
+            settings = security.router_settings(endpoints, connect)
+            endpoints = settings["listen/endpoints"]
+            for key, value in settings.items():
+                conf.insert_json5(key, json.dumps(value))
+        else:
+            conf.insert_json5("mode", json.dumps("router"))
+            conf.insert_json5("listen/endpoints", json.dumps(endpoints))
+            if connect:
+                conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+            conf.insert_json5("scouting/multicast/enabled", "false")
         try:
             return zenoh.open(conf), endpoints[0]
         except Exception as exc:  # zenoh.ZError: the port was taken meanwhile
@@ -283,9 +294,11 @@ def rover_config(
     fleet_enabled: bool | None = None,
     inject_delay_s: float | None = None,
     rate_hz: float | None = None,
+    security: FleetSecurity | None = None,
 ) -> Config:
     """Rover ``index``'s service config: the scenario runner's (engaged at once), its
-    id, telemetry as a client of the runner's router, and the fleet switch."""
+    id, telemetry as a client of the runner's router (over mutual TLS, with access
+    control, given ``security``), and the fleet switch."""
     cfg = run_config(scenario, rate_hz, base)
     data = cfg.model_dump()
     extras = fleet.rover_extras(index)
@@ -299,6 +312,8 @@ def rover_config(
         config_file=None,
         **extras["telemetry"],
     )
+    if security is not None:
+        data["telemetry"].update(security.telemetry(fleet.rovers[index].id))
     if inject_delay_s is not None:
         data["telemetry"]["inject_delay_s"] = inject_delay_s
     data["fleet"].update(extras["fleet"])
@@ -337,13 +352,16 @@ async def run_fleet(
     zenoh_connect: Sequence[str] = (),
     baseline: FleetResult | None = None,
     progress: Callable[[float, float], None] | None = None,
+    secure: bool = False,
 ) -> FleetResult:
     """Run ``fleet`` (see the module doc). ``fleet_enabled`` overrides every rover's
     ``fleet.enabled``; ``inject_delay`` maps rover ids to ``telemetry.inject_delay_s``.
     ``zenoh_listen`` replaces the router's loopback endpoint (the first is the one the
     rovers connect to), ``zenoh_connect`` makes it connect out too (to a dashboard
     that listens). ``baseline``, the same fleet run without delays, turns the
-    summary's ``delay`` block on: the degradation of the minimum gap."""
+    summary's ``delay`` block on: the degradation of the minimum gap. ``secure``:
+    fresh fleet credentials, the router and every service on mutual TLS with the
+    generated access control (docs/fleet.md, "Fleet security")."""
     if max_real_time_factor is not None and not max_real_time_factor > 0.0:
         raise ConfigError(f"max real-time factor must be > 0, not {max_real_time_factor}")
     delays = dict(inject_delay or {})
@@ -354,7 +372,15 @@ async def run_fleet(
         )
     scenarios = [sc.effective(base_config) for sc in fleet.rover_scenarios()]
     wall0 = time.perf_counter()
-    router, endpoint = await asyncio.to_thread(open_router, zenoh_listen, zenoh_connect)
+    security = FleetSecurity.fresh(fleet.ids) if secure else None
+    try:
+        router, endpoint = await asyncio.to_thread(
+            open_router, zenoh_listen, zenoh_connect, security
+        )
+    except BaseException:
+        if security is not None:
+            security.close()
+        raise
     runs: list[RoverRun] = []
     try:
         for i, (rover, sc) in enumerate(zip(fleet.rovers, scenarios, strict=True)):
@@ -367,6 +393,7 @@ async def run_fleet(
                 fleet_enabled=fleet_enabled,
                 inject_delay_s=delays.get(rover.id),
                 rate_hz=rate_hz,
+                security=security,
             )
             runs.append(
                 RoverRun(
@@ -385,9 +412,13 @@ async def run_fleet(
                 f"shared clock), not {sorted(rates)}"
             )
         pacing = Pacing(max_real_time_factor, delivery_wait_s)
-        return await _run(fleet, runs, router, endpoint, wall0, pacing, baseline, progress)
+        result = await _run(fleet, runs, router, endpoint, wall0, pacing, baseline, progress)
+        result.secure = secure
+        return result
     finally:
         await asyncio.to_thread(router.close)
+        if security is not None:
+            security.close()
 
 
 async def _run(
