@@ -17,6 +17,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from smz_rover.sim.cli import add_sim_parser, sim_command
     from smz_rover.telemetry.certs import add_fleet_certs_parser
     from smz_rover.telemetry.dashboard import add_dashboard_parser
+    from smz_rover.telemetry.router import add_fleet_router_parser
 
     add_demo_parser(sub)
     add_run_parser(sub)
@@ -25,3 +26,4 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     add_dashboard_parser(sub)
     add_soak_parser(sub)
     add_fleet_certs_parser(sub)
+    add_fleet_router_parser(sub)

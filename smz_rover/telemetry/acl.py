@@ -194,3 +194,15 @@ def router_settings(cfg: TelemetryConfig, listen: list[str], cert: str, key: str
         "transport/link/tls": tls_block(cfg.tls, cert=cert, key=key),
         "access_control": access_control_block(cfg.access_control),
     }
+
+
+def nested(settings: dict[str, Any]) -> dict[str, Any]:
+    """``{"a/b": v}`` -> ``{"a": {"b": v}}``: a zenoh configuration file's shape."""
+    out: dict[str, Any] = {}
+    for path, value in settings.items():
+        node = out
+        *parents, leaf = path.split("/")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return out

@@ -334,3 +334,108 @@ def test_a_state_not_the_senders_own_is_refused_and_counted(
         assert counters["not_own"] >= 20 and counters["received"] >= 1
     finally:
         rover3.close()
+
+
+# ---- smz-rover fleet-router ---------------------------------------------------------
+
+
+def _member_config(fleet: Path, tmp_path: Path, endpoint: str) -> Path:
+    import yaml
+
+    doc = {
+        "vehicle_id": "rover1",
+        "telemetry": telemetry(fleet, "rover1", connect=[endpoint]).model_dump(),
+        "fleet": {"enabled": True},
+    }
+    path = tmp_path / "rover1.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def test_fleet_router_prints_a_config_zenoh_accepts(
+    fleet_dir: Path, tmp_path: Path, endpoint: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from smz_rover.cli import main
+
+    config = _member_config(fleet_dir, tmp_path, endpoint)
+    router_cert, router_key = str(fleet_dir / "router.pem"), str(fleet_dir / "router.key")
+    argv = ["fleet-router", "--config", str(config), "--listen", endpoint,
+            "--cert", router_cert, "--key", router_key]  # fmt: skip
+    capsys.readouterr()
+    assert main([*argv, "--print-config"]) == 0
+    text = capsys.readouterr().out
+    conf = zenoh.Config.from_json5(text)
+    assert json.loads(conf.get_json("access_control/default_permission")) == "deny"
+    assert json.loads(conf.get_json("transport/link/tls/enable_mtls")) is True
+    # The router's own credentials are checked like a rover's: rover1's are refused.
+    bad = [
+        *argv[:-4],
+        "--cert",
+        str(fleet_dir / "rover1.pem"),
+        "--key",
+        str(fleet_dir / "rover1.key"),
+    ]
+    assert main([*bad, "--print-config"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "common name 'rover1' is not 'router'" in err
+
+
+def test_fleet_router_runs_the_fleet_and_stops_on_sigterm(
+    fleet_dir: Path, tmp_path: Path, endpoint: str
+) -> None:
+    """The router as its own process (what a fleet runs without zenohd): two services'
+    publishers hear each other through it; SIGTERM ends it with exit code 0."""
+    import signal
+    import subprocess
+    import sys
+
+    config = _member_config(fleet_dir, tmp_path, endpoint)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "smz_rover",
+            "fleet-router",
+            "--config",
+            str(config),
+            "--listen",
+            endpoint,
+            "--cert",
+            str(fleet_dir / "router.pem"),
+            "--key",
+            str(fleet_dir / "router.key"),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    rovers: list[TelemetryPublisher] = []
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()  # printed once the router listens
+        assert line.startswith("fleet-router: router listening on tls/127.0.0.1:"), line
+        for name in ("rover1", "rover2"):
+            rovers.append(
+                TelemetryPublisher(
+                    telemetry(fleet_dir, name, connect=[endpoint]),
+                    name,
+                    fleet=FleetConfig(enabled=True),
+                )
+            )
+        assert all(r.start() for r in rovers)
+        t = [0.0]
+
+        def tick() -> None:
+            t[0] += 0.02
+            for i, r in enumerate(rovers):
+                r.offer_state(_state(t[0], r.vehicle_id, north=float(i)))
+
+        wait_for(
+            "each rover hears the other through the router process",
+            lambda: all(len(r.neighbours()) == 1 for r in rovers),
+            tick,
+        )
+    finally:
+        for r in rovers:
+            r.close()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=WAIT_S) == 0
