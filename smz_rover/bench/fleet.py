@@ -35,6 +35,8 @@ from typing import Any
 
 import yaml
 
+from smz_rover.scenario.fleet_security import FleetSecurity
+
 RATE_HZ = 20.0
 LOOP_SIDE_M = 30.0
 TICKS_OK = 0.97
@@ -83,9 +85,15 @@ def _scenario(i: int, n: int) -> dict[str, Any]:
 
 
 def _service_config(
-    i: int, sim_port: int, zenoh_ep: str, fleet: bool, state_dir: str
+    i: int,
+    sim_port: int,
+    zenoh_ep: str,
+    fleet: bool,
+    state_dir: str,
+    security: FleetSecurity | None = None,
 ) -> dict[str, Any]:
     sc = _scenario(0, 1)  # the blocks every rover shares
+    tls = security.telemetry(f"r{i}") if security is not None else {}
     return {
         "vehicle_id": f"r{i}",
         "guidance": sc["guidance"],
@@ -99,6 +107,7 @@ def _service_config(
             "connect": [zenoh_ep],
             "scouting": False,
             "rate_hz": 10.0,
+            **tls,
         },
         "fleet": {"enabled": fleet, "range_m": 100.0, "max_age_s": 1.0},  # all in view
     }
@@ -143,7 +152,14 @@ def _status(session: Any, vid: str) -> dict[str, Any] | None:
     return None
 
 
-def run_step(n: int, window_s: float, fleet: bool, session: Any, zenoh_ep: str) -> Step:
+def run_step(
+    n: int,
+    window_s: float,
+    fleet: bool,
+    session: Any,
+    zenoh_ep: str,
+    security: FleetSecurity | None = None,
+) -> Step:
     procs: list[tuple[str, subprocess.Popen[bytes]]] = []
     with tempfile.TemporaryDirectory(prefix="smz-fleet-bench-") as tmp:
         try:
@@ -152,7 +168,8 @@ def run_step(n: int, window_s: float, fleet: bool, session: Any, zenoh_ep: str) 
                 sc_file = Path(tmp, f"sc{i}.yaml")
                 sc_file.write_text(yaml.safe_dump(_scenario(i, n)))
                 cfg_file = Path(tmp, f"cfg{i}.yaml")
-                cfg_file.write_text(yaml.safe_dump(_service_config(i, port, zenoh_ep, fleet, tmp)))
+                cfg = _service_config(i, port, zenoh_ep, fleet, tmp, security)
+                cfg_file.write_text(yaml.safe_dump(cfg))
                 quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "cwd": tmp}
                 sim_cmd = [sys.executable, "-m", "smz_rover.cli", "sim", "--scenario", str(sc_file)]
                 sim_cmd += ["--connect", f"udpout:127.0.0.1:{port}"]
@@ -225,6 +242,11 @@ def main(argv: list[str]) -> int:
     p.add_argument("--window", type=float, default=20.0, help="measurement seconds per size")
     p.add_argument("--fleet", choices=["on", "off"], default="on", help="fleet avoidance")
     p.add_argument("--stop-at-first-miss", action="store_true")
+    p.add_argument(
+        "--tls",
+        action="store_true",
+        help="mutual TLS and zenoh access control on the router and every service",
+    )
     args = p.parse_args(argv)
     try:
         sizes = [int(v) for v in args.rovers.split(",")]
@@ -236,11 +258,22 @@ def main(argv: list[str]) -> int:
     port = _free_port(socket.SOCK_STREAM)
     zenoh_ep = f"tcp/127.0.0.1:{port}"
     conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps("router"))
-    conf.insert_json5("listen/endpoints", json.dumps([zenoh_ep]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    security = None
+    if args.tls:  # the benchmark's session is the router: its own queries pass its ACL
+        security = FleetSecurity.fresh([f"r{i}" for i in range(max(sizes))])
+        settings = security.router_settings([zenoh_ep], [])
+        zenoh_ep = settings["listen/endpoints"][0]
+        for key, value in settings.items():
+            conf.insert_json5(key, json.dumps(value))
+    else:
+        conf.insert_json5("mode", json.dumps("router"))
+        conf.insert_json5("listen/endpoints", json.dumps([zenoh_ep]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
     session: Any = zenoh.open(conf)
-    print(f"machine: {os.cpu_count()} CPUs; router {zenoh_ep}; fleet {args.fleet}; ")
+    print(
+        f"machine: {os.cpu_count()} CPUs; router {zenoh_ep}; fleet {args.fleet}; "
+        f"TLS + access control {'on' if security is not None else 'off'}"
+    )
     print(f"each rover: simulator + service, {RATE_HZ:g} Hz, 72-sector lidar at 10 Hz")
     header = (
         f"{'rovers':>6} {'ticks min':>9} {'late max':>8} {'driving':>7} {'in view':>7} "
@@ -250,7 +283,7 @@ def main(argv: list[str]) -> int:
     results = []
     try:
         for n in sizes:
-            s = run_step(n, args.window, args.fleet == "on", session, zenoh_ep)
+            s = run_step(n, args.window, args.fleet == "on", session, zenoh_ep, security)
             results.append(s)
             print(
                 f"{s.rovers:>6} {s.ticks_min:>9.3f} {s.late_max:>8.3%} {s.driving:>7} "
@@ -263,6 +296,8 @@ def main(argv: list[str]) -> int:
                 break
     finally:
         session.close()
+        if security is not None:
+            security.close()
     best = max((s.rovers for s in results if s.real_time), default=0)
     print(f"largest fleet in real time: {best} rovers")
     return 0

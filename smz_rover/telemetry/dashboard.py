@@ -33,6 +33,7 @@ async def serve_dashboard(
     zenoh_listen: Sequence[str] = (),
     scouting: bool = False,
     zenoh_config_file: str | None = None,
+    tls: dict[str, str] | None = None,
     on_ready: Callable[[str], None] | None = None,
     stop: asyncio.Event | None = None,
 ) -> None:
@@ -46,6 +47,7 @@ async def serve_dashboard(
             "listen": list(zenoh_listen),
             "scouting": scouting,
             "config_file": zenoh_config_file,
+            "tls": tls,
         }
     )
     dash = Dashboard(zcfg, listen_host, listen_port)
@@ -69,6 +71,23 @@ def _run(args: argparse.Namespace) -> int:
         )
         return 1
 
+    tls = None
+    if args.tls_dir or args.tls_name:
+        from smz_rover.config import TlsConfig
+        from smz_rover.telemetry.credentials import check_credentials
+
+        if not (args.tls_dir and args.tls_name):
+            raise ConfigError(
+                "--tls-dir and --tls-name: give both (fleet-certs' directory and name)"
+            )
+        d = args.tls_dir.rstrip("/")
+        tls = {
+            "ca": f"{d}/ca.pem",
+            "cert": f"{d}/{args.tls_name}.pem",
+            "key": f"{d}/{args.tls_name}.key",
+        }
+        check_credentials(TlsConfig(**tls), args.tls_name, prefix="dashboard tls")
+
     def ready(url: str) -> None:
         print(f"smz-rover dashboard: {url}", flush=True)
 
@@ -82,6 +101,7 @@ def _run(args: argparse.Namespace) -> int:
                 zenoh_listen=args.zenoh_listen,
                 scouting=args.scouting,
                 zenoh_config_file=args.zenoh_config,
+                tls=tls,
                 on_ready=ready,
             )
         )
@@ -123,5 +143,11 @@ def add_dashboard_parser(subparsers: argparse._SubParsersAction[Any]) -> argpars
     )
     p.add_argument("--scouting", action="store_true", help="enable zenoh multicast scouting")
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config (replaces the above)")
+    p.add_argument(
+        "--tls-dir",
+        metavar="DIR",
+        help="fleet credentials (smz-rover fleet-certs --out DIR): mutual TLS on every endpoint",
+    )
+    p.add_argument("--tls-name", metavar="NAME", help="this dashboard's name in DIR (--dashboard)")
     p.set_defaults(handler=_run)
     return p

@@ -439,3 +439,74 @@ def test_fleet_router_runs_the_fleet_and_stops_on_sigterm(
             r.close()
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=WAIT_S) == 0
+
+
+def test_the_dashboard_shows_the_fleet_over_mutual_tls(
+    fleet_dir: Path, router: str, endpoint: str
+) -> None:
+    """``smz-rover dashboard --tls-dir DIR --tls-name ops`` (serve_dashboard with
+    ``tls``): the page's stream carries a rover's states through the secured router."""
+    import asyncio
+
+    import aiohttp
+
+    from smz_rover.telemetry.dashboard import serve_dashboard
+    from tests.telemetry.conftest import free_port
+
+    rover1 = TelemetryPublisher(
+        telemetry(fleet_dir, "rover1", connect=[endpoint]),
+        "rover1",
+        fleet=FleetConfig(enabled=True),
+    )
+    tls = {
+        k: str(fleet_dir / f)
+        for k, f in (("ca", "ca.pem"), ("cert", "ops.pem"), ("key", "ops.key"))
+    }
+
+    async def scenario() -> list[dict[str, Any]]:
+        ready: asyncio.Future[str] = asyncio.get_running_loop().create_future()
+        stop = asyncio.Event()
+        serve = asyncio.create_task(
+            serve_dashboard(
+                [endpoint],
+                "127.0.0.1",
+                free_port(),
+                mode="client",
+                tls=tls,
+                on_ready=ready.set_result,
+                stop=stop,
+            )
+        )
+        got: list[dict[str, Any]] = []
+        try:
+            url = await asyncio.wait_for(ready, WAIT_S)
+            async with (
+                aiohttp.ClientSession() as http,
+                http.get(url + "smz/**", headers={"Accept": "text/event-stream"}) as resp,
+            ):
+                assert resp.status == 200
+                t = 0.0
+                async with asyncio.timeout(WAIT_S):
+                    while not got:
+                        t += 0.02
+                        rover1.offer_state(_state(t, "rover1", north=3.0))
+                        try:
+                            raw = await asyncio.wait_for(resp.content.readline(), 0.05)
+                        except TimeoutError:
+                            continue
+                        line = raw.decode().rstrip("\n")
+                        if line.startswith("data: "):
+                            data = json.loads(line[6:])
+                            if data["key"] == "smz/rover1/telemetry/state":
+                                got.append(data["value"])
+        finally:
+            stop.set()
+            await serve
+        return got
+
+    try:
+        assert rover1.start()
+        states = asyncio.run(scenario())
+    finally:
+        rover1.close()
+    assert states[0]["north"] == 3.0 and states[0]["vehicle_id"] == "rover1"
