@@ -81,6 +81,8 @@ telemetry:
   config_file: null
   queue_size: 64
   inject_delay_s: 0.0           # tests only: hold each state sample this long before sending
+  tls: null                     # {ca, cert, key}: mutual TLS on every endpoint (docs/fleet.md)
+  access_control: null          # {rovers, dashboards, routers}: zenoh access control from them
 
 fleet:                          # other rovers' telemetry states as SMZ obstacles (docs/fleet.md)
   enabled: false                # needs telemetry.enabled: the states come over its zenoh session
