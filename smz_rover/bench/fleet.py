@@ -139,6 +139,7 @@ class Step:
     machine_busy_percent: float  # of all cores
     sim_cpu_percent: float  # mean per simulator, % of one core
     service_cpu_percent: float  # mean per service
+    router_cpu_percent: float  # this process: the zenoh router (and the status polling)
     in_view_min: int
     driving: int
     real_time: bool
@@ -189,12 +190,14 @@ def run_step(
             time.sleep(2.0)  # let start-up transients (imports of late starters) settle
             first = {vid: _status(session, vid) for vid in ids}
             cpu0 = [_cpu_s(p.pid) for _, p in procs]
+            router0 = _cpu_s(os.getpid())
             idle0, total0 = _idle_s()
             t0 = time.monotonic()
             time.sleep(window_s)  # the measurement window itself
             last = {vid: _status(session, vid) for vid in ids}
             span = time.monotonic() - t0
             cpu1 = [_cpu_s(p.pid) for _, p in procs]
+            router1 = _cpu_s(os.getpid())
             idle1, total1 = _idle_s()
         finally:
             for _, p in procs:
@@ -230,6 +233,7 @@ def run_step(
         machine_busy_percent=100.0 * busy,
         sim_cpu_percent=100.0 * sum(sims) / len(sims) / span,
         service_cpu_percent=100.0 * sum(svcs) / len(svcs) / span,
+        router_cpu_percent=100.0 * (router1 - router0) / span,
         in_view_min=min(in_view),
         driving=driving,
         real_time=ok,
@@ -277,7 +281,7 @@ def main(argv: list[str]) -> int:
     print(f"each rover: simulator + service, {RATE_HZ:g} Hz, 72-sector lidar at 10 Hz")
     header = (
         f"{'rovers':>6} {'ticks min':>9} {'late max':>8} {'driving':>7} {'in view':>7} "
-        f"{'CPU %':>7} {'busy %':>6} {'sim %':>6} {'svc %':>6}  real time"
+        f"{'CPU %':>7} {'busy %':>6} {'sim %':>6} {'svc %':>6} {'router %':>8}  real time"
     )
     print(header)
     results = []
@@ -288,7 +292,8 @@ def main(argv: list[str]) -> int:
             print(
                 f"{s.rovers:>6} {s.ticks_min:>9.3f} {s.late_max:>8.3%} {s.driving:>7} "
                 f"{s.in_view_min:>7} {s.cpu_percent:>7.1f} {s.machine_busy_percent:>6.1f} "
-                f"{s.sim_cpu_percent:>6.1f} {s.service_cpu_percent:>6.1f}  "
+                f"{s.sim_cpu_percent:>6.1f} {s.service_cpu_percent:>6.1f} "
+                f"{s.router_cpu_percent:>8.1f}  "
                 f"{'yes' if s.real_time else 'NO'}",
                 flush=True,
             )

@@ -366,6 +366,8 @@ class TelemetryPublisher:
                 "config_file": cfg.config_file,
                 "queue_size": cfg.queue_size,
                 "inject_delay_s": cfg.inject_delay_s,
+                "tls": cfg.tls is not None,
+                "access_control": cfg.access_control is not None,
             },
             "zenoh": {
                 "zid": str(session.zid()) if session is not None else None,

@@ -330,7 +330,9 @@ def test_a_state_not_the_senders_own_is_refused_and_counted(
         )
         heard = {n["vehicle_id"]: n for n in rover3.neighbours()}
         assert set(heard) == {"rover2"} and heard["rover2"]["north"] == 7.0
-        counters = rover3.status()["fleet"]["counters"]
+        status = rover3.status()
+        assert status["telemetry"]["tls"] is True and status["telemetry"]["access_control"]
+        counters = status["fleet"]["counters"]
         assert counters["not_own"] >= 20 and counters["received"] >= 1
     finally:
         rover3.close()
