@@ -447,7 +447,9 @@ def test_the_dashboard_shows_the_fleet_over_mutual_tls(
     fleet_dir: Path, router: str, endpoint: str
 ) -> None:
     """``smz-rover dashboard --tls-dir DIR --tls-name ops`` (serve_dashboard with
-    ``tls``): the page's stream carries a rover's states through the secured router."""
+    ``tls``): the page's stream carries a rover's states through the secured router.
+    Break: 'put' taken out of the dashboard's egress rule -> the stream stays empty
+    (observed: timeout)."""
     import asyncio
 
     import aiohttp
@@ -512,3 +514,49 @@ def test_the_dashboard_shows_the_fleet_over_mutual_tls(
     finally:
         rover1.close()
     assert states[0]["north"] == 3.0 and states[0]["vehicle_id"] == "rover1"
+
+
+def test_in_peer_mode_each_rover_enforces_the_rules_itself(
+    fleet_dir: Path, endpoint: str, sessions: list[Any]
+) -> None:
+    """No router: rover1's service listens (TLS) with the access control in its own
+    session; rover2, linked to it directly, puts as rover3 (denied by rover1's session:
+    rover1 never hears a rover3) and as itself (heard).
+    Break: ``access_control`` left out of rover1's zenoh settings -> rover1 hears the
+    forged rover3 (observed)."""
+    from smz_rover.telemetry.acl import zenoh_settings
+
+    rover1 = TelemetryPublisher(
+        telemetry(fleet_dir, "rover1", mode="peer", listen=[endpoint]),
+        "rover1",
+        fleet=FleetConfig(enabled=True),
+    )
+    try:
+        assert rover1.start()
+        peer_cfg = telemetry(fleet_dir, "rover2", mode="peer", connect=[endpoint])
+        settings = zenoh_settings(peer_cfg.model_copy(update={"access_control": None}))
+        rover2 = zenoh.open(config_from(settings))  # a bare peer with rover2's credentials
+        sessions.append(rover2)
+        t = [0.0]
+
+        def tick() -> None:
+            t[0] += 0.02
+            rover2.put(
+                keys.vehicle_key("rover3", keys.STATE),
+                json.dumps(_state(t[0], "rover3", north=-99.0)),
+            )
+            rover2.put(
+                keys.vehicle_key("rover2", keys.STATE),
+                json.dumps(_state(t[0], "rover2", north=7.0)),
+            )
+
+        heard = lambda: {n["vehicle_id"]: n for n in rover1.neighbours()}  # noqa: E731
+        wait_for("rover1 hears rover2", lambda: "rover2" in heard(), tick)
+        for _ in range(50):
+            tick()
+        marker = t[0]
+        wait_for("rover2's last state reaches rover1", lambda: heard()["rover2"]["t"] >= marker)
+        assert set(heard()) == {"rover2"}
+        assert rover1.fleet_stats["received"] >= 1 and rover1.fleet_stats["not_own"] == 0
+    finally:
+        rover1.close()
