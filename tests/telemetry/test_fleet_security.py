@@ -560,3 +560,32 @@ def test_in_peer_mode_each_rover_enforces_the_rules_itself(
         assert rover1.fleet_stats["received"] >= 1 and rover1.fleet_stats["not_own"] == 0
     finally:
         rover1.close()
+
+
+def test_a_rover_declares_only_its_own_liveliness_token(
+    fleet_dir: Path, router: str, sessions: list[Any]
+) -> None:
+    """rover2's credentials declare ``smz/rover2/alive`` and ``smz/rover1/alive``: a
+    dashboard's liveliness query finds rover2's and never rover1's.
+    Break: the ``<id>-is-alive`` rules on ``smz/*/alive`` -> the dashboard finds both
+    (observed)."""
+    rover2 = member(fleet_dir, "rover2", router, sessions)
+    tokens = [
+        rover2.liveliness().declare_token(keys.vehicle_key(rid, keys.ALIVE))
+        for rid in ("rover1", "rover2")
+    ]
+    dash = member(fleet_dir, DASHBOARD, router, sessions)
+    found: set[str] = set()
+    try:
+
+        def ask() -> None:
+            for reply in dash.liveliness().get(f"{keys.ROOT}/*/{keys.ALIVE}", timeout=2.0):
+                if reply.ok is not None:
+                    found.add(str(reply.ok.key_expr))
+
+        wait_for("the dashboard finds rover2's token", lambda: "smz/rover2/alive" in found, ask)
+        ask()  # again: rover1's was declared first on the same link, so it was judged
+        assert found == {"smz/rover2/alive"}
+    finally:
+        for token in tokens:
+            token.undeclare()
