@@ -589,3 +589,27 @@ def test_a_rover_declares_only_its_own_liveliness_token(
     finally:
         for token in tokens:
             token.undeclare()
+
+
+def test_a_listening_rover_admits_only_the_fleet(
+    fleet_dir: Path, other_fleet_dir: Path, endpoint: str, sessions: list[Any]
+) -> None:
+    """A rover's own TLS listener (peer mode) requires the fleet's certificates as the
+    router does: no certificate, or another CA's, cannot link; rover2's can."""
+    rover1 = TelemetryPublisher(
+        telemetry(fleet_dir, "rover1", mode="peer", listen=[endpoint]), "rover1"
+    )
+    try:
+        assert rover1.start()
+        listener = endpoint.replace("tcp/", "tls/")
+        ca = fleet_dir / "ca.pem"
+        for cert, key in (
+            (None, None),
+            (other_fleet_dir / "rover1.pem", other_fleet_dir / "rover1.key"),
+        ):
+            with pytest.raises(zenoh.ZError, match="Unable to connect"):
+                raw_client(listener, ca, cert, key, sessions)
+        ok = member(fleet_dir, "rover2", listener, sessions)
+        assert len(list(ok.info.peers_zid()) + list(ok.info.routers_zid())) == 1
+    finally:
+        rover1.close()
