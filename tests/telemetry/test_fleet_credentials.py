@@ -178,6 +178,23 @@ def test_every_bad_credential_set_is_a_one_line_error(
         _one_line_error(capsys, ["check-config", str(path)], "cannot read")
 
 
+def test_an_expired_or_not_yet_valid_certificate_is_a_one_line_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import datetime
+
+    now = datetime.datetime.now(datetime.UTC)
+    for name, made in (
+        ("old", now - datetime.timedelta(days=40)),
+        ("new", now + datetime.timedelta(days=40)),
+    ):
+        out = tmp_path / name
+        make_fleet_certs(out, ROVERS, days=30, now=made)
+        path = _config(tmp_path, out)
+        needle = "expired on" if name == "old" else "not valid before"
+        _one_line_error(capsys, ["check-config", str(path)], "telemetry.tls.cert", needle)
+
+
 def test_smz_rover_run_refuses_bad_credentials_before_starting(
     tmp_path: Path, fleet: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
