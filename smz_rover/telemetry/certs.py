@@ -106,6 +106,8 @@ def make_fleet_certs(
     who = members(rovers, dashboards, router)
     if days < 1:
         raise ConfigError(f"--days = {days}: must be at least 1")
+    if not hosts:
+        raise ConfigError("--hosts: needs at least one name or address")
     sans: list[x509.GeneralName] = []
     for h in hosts:
         try:

@@ -92,10 +92,19 @@ def test_fleet_certs_never_overwrites_without_force(
 def test_fleet_certs_refuses_bad_ids_in_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    for rovers in ("a,a", "a b", ",", "ca"):
-        assert main(["fleet-certs", "--out", str(tmp_path / "x"), "--rovers", rovers]) == 2
+    for extra in (
+        ["--rovers", "a,a"],
+        ["--rovers", "a b"],
+        ["--rovers", ","],
+        ["--rovers", "ca"],
+        ["--rovers", "a", "--hosts", ","],
+        ["--rovers", "a", "--days", "0"],
+        ["--rovers", "a", "--router", "a"],
+    ):
+        assert main(["fleet-certs", "--out", str(tmp_path / "x"), *extra]) == 2
         err = capsys.readouterr().err
-        assert err.count("\n") == 1 and err.startswith("smz-rover: error: "), (rovers, err)
+        assert err.count("\n") == 1 and err.startswith("smz-rover: error: "), (extra, err)
+    assert not (tmp_path / "x").exists() or not any((tmp_path / "x").iterdir())
 
 
 # ---- bad credential sets: one line, exit 2 -----------------------------------------------
