@@ -370,6 +370,11 @@ async def run_fleet(
         raise ConfigError(
             f"fleet {fleet.name}: no rover {unknown[0]!r} to delay (rovers: {', '.join(fleet.ids)})"
         )
+    if secure and zenoh_connect:
+        raise ConfigError(
+            f"fleet {fleet.name}: a secure run makes its own credentials; its router "
+            "cannot connect out to a dashboard"
+        )
     scenarios = [sc.effective(base_config) for sc in fleet.rover_scenarios()]
     wall0 = time.perf_counter()
     security = FleetSecurity.fresh(fleet.ids) if secure else None
