@@ -24,8 +24,13 @@ FLEET = Path(__file__).resolve().parents[2] / "sitl" / "fleet"
 
 
 def _go(name: str, secure: bool) -> FleetResult:
-    logging.getLogger("smz_rover").setLevel(logging.ERROR)
-    return asyncio.run(run_fleet(load_fleet(FLEET / f"{name}.yaml"), secure=secure))
+    log = logging.getLogger("smz_rover")
+    level = log.level
+    log.setLevel(logging.ERROR)  # the services' start/stop lines, eight runs of them
+    try:
+        return asyncio.run(run_fleet(load_fleet(FLEET / f"{name}.yaml"), secure=secure))
+    finally:
+        log.setLevel(level)  # later tests capture smz_rover's warnings
 
 
 @pytest.mark.parametrize("name", ["crossing", "head-on", "four-corners", "convoy"])
