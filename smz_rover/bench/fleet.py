@@ -35,6 +35,8 @@ from typing import Any
 
 import yaml
 
+from smz_rover.scenario.fleet_security import FleetSecurity
+
 RATE_HZ = 20.0
 LOOP_SIDE_M = 30.0
 TICKS_OK = 0.97
@@ -83,9 +85,15 @@ def _scenario(i: int, n: int) -> dict[str, Any]:
 
 
 def _service_config(
-    i: int, sim_port: int, zenoh_ep: str, fleet: bool, state_dir: str
+    i: int,
+    sim_port: int,
+    zenoh_ep: str,
+    fleet: bool,
+    state_dir: str,
+    security: FleetSecurity | None = None,
 ) -> dict[str, Any]:
     sc = _scenario(0, 1)  # the blocks every rover shares
+    tls = security.telemetry(f"r{i}") if security is not None else {}
     return {
         "vehicle_id": f"r{i}",
         "guidance": sc["guidance"],
@@ -99,6 +107,7 @@ def _service_config(
             "connect": [zenoh_ep],
             "scouting": False,
             "rate_hz": 10.0,
+            **tls,
         },
         "fleet": {"enabled": fleet, "range_m": 100.0, "max_age_s": 1.0},  # all in view
     }
@@ -130,6 +139,7 @@ class Step:
     machine_busy_percent: float  # of all cores
     sim_cpu_percent: float  # mean per simulator, % of one core
     service_cpu_percent: float  # mean per service
+    router_cpu_percent: float  # this process: the zenoh router (and the status polling)
     in_view_min: int
     driving: int
     real_time: bool
@@ -143,7 +153,14 @@ def _status(session: Any, vid: str) -> dict[str, Any] | None:
     return None
 
 
-def run_step(n: int, window_s: float, fleet: bool, session: Any, zenoh_ep: str) -> Step:
+def run_step(
+    n: int,
+    window_s: float,
+    fleet: bool,
+    session: Any,
+    zenoh_ep: str,
+    security: FleetSecurity | None = None,
+) -> Step:
     procs: list[tuple[str, subprocess.Popen[bytes]]] = []
     with tempfile.TemporaryDirectory(prefix="smz-fleet-bench-") as tmp:
         try:
@@ -152,7 +169,8 @@ def run_step(n: int, window_s: float, fleet: bool, session: Any, zenoh_ep: str) 
                 sc_file = Path(tmp, f"sc{i}.yaml")
                 sc_file.write_text(yaml.safe_dump(_scenario(i, n)))
                 cfg_file = Path(tmp, f"cfg{i}.yaml")
-                cfg_file.write_text(yaml.safe_dump(_service_config(i, port, zenoh_ep, fleet, tmp)))
+                cfg = _service_config(i, port, zenoh_ep, fleet, tmp, security)
+                cfg_file.write_text(yaml.safe_dump(cfg))
                 quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "cwd": tmp}
                 sim_cmd = [sys.executable, "-m", "smz_rover.cli", "sim", "--scenario", str(sc_file)]
                 sim_cmd += ["--connect", f"udpout:127.0.0.1:{port}"]
@@ -172,12 +190,14 @@ def run_step(n: int, window_s: float, fleet: bool, session: Any, zenoh_ep: str) 
             time.sleep(2.0)  # let start-up transients (imports of late starters) settle
             first = {vid: _status(session, vid) for vid in ids}
             cpu0 = [_cpu_s(p.pid) for _, p in procs]
+            router0 = _cpu_s(os.getpid())
             idle0, total0 = _idle_s()
             t0 = time.monotonic()
             time.sleep(window_s)  # the measurement window itself
             last = {vid: _status(session, vid) for vid in ids}
             span = time.monotonic() - t0
             cpu1 = [_cpu_s(p.pid) for _, p in procs]
+            router1 = _cpu_s(os.getpid())
             idle1, total1 = _idle_s()
         finally:
             for _, p in procs:
@@ -213,6 +233,7 @@ def run_step(n: int, window_s: float, fleet: bool, session: Any, zenoh_ep: str) 
         machine_busy_percent=100.0 * busy,
         sim_cpu_percent=100.0 * sum(sims) / len(sims) / span,
         service_cpu_percent=100.0 * sum(svcs) / len(svcs) / span,
+        router_cpu_percent=100.0 * (router1 - router0) / span,
         in_view_min=min(in_view),
         driving=driving,
         real_time=ok,
@@ -225,6 +246,11 @@ def main(argv: list[str]) -> int:
     p.add_argument("--window", type=float, default=20.0, help="measurement seconds per size")
     p.add_argument("--fleet", choices=["on", "off"], default="on", help="fleet avoidance")
     p.add_argument("--stop-at-first-miss", action="store_true")
+    p.add_argument(
+        "--tls",
+        action="store_true",
+        help="mutual TLS and zenoh access control on the router and every service",
+    )
     args = p.parse_args(argv)
     try:
         sizes = [int(v) for v in args.rovers.split(",")]
@@ -236,26 +262,38 @@ def main(argv: list[str]) -> int:
     port = _free_port(socket.SOCK_STREAM)
     zenoh_ep = f"tcp/127.0.0.1:{port}"
     conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps("router"))
-    conf.insert_json5("listen/endpoints", json.dumps([zenoh_ep]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    security = None
+    if args.tls:  # the benchmark's session is the router: its own queries pass its ACL
+        security = FleetSecurity.fresh([f"r{i}" for i in range(max(sizes))])
+        settings = security.router_settings([zenoh_ep], [])
+        zenoh_ep = settings["listen/endpoints"][0]
+        for key, value in settings.items():
+            conf.insert_json5(key, json.dumps(value))
+    else:
+        conf.insert_json5("mode", json.dumps("router"))
+        conf.insert_json5("listen/endpoints", json.dumps([zenoh_ep]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
     session: Any = zenoh.open(conf)
-    print(f"machine: {os.cpu_count()} CPUs; router {zenoh_ep}; fleet {args.fleet}; ")
+    print(
+        f"machine: {os.cpu_count()} CPUs; router {zenoh_ep}; fleet {args.fleet}; "
+        f"TLS + access control {'on' if security is not None else 'off'}"
+    )
     print(f"each rover: simulator + service, {RATE_HZ:g} Hz, 72-sector lidar at 10 Hz")
     header = (
         f"{'rovers':>6} {'ticks min':>9} {'late max':>8} {'driving':>7} {'in view':>7} "
-        f"{'CPU %':>7} {'busy %':>6} {'sim %':>6} {'svc %':>6}  real time"
+        f"{'CPU %':>7} {'busy %':>6} {'sim %':>6} {'svc %':>6} {'router %':>8}  real time"
     )
     print(header)
     results = []
     try:
         for n in sizes:
-            s = run_step(n, args.window, args.fleet == "on", session, zenoh_ep)
+            s = run_step(n, args.window, args.fleet == "on", session, zenoh_ep, security)
             results.append(s)
             print(
                 f"{s.rovers:>6} {s.ticks_min:>9.3f} {s.late_max:>8.3%} {s.driving:>7} "
                 f"{s.in_view_min:>7} {s.cpu_percent:>7.1f} {s.machine_busy_percent:>6.1f} "
-                f"{s.sim_cpu_percent:>6.1f} {s.service_cpu_percent:>6.1f}  "
+                f"{s.sim_cpu_percent:>6.1f} {s.service_cpu_percent:>6.1f} "
+                f"{s.router_cpu_percent:>8.1f}  "
                 f"{'yes' if s.real_time else 'NO'}",
                 flush=True,
             )
@@ -263,6 +301,8 @@ def main(argv: list[str]) -> int:
                 break
     finally:
         session.close()
+        if security is not None:
+            security.close()
     best = max((s.rovers for s in results if s.real_time), default=0)
     print(f"largest fleet in real time: {best} rovers")
     return 0

@@ -25,6 +25,10 @@ def make_telemetry(cfg: Config) -> Telemetry | None:
     (record.mcap, telemetry.foxglove), or None when all are off."""
     sinks: list[Telemetry] = []
     if cfg.telemetry.enabled:
+        if cfg.telemetry.tls is not None and not cfg.telemetry.config_file:
+            from smz_rover.telemetry.credentials import check_credentials
+
+            check_credentials(cfg.telemetry.tls, cfg.vehicle_id)  # ConfigError: one line, exit 2
         try:
             from smz_rover.telemetry.publisher import TelemetryPublisher
         except ImportError as exc:  # eclipse-zenoh not installed: guidance carries on
@@ -77,9 +81,9 @@ def run_command(args: argparse.Namespace) -> int:
             hang_after_ticks=fault_hang_after_ticks(),
             write_state=True,  # the rover's process keeps status.json in service.state_dir
         )
+        service.telemetry = make_telemetry(cfg)
     except ConfigError as exc:
         raise ConfigError(f"{args.config}: {exc}") from None
-    service.telemetry = make_telemetry(cfg)
     return asyncio.run(service.run())
 
 

@@ -33,6 +33,7 @@ async def serve_dashboard(
     zenoh_listen: Sequence[str] = (),
     scouting: bool = False,
     zenoh_config_file: str | None = None,
+    tls: dict[str, str] | None = None,
     on_ready: Callable[[str], None] | None = None,
     stop: asyncio.Event | None = None,
     foxglove: tuple[str, int] | None = None,
@@ -49,6 +50,7 @@ async def serve_dashboard(
             "listen": list(zenoh_listen),
             "scouting": scouting,
             "config_file": zenoh_config_file,
+            "tls": tls,
         }
     )
     dash = Dashboard(zcfg, listen_host, listen_port)
@@ -97,6 +99,23 @@ def _run(args: argparse.Namespace) -> int:
         )
         return 1
 
+    tls = None
+    if args.tls_dir or args.tls_name:
+        from smz_rover.config import TlsConfig
+        from smz_rover.telemetry.credentials import check_credentials
+
+        if not (args.tls_dir and args.tls_name):
+            raise ConfigError(
+                "--tls-dir and --tls-name: give both (fleet-certs' directory and name)"
+            )
+        d = args.tls_dir.rstrip("/")
+        tls = {
+            "ca": f"{d}/ca.pem",
+            "cert": f"{d}/{args.tls_name}.pem",
+            "key": f"{d}/{args.tls_name}.key",
+        }
+        check_credentials(TlsConfig(**tls), args.tls_name, prefix="dashboard tls")
+
     def ready(url: str) -> None:
         print(f"smz-rover dashboard: {url}", flush=True)
 
@@ -110,6 +129,7 @@ def _run(args: argparse.Namespace) -> int:
                 zenoh_listen=args.zenoh_listen,
                 scouting=args.scouting,
                 zenoh_config_file=args.zenoh_config,
+                tls=tls,
                 on_ready=ready,
                 foxglove=fox,
                 on_foxglove=lambda p: print(
@@ -160,5 +180,11 @@ def add_dashboard_parser(subparsers: argparse._SubParsersAction[Any]) -> argpars
         metavar="HOST:PORT",
         help="also serve every rover's telemetry to Foxglove (WebSocket) there (record extra)",
     )
+    p.add_argument(
+        "--tls-dir",
+        metavar="DIR",
+        help="fleet credentials (smz-rover fleet-certs --out DIR): mutual TLS on every endpoint",
+    )
+    p.add_argument("--tls-name", metavar="NAME", help="this dashboard's name in DIR (--dashboard)")
     p.set_defaults(handler=_run)
     return p
