@@ -290,6 +290,9 @@ def main(argv: list[str] | None = None) -> int:
     for name, cell in ROWS:
         print(f"{name:{width}}  {cell(off, period):>10}  {cell(on, period):>10}")
     expected = args.seconds * args.telemetry_rate
+    if args.record:
+        print("\n(on: every frame to a .tlog and every tick's state to an .mcap, off the tick)")
+        return 0 if off.ticks and on.ticks else 1
     print(
         f"\n(on: ~{expected:.0f} states + ~{expected:.0f} ranges expected in {args.seconds:g} s, "
         "plus events and the path every 5 s)"
