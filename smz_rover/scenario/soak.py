@@ -787,10 +787,18 @@ def reachable_bytes(root: object, skip: Sequence[object] = ()) -> int:
     return total
 
 
-def _the_service() -> Any:
+def _services() -> list[Any]:
     from smz_rover.service.daemon import Service
 
-    found = [o for o in gc.get_objects() if type(o) is Service]
+    return [o for o in gc.get_objects() if type(o) is Service]
+
+
+def _the_service(before: list[Any]) -> Any:
+    """The one Service instance made since ``before`` (those that existed then, held so
+    that their ids stay theirs): another test or run in the same process may still hold
+    one of its own."""
+    old = {id(o) for o in before}
+    found = [o for o in _services() if id(o) not in old]
     return found[0] if len(found) == 1 else None
 
 
@@ -822,13 +830,14 @@ def run_long(
     samples: list[dict[str, Any]] = []
     next_t = [0.0]
     service: list[Any] = []
+    existing = _services()
 
     def progress(t: float, _timeout: float) -> None:
         if t + 1e-9 < next_t[0]:
             return
         next_t[0] += LONG_SAMPLE_EVERY_S
         if not service:
-            service.append(_the_service())
+            service.append(_the_service(existing))
         s: dict[str, Any] = {"t": t, **memory_sample()}
         if service[0] is not None:
             # Not the observer: that is the runner's, holding its rows and the simulator.
