@@ -21,7 +21,7 @@ from pydantic import (
     model_validator,
 )
 
-from smz_rover.core.params import Gains, Vehicle
+from smz_rover.core.params import AutopilotLimits, Gains, Vehicle
 
 
 class ConfigError(ValueError):
@@ -208,6 +208,42 @@ class MavlinkConfig(_Strict):
         return self
 
 
+class AutopilotConfig(_Strict):
+    """The autopilot's own limits, as its parameters set them (defaults: the values
+    ``sitl/ardupilot/smz-rover.parm`` loads; ArduPilot's own are in brackets). The design
+    uses them (``core.design.autopilot_terms``): a turn rate above ATC_STR_RAT_MAX is
+    not executed, and ATC_STR_ACC_MAX makes reaching a turn rate take time."""
+
+    turn_rate_max_deg_s: NonNegFloat = 720.0  # ATC_STR_RAT_MAX [120], 0 = no limit
+    turn_accel_max_deg_s2: NonNegFloat = 0.0  # ATC_STR_ACC_MAX [120], 0 = no limit
+    accel_max_m_s2: NonNegFloat = 0.0  # ATC_ACCEL_MAX [1], 0 = no limit
+    decel_max_m_s2: NonNegFloat = 0.0  # ATC_DECEL_MAX [0 = ATC_ACCEL_MAX]
+    speed_max_m_s: PosFloat = 2.0  # WP_SPEED [2]: GUIDED speeds are clamped to it
+    loop_rate_hz: Annotated[float, Field(ge=10.0, le=400.0)] = 50.0  # SCHED_LOOP_RATE [50]
+
+    @property
+    def stream_rate_max_hz(self) -> float:
+        """The fastest rate SET_MESSAGE_INTERVAL accepts: 0.8 x SCHED_LOOP_RATE."""
+        return 0.8 * self.loop_rate_hz
+
+    def limits(self) -> AutopilotLimits:
+        return AutopilotLimits(
+            math.radians(self.turn_rate_max_deg_s),
+            math.radians(self.turn_accel_max_deg_s2),
+        )
+
+    def parameters(self) -> dict[str, float]:
+        """The same limits as ArduPilot parameter names and units."""
+        return {
+            "ATC_STR_RAT_MAX": self.turn_rate_max_deg_s,
+            "ATC_STR_ACC_MAX": self.turn_accel_max_deg_s2,
+            "ATC_ACCEL_MAX": self.accel_max_m_s2,
+            "ATC_DECEL_MAX": self.decel_max_m_s2,
+            "WP_SPEED": self.speed_max_m_s,
+            "SCHED_LOOP_RATE": self.loop_rate_hz,
+        }
+
+
 class ServiceConfig(_Strict):
     engage: Literal["wait", "auto"] = "wait"  # wait for the operator's GUIDED, or set it
     on_end: Literal["hold", "wait"] = "hold"
@@ -255,6 +291,23 @@ class Config(_Strict):
     service: ServiceConfig = ServiceConfig()
     telemetry: TelemetryConfig = TelemetryConfig()
     fleet: FleetConfig = FleetConfig()
+    autopilot: AutopilotConfig = AutopilotConfig()
+
+    @model_validator(mode="after")
+    def _autopilot_limits(self) -> Config:
+        ap = self.autopilot
+        if self.guidance.rate_hz > ap.stream_rate_max_hz:
+            raise ValueError(
+                f"guidance.rate_hz = {self.guidance.rate_hz:g}: the autopilot streams at most "
+                f"0.8 x autopilot.loop_rate_hz = {ap.stream_rate_max_hz:g} Hz"
+            )
+        if self.guidance.cruise_speed_m_s > ap.speed_max_m_s:
+            raise ValueError(
+                f"guidance.cruise_speed_m_s = {self.guidance.cruise_speed_m_s:g}: the autopilot "
+                f"clamps GUIDED speeds to autopilot.speed_max_m_s (WP_SPEED) = "
+                f"{ap.speed_max_m_s:g}"
+            )
+        return self
 
     @model_validator(mode="after")
     def _fleet_needs_telemetry(self) -> Config:
@@ -289,6 +342,7 @@ class Config(_Strict):
             goal_tolerance_m=g.goal_tolerance_m,
             clearance_guard=g.clearance_guard,
             impact_expiry_s=g.impact_expiry_s,
+            limits=self.autopilot.limits(),
         )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 from smz_rover.config import Config
 from smz_rover.core.design import DesignReport, design
@@ -40,6 +41,7 @@ def as_json(cfg: Config, report: DesignReport) -> str:
 
 def as_text(cfg: Config, report: DesignReport) -> str:
     r = report
+    ap = cfg.autopilot
     source = (
         "closed-loop simulation onto the SMZ circle"
         if r.y_max_source == "closed_loop"
@@ -58,10 +60,21 @@ def as_text(cfg: Config, report: DesignReport) -> str:
         f"{r.worst_incidence_deg:.0f} deg over [0, 90])",
         f"  paper (21)   {r.y_max_paper_m:.3f} m   (K_2 = {r.k2:g}, theta0 = 90 deg)",
         f"lag            T_lag = {r.lag_s:.3f} s -> u_d T_lag = {r.lag_margin_m:.3f} m",
-        f"r_S            {r.r_s_m:.3f} m = Y_max + B_S ({r.safety_margin_m:g}) + u_d T_lag",
+        f"autopilot      yaw rate executed up to {math.degrees(r.turn_rate_cap_rad_s):.0f} deg/s "
+        f"(ATC_STR_RAT_MAX {_limit(ap.turn_rate_max_deg_s, 'deg/s')}, (R/L) w_max "
+        f"{math.degrees(cfg.vehicle.core().yaw_rate_max):.0f} deg/s)",
+        f"  turn response T_turn = {r.turn_response_s:.3f} s (cap / ATC_STR_ACC_MAX "
+        f"{_limit(ap.turn_accel_max_deg_s2, 'deg/s/s')}) -> u_d T_turn = "
+        f"{r.turn_response_margin_m:.3f} m",
+        f"r_S            {r.r_s_m:.3f} m = Y_max + B_S ({r.safety_margin_m:g}) + u_d T_lag "
+        "+ u_d T_turn",
         f"sensor range   needed {r.sensor_range_needed_m:.3f} m (2 r_S), "
         f"configured {cfg.sensors.max_range_m:g} m",
         f"corridor       narrowest passable {r.min_corridor_m:.3f} m (2 r_S)",
     ]
     lines += [f"warning        {w}" for w in sensor_warnings(cfg, report)]
     return "\n".join(lines)
+
+
+def _limit(value: float, unit: str) -> str:
+    return "off" if value == 0.0 else f"{value:g} {unit}"

@@ -14,10 +14,46 @@ from dataclasses import asdict, dataclass
 
 from smz_rover.core.angles import wrap
 from smz_rover.core.law import saturated_law
-from smz_rover.core.params import Gains, GuidanceParams, Vehicle
+from smz_rover.core.params import AutopilotLimits, Gains, GuidanceParams, Vehicle
 
 _SIM_DT = 1e-3
 _INCIDENCES = 19  # 0, 5, ..., 90 deg
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotTerms:
+    """What the autopilot's turn-rate limits add to the design."""
+
+    turn_rate_cap_rad_s: float  # the law's yaw rate is executed up to this
+    turn_response_s: float  # a lag in r_S: reaching a turn rate takes this long
+
+
+def autopilot_terms(vehicle: Vehicle, limits: AutopilotLimits) -> AutopilotTerms:
+    """The yaw-rate cap and the turn-response lag the autopilot imposes.
+
+    The cap: the smaller of (R/L) w_max (both wheels at the limit, opposite ways) and
+    ATC_STR_RAT_MAX. The lag: ATC_STR_ACC_MAX slews the turn rate it is asked for, so a
+    reversal from -cap to +cap takes 2 cap / a; the heading it loses against an instant
+    reversal, 2 cap^2 / a, is that of a pure delay of cap / a at the rate difference
+    2 cap. That delay is driven on old data like the sensing lag: it enters r_S as
+    u_d x cap / a (SPEC 4.5's T_lag term).
+    """
+    cap = vehicle.yaw_rate_max
+    if limits.turn_rate_max_rad_s > 0.0:
+        cap = min(cap, limits.turn_rate_max_rad_s)
+    accel = limits.turn_accel_max_rad_s2
+    response = cap / accel if accel > 0.0 else 0.0
+    return AutopilotTerms(cap, response)
+
+
+def cap_turn_rate(u: float, r: float, cap: float) -> tuple[float, float, bool]:
+    """(u, r) with |r| <= cap, scaled along the same curvature r/u (the turn the law
+    wants, driven slower) rather than clipping r alone (a wider turn). Returns
+    (u, r, capped)."""
+    if abs(r) <= cap or not math.isfinite(r):
+        return u, r, False
+    k = cap / abs(r)
+    return u * k, r * k, True
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,6 +71,9 @@ class DesignReport:
     safety_margin_m: float
     lag_s: float
     lag_margin_m: float  # u_d T_lag
+    turn_rate_cap_rad_s: float  # the autopilot executes the law's yaw rate up to this
+    turn_response_s: float  # the autopilot's turn-rate slew as a lag
+    turn_response_margin_m: float  # u_d x turn_response_s
     intrusion_bound_m: float  # Y_max + u_d T_lag = r_S - B_S: the sampled-time certificate
     r_s_m: float
     sensor_range_needed_m: float
@@ -58,6 +97,7 @@ def intrusion(vehicle: Vehicle, gains: Gains, r_s: float, incidence: float) -> f
     psi = 0.5 * math.pi + incidence
     c = 1.0 / r_s
     deepest = 0.0
+    cap = autopilot_terms(vehicle, gains.limits).turn_rate_cap_rad_s
     horizon = 4.0 * math.pi * r_s / max(u_d, 1e-6) + 2.0
     steps = int(horizon / _SIM_DT)
     for _ in range(steps):
@@ -69,9 +109,10 @@ def intrusion(vehicle: Vehicle, gains: Gains, r_s: float, incidence: float) -> f
         out = saturated_law(0.0, y1, theta, c, u_d, vehicle, gains)
         if y1 < -0.05 * r_s or (y1 < deepest * 0.5 and abs(wrap(theta - out.delta)) < 1e-3):
             break  # left the circle, or converged back onto it after the deepest point
-        x += out.u * math.cos(psi) * _SIM_DT
-        y += out.u * math.sin(psi) * _SIM_DT
-        psi += out.r * _SIM_DT
+        u, r, _ = cap_turn_rate(out.u, out.r, cap)  # what the autopilot executes
+        x += u * math.cos(psi) * _SIM_DT
+        y += u * math.sin(psi) * _SIM_DT
+        psi += r * _SIM_DT
     return deepest
 
 
@@ -93,9 +134,12 @@ def paper_bound(gains: Gains) -> float:
 
 @functools.lru_cache(maxsize=64)
 def design(vehicle: Vehicle, gains: Gains, y_max_source: str = "closed_loop") -> DesignReport:
-    """r_S = Y_max + B_S + u_d T_lag, with Y_max at the r_S it produces (fixed point)."""
+    """r_S = Y_max + B_S + u_d (T_lag + T_turn), with Y_max at the r_S it produces (a
+    fixed point) under the autopilot's yaw-rate cap, and T_turn its turn response."""
     u_d = gains.cruise_speed_m_s
-    lag_margin = u_d * gains.lag_s
+    terms = autopilot_terms(vehicle, gains.limits)
+    turn_margin = u_d * terms.turn_response_s
+    lag_margin = u_d * gains.lag_s + turn_margin
     y_paper = paper_bound(gains)
     r_s = y_paper + gains.safety_margin_m + lag_margin
     y_loop, worst = 0.0, 0.0
@@ -126,7 +170,10 @@ def design(vehicle: Vehicle, gains: Gains, y_max_source: str = "closed_loop") ->
         worst_incidence_deg=math.degrees(worst),
         safety_margin_m=gains.safety_margin_m,
         lag_s=gains.lag_s,
-        lag_margin_m=lag_margin,
+        lag_margin_m=lag_margin - turn_margin,
+        turn_rate_cap_rad_s=terms.turn_rate_cap_rad_s,
+        turn_response_s=terms.turn_response_s,
+        turn_response_margin_m=turn_margin,
         intrusion_bound_m=y_used + lag_margin,
         r_s_m=r_s,
         sensor_range_needed_m=2.0 * r_s,

@@ -28,6 +28,15 @@ class Vehicle:
 
 
 @dataclass(frozen=True, slots=True)
+class AutopilotLimits:
+    """What the autopilot executes of a turn-rate setpoint (0 = no limit): ArduPilot's
+    ATC_STR_RAT_MAX clamps it, ATC_STR_ACC_MAX slews it (both in rad/s, rad/s^2 here)."""
+
+    turn_rate_max_rad_s: float = 0.0
+    turn_accel_max_rad_s2: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
 class Gains:
     """Guidance gains and the SMZ design inputs (SPEC sections 3 and 4)."""
 
@@ -49,6 +58,8 @@ class Gains:
     clearance_guard: bool = True
     # A stored C_OA with no reading inside its SMZ circle for this long expires.
     impact_expiry_s: float = 1.0
+    # The autopilot's turn-rate limits: part of the design (core.design.autopilot_terms).
+    limits: AutopilotLimits = AutopilotLimits()
 
 
 @dataclass(frozen=True, slots=True)

@@ -22,6 +22,7 @@ from typing import Annotated, Any, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from smz_rover.config import (
+    AutopilotConfig,
     Config,
     ConfigError,
     Finite,
@@ -111,12 +112,15 @@ class Scenario(_Strict):
     vehicle: VehicleConfig = VehicleConfig()
     guidance: GuidanceConfig = GuidanceConfig()
     sensors: SensorsConfig = SensorsConfig()
+    # The autopilot's limits as its parameters set them (default: the parm file's); the
+    # simulator applies them, and the service is configured with the same.
+    autopilot: AutopilotConfig = AutopilotConfig()
 
     def config(self, base: Config | None = None) -> Config:
         """A service config: ``base`` (or the defaults), with this scenario's path, and the
-        keys this file sets in its vehicle, guidance and sensors blocks on top."""
+        keys this file sets in its vehicle, guidance, sensors and autopilot blocks on top."""
         data = (base or Config()).model_dump()
-        for block in ("vehicle", "guidance", "sensors"):
+        for block in ("vehicle", "guidance", "sensors", "autopilot"):
             data[block] = _merge(data[block], getattr(self, block).model_dump(exclude_unset=True))
         data["path"] = self.path.model_dump()
         return parse_config(data, f"scenario {self.name}")
@@ -128,7 +132,12 @@ class Scenario(_Strict):
             return self
         cfg = self.config(base)
         return self.model_copy(
-            update={"vehicle": cfg.vehicle, "guidance": cfg.guidance, "sensors": cfg.sensors}
+            update={
+                "vehicle": cfg.vehicle,
+                "guidance": cfg.guidance,
+                "sensors": cfg.sensors,
+                "autopilot": cfg.autopilot,
+            }
         )
 
     def build_path(self) -> Path:

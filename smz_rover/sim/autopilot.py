@@ -6,24 +6,55 @@ fixed step of simulated time. Nothing here reads a clock: a driver (``clock.py``
 calls ``step`` in real time, faster, or in lockstep with a controller, so the same
 code is unit-tested by calling it directly.
 
-What it mimics of ArduPilot Rover (4.x), and where it is simpler:
+What it mimics of ArduPilot Rover (master), each with the source that shows it:
 
-- HEARTBEAT as Rover's ``GCS_MAVLINK_Rover::base_mode``: CUSTOM_MODE_ENABLED always,
-  MANUAL_INPUT_ENABLED in MANUAL, GUIDED_ENABLED in AUTO/RTL/GUIDED, SAFETY_ARMED
-  when armed; system_status ACTIVE when armed else STANDBY.
-- Modes MANUAL 0, HOLD 4, AUTO 10, RTL 11, GUIDED 15 by MAV_CMD_DO_SET_MODE or
-  SET_MODE (acked as ArduPilot does, with command = 11 for SET_MODE). With no RC
-  here, MANUAL and HOLD stop the vehicle; AUTO drives the mission's waypoints and
-  RTL drives home (a simple heading controller at WP_SPEED), both then HOLD.
-- GUIDED takes SET_POSITION_TARGET_LOCAL_NED (velocity + yaw rate, velocity only,
-  yaw, or a position) and SET_ATTITUDE_TARGET (thrust x WP_SPEED, body yaw rate or
-  attitude yaw); other modes ignore them. No new setpoint for GUID_TIMEOUT (3 s):
-  stop, with a STATUSTEXT. Disarmed: wheels stop whatever the mode.
-- Streams with per-message intervals (MAV_CMD_SET_MESSAGE_INTERVAL, 0 = default,
-  -1 = off), MAV_CMD_REQUEST_MESSAGE, the mission download protocol (item 0 is home,
-  as ArduPilot serves it), a few parameters, TIMESYNC answers (tc1 = our time in ns).
-- Not simulated: REQUEST_DATA_STREAM (ignored, so a GCS cannot override the
-  service's rates), mission upload (denied), RC input, SET_POSITION_TARGET_GLOBAL_INT.
+- HEARTBEAT as ``GCS_MAVLINK_Rover::base_mode`` (``Rover/GCS_MAVLink_Rover.cpp``):
+  CUSTOM_MODE_ENABLED always, MANUAL_INPUT_ENABLED in MANUAL, GUIDED_ENABLED in
+  AUTO/RTL/GUIDED, SAFETY_ARMED when armed.
+- Modes MANUAL 0, HOLD 4, AUTO 10, RTL 11, GUIDED 15 by MAV_CMD_DO_SET_MODE (acked) or
+  SET_MODE (never acked: ``GCS_MAVLINK::handle_set_mode`` in ``GCS_Common.cpp`` ignores
+  the result). A refused change answers FAILED (``_set_mode_common``); GUIDED, AUTO and
+  RTL need a position estimate, so they are refused before the EKF origin exists.
+- Arming (``handle_command_component_arm_disarm``, ``GCS_Common.cpp``) runs pre-arm
+  checks and answers FAILED with a "PreArm: ..." STATUSTEXT when one fails: no EKF
+  origin yet, or ``PRX1_TYPE`` 2 (MAVLink proximity) with no OBSTACLE_DISTANCE reaching
+  the autopilot ("PRX1: No Data", ``AP_Proximity_MAV::update``: no data for 500 ms).
+  param2 = 2989 forces the arm, as in ArduPilot.
+- EKF origin: none for ``ekf_origin_delay_s`` after boot. Until then no
+  LOCAL_POSITION_NED (``GCS_MAVLINK::send_local_position`` returns without a relative
+  position), no GPS_GLOBAL_ORIGIN (``send_gps_global_origin``), GLOBAL_POSITION_INT
+  with zero lat/lon (``send_global_position_int`` sends stale data), and GUIDED
+  setpoints ignored (``handle_set_position_target_local_ned`` in
+  ``Rover/GCS_MAVLink_Rover.cpp`` returns without an origin).
+- GUIDED takes SET_POSITION_TARGET_LOCAL_NED (velocity + yaw rate, velocity only, yaw,
+  or a position; speed clamped to WP_SPEED, ``Rover/GCS_MAVLink_Rover.cpp``) and
+  SET_ATTITUDE_TARGET (thrust x WP_SPEED, body yaw rate or attitude yaw); other modes
+  ignore them. No new setpoint for 3 s: stop, STATUSTEXT "target not received last
+  3secs, stopping", mode stays GUIDED (``Rover/mode_guided.cpp``, hard-coded in every
+  sub-mode; there is no GUID_TIMEOUT parameter). Disarmed: wheels stop.
+- The turn rate asked for is slewed by ``ATC_STR_ACC_MAX`` and then clamped to
+  ``ATC_STR_RAT_MAX`` (``AR_AttitudeControl::get_steering_out_rate``); the speed is
+  slewed by ``ATC_ACCEL_MAX`` / ``ATC_DECEL_MAX`` (0 = ATC_ACCEL_MAX; 0 = no limit)
+  (``libraries/AR_Motors/AR_AttitudeControl.cpp``). Defaults are ArduPilot's (120 deg/s,
+  120 deg/s/s, 1 m/s/s, 0, WP_SPEED 2 m/s); a scenario's ``autopilot`` block (default:
+  ``sitl/ardupilot/smz-rover.parm``'s values) sets them.
+- Message scheduling as ``smz_rover.sim.streams`` describes (Rover's 1 Hz stream
+  groups until asked, SET_MESSAGE_INTERVAL's DENIED above 0.8 x SCHED_LOOP_RATE,
+  REQUEST_DATA_STREAM undoing it, x4 slower while parameters are sent).
+  DISTANCE_SENSOR of the autopilot's own rangefinders goes out at that stream's
+  interval (EXTRA3, 1 Hz until asked); a rangefinder on another component sends at
+  its own rate.
+- A PARAM_REQUEST_LIST starts a parameter download that keeps the channel's streams
+  4x slower for as long as Rover's table takes (``param_table_size`` parameters, 5 per
+  MSG_NEXT_PARAM at the 10 Hz PARAMS stream without flow control:
+  ``GCS_MAVLINK::queued_param_send`` in ``GCS_Param.cpp``).
+- The lidar bridge (OBSTACLE_DISTANCE) leaves ``frame`` 0 by default, as bridges
+  written for ArduPilot do (``AP_Proximity_MAV`` never reads it).
+- MAV_CMD_REQUEST_MESSAGE, the mission download protocol (item 0 is home, as ArduPilot
+  serves it), a few parameters, TIMESYNC answers (tc1 = our time in ns).
+- Not simulated: mission upload (denied), RC input, SET_POSITION_TARGET_GLOBAL_INT,
+  routing between several autopilot ports (the bridge is either routed through this
+  link, wiring (a), or talks to the service on its own link, wiring (c)).
 """
 
 from __future__ import annotations
@@ -43,6 +74,7 @@ from smz_rover.scenario.model import Scenario
 from smz_rover.sim.clearance import StaticClearance, is_static
 from smz_rover.sim.geo import FlatEarth
 from smz_rover.sim.sensors import RangeSensors
+from smz_rover.sim.streams import MessageScheduler
 from smz_rover.sim.truth import TruthRow, write_truth_csv
 from smz_rover.sim.vehicle import SkidSteer
 from smz_rover.sim.world import World
@@ -61,18 +93,25 @@ TRUTH_PERIOD_S = 0.02
 LIDAR_HEARTBEAT_PERIOD_S = 1.0
 
 M = mavlink  # short alias for the dialect's constants
-# Message id -> default interval (s); None = only on request.
-DEFAULT_INTERVALS: dict[int, float | None] = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.1,
-    M.MAVLINK_MSG_ID_ATTITUDE: 0.1,
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
-    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 5.0,
-    M.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
-    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: None,
-    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: None,
+
+GUIDED_TIMEOUT_S = 3.0  # Rover/mode_guided.cpp: "target not received last 3secs"
+EKF_ORIGIN_DELAY_S = 3.0  # default: the EKF has an origin a few seconds after boot
+PARAM_TABLE_SIZE = 1000  # about Rover's parameter count
+PARAM_SEND_RATE = 50.0  # params/s: 5 per MSG_NEXT_PARAM at 10 Hz, no flow control
+FORCE_ARM_MAGIC = 2989.0  # MAV_CMD_COMPONENT_ARM_DISARM param2: arm without checks
+PROXIMITY_TIMEOUT_S = 0.5  # AP_Proximity_MAV: PROXIMITY_MAV_TIMEOUT_MS
+PRX_TYPE_MAVLINK = 2.0
+
+# ArduPilot's own defaults for the limits the simulator models (the sim's defaults).
+ARDUPILOT_DEFAULTS: dict[str, float] = {
+    "ATC_STR_RAT_MAX": 120.0,  # deg/s, AR_ATTCONTROL_STEER_RATE_MAX
+    "ATC_STR_ACC_MAX": 120.0,  # deg/s/s, AR_ATTCONTROL_STEER_ACCEL_MAX
+    "ATC_ACCEL_MAX": 1.0,  # m/s/s, AR_ATTCONTROL_THR_ACCEL_MAX
+    "ATC_DECEL_MAX": 0.0,  # m/s/s, 0 = use ATC_ACCEL_MAX
+    "WP_SPEED": 2.0,  # m/s
+    "SCHED_LOOP_RATE": 50.0,  # Hz
+    "PRX1_TYPE": 0.0,
+    "MAV1_OPTIONS": 0.0,
 }
 
 # SET_POSITION_TARGET_LOCAL_NED type_mask bits (1 = ignore the field)
@@ -91,13 +130,6 @@ _BRAKE_DECEL = 1.0  # m/s^2 when arriving at a waypoint
 _FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | 255  # 4.5.0 official
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(slots=True)
-class _Stream:
-    msg_id: int
-    interval: float | None  # None = off
-    next_due: float
 
 
 @dataclass(slots=True)
@@ -129,10 +161,13 @@ class Autopilot:
         seed: int | None = None,
         physics_dt: float = PHYSICS_DT_S,
         truth_period_s: float = TRUTH_PERIOD_S,
-        guid_timeout_s: float = 3.0,
-        wp_speed_m_s: float = 2.0,
         tx_delay_s: float = 0.0,
         unix_epoch_s: float | None = None,
+        ekf_origin_delay_s: float = EKF_ORIGIN_DELAY_S,
+        lidar_frame: int = M.MAV_FRAME_GLOBAL,
+        lidar_routed: bool = True,
+        param_table_size: int = PARAM_TABLE_SIZE,
+        params: dict[str, float] | None = None,
     ) -> None:
         self.scenario = scenario
         self.system_id = system_id
@@ -141,12 +176,20 @@ class Autopilot:
         self.rangefinder_component_id = scenario.sensors.rangefinder_component_id
         self.dt = physics_dt
         self.tx_delay_s = tx_delay_s  # extra latency of every outgoing message (sim seconds)
+        self.ekf_origin_delay_s = ekf_origin_delay_s
+        self.lidar_frame = lidar_frame  # what the bridge writes into OBSTACLE_DISTANCE.frame
+        # Wiring (a): the bridge's messages reach the autopilot (and through it this link);
+        # False: the bridge talks to the service on its own link (wiring (c)), and the
+        # autopilot never sees them (``lidar_outbox``).
+        self.lidar_routed = lidar_routed
+        self.param_transfer_s = param_table_size / PARAM_SEND_RATE
         self.params: dict[str, float] = {
-            "GUID_TIMEOUT": guid_timeout_s,
-            "WP_SPEED": wp_speed_m_s,
+            **ARDUPILOT_DEFAULTS,
+            **scenario.autopilot.parameters(),  # as loaded on the vehicle (the parm file)
             "WP_RADIUS": 1.0,
             "SYSID_THISMAV": float(system_id),
             "MOT_STR_THR_MIX": 1.0,  # documents the mixer: turn rate first
+            **(params or {}),
         }
         self.world = World(scenario.world.obstacles)
         start = scenario.start
@@ -190,9 +233,17 @@ class Autopilot:
         self._timed_out = False
         self._wp_index = 1  # next mission waypoint in AUTO (0 is the start)
         self._truth_every = max(1, round(truth_period_s / physics_dt))
-        self._streams: dict[int, _Stream] = {}
+        self.streams = MessageScheduler(self.params["SCHED_LOOP_RATE"])
+        self.streams.options = int(self.params["MAV1_OPTIONS"])
         self._build = self._make_builders()
-        self._reset_streams()
+        self._param_transfer_until = -math.inf
+        self._last_proximity_t = -math.inf  # OBSTACLE_DISTANCE that reached the autopilot
+        self._turn_rate = 0.0  # the attitude controller's slewed turn-rate target (CCW)
+        self._speed = 0.0  # the speed controller's accel-limited target
+        self.lidar_outbox: deque[tuple[int, MAVLinkMessage]] = deque()  # wiring (c)
+        # The autopilot's own rangefinders stream in DISTANCE_SENSOR (EXTRA3); another
+        # component's send at their own rates.
+        self._rf_streamed = self.rangefinder_component_id == component_id
         self._rf_due = [0.0] * self.sensors.rangefinder_count
         self._rf_interval = [1.0 / rf.rate_hz for rf in scenario.sensors.rangefinders]
         self._lidar_due = 0.0
@@ -276,7 +327,7 @@ class Autopilot:
 
     def step(self) -> None:
         """Advance one physics step, then log truth and emit the messages now due."""
-        u, r = self._control()
+        u, r = self._attitude_control(*self._control())
         v = self.vehicle
         v.command(u, r)
         v.step(self.dt)
@@ -364,14 +415,44 @@ class Autopilot:
             self._set_mode(HOLD)
         return 0.0, 0.0
 
+    def _attitude_control(self, u: float, r: float) -> tuple[float, float]:
+        """What AR_AttitudeControl makes of a (speed, turn rate) target: the turn rate
+        slewed by ATC_STR_ACC_MAX then clamped to ATC_STR_RAT_MAX, the speed slewed by
+        ATC_ACCEL_MAX / ATC_DECEL_MAX (0 = ATC_ACCEL_MAX), 0 meaning no limit."""
+        p = self.params
+        if not self.armed:
+            self._turn_rate = self._speed = 0.0
+            return 0.0, 0.0
+        dt = self.dt
+        acc = math.radians(p["ATC_STR_ACC_MAX"])
+        if acc > 0.0:
+            r = min(max(r, self._turn_rate - acc * dt), self._turn_rate + acc * dt)
+        self._turn_rate = r
+        rate_max = math.radians(p["ATC_STR_RAT_MAX"])
+        if rate_max > 0.0:
+            r = min(max(r, -rate_max), rate_max)
+        accel = p["ATC_ACCEL_MAX"]
+        decel = p["ATC_DECEL_MAX"] or accel
+        slowing = abs(u) < abs(self._speed) or u * self._speed < 0.0
+        limit = decel if slowing else accel
+        if limit > 0.0:
+            u = min(max(u, self._speed - limit * dt), self._speed + limit * dt)
+        self._speed = u
+        return u, r
+
+    @property
+    def has_origin(self) -> bool:
+        """The EKF has an origin (a few seconds after boot): position, GUIDED, arming."""
+        return self.now - self.boot_t >= self.ekf_origin_delay_s
+
     def _guided(self) -> tuple[float, float]:
         tg = self._target
         if tg is None:
             return 0.0, 0.0
-        if self.now - tg.received_t > self.params["GUID_TIMEOUT"]:
+        if self.now - tg.received_t > GUIDED_TIMEOUT_S:
             if not self._timed_out:
                 self._timed_out = True
-                self.statustext("Guided: setpoint timeout, stopping", M.MAV_SEVERITY_WARNING)
+                self.statustext("target not received last 3secs, stopping", M.MAV_SEVERITY_WARNING)
             return 0.0, 0.0
         if tg.position is not None:
             return self._goto(tg.position, True) or (0.0, 0.0)
@@ -403,6 +484,10 @@ class Autopilot:
     def _set_mode(self, mode: int) -> bool:
         if mode not in MODES:
             return False
+        if mode in (GUIDED, AUTO, RTL) and not self.has_origin:
+            # Rover's position modes need a position estimate; ArduPilot says so.
+            self.statustext(f"Flight mode change failed: {MODES[mode]} needs position")
+            return False
         if mode != self.mode:
             self.mode = mode
             self._target = None
@@ -412,19 +497,42 @@ class Autopilot:
             self.statustext(f"Mode {MODES[mode]}")
         return True
 
-    def _arm(self, arm: bool) -> None:
+    def prearm_failures(self) -> list[str]:
+        """The pre-arm checks that fail now (AP_Arming), as ArduPilot reports them."""
+        out = []
+        if not self.has_origin:
+            out.append("PreArm: EKF origin not set (no position estimate)")
+        if (
+            self.params.get("PRX1_TYPE") == PRX_TYPE_MAVLINK
+            and self.now - self._last_proximity_t > PROXIMITY_TIMEOUT_S
+        ):
+            out.append("PreArm: PRX1: No Data")
+        return out
+
+    def _arm(self, arm: bool, force: bool = False) -> bool:
+        if arm and not self.armed and not force:
+            failures = self.prearm_failures()
+            for text in failures:
+                self.statustext(text, M.MAV_SEVERITY_CRITICAL)
+            if failures:
+                return False
         if arm != self.armed:
             self.armed = arm
             self.statustext("Arming motors" if arm else "Disarming motors")
+        return True
 
     def reboot(self) -> None:
-        """A fault hook: time_boot_ms restarts, MANUAL, disarmed, default streams."""
+        """A fault hook: time_boot_ms restarts, MANUAL, disarmed, default streams, and
+        no EKF origin until ``ekf_origin_delay_s`` has passed again."""
         self.boot_t = self.now
         self.mode = MANUAL
         self.armed = False
         self._target = None
         self._timed_out = False
-        self._reset_streams()
+        self._param_transfer_until = -math.inf
+        self.streams.slowdown = 1
+        self.streams.reset(self.now)
+        self._next_event = self.now
         self.statustext("Rebooted (sim): ArduRover V4.5.0")
 
     def set_lidar(self, enabled: bool) -> None:
@@ -436,17 +544,11 @@ class Autopilot:
 
     # -------------------------------------------------------------- streams
 
-    def _reset_streams(self) -> None:
-        t = self.now
-        self._streams = {
-            mid: _Stream(mid, interval, t) for mid, interval in DEFAULT_INTERVALS.items()
-        }
-        self._next_event = t
-
     def set_interval(self, msg_id: int, interval_s: float | None) -> bool:
-        """Set a stream's interval (None = off). False for a message we do not stream."""
-        if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR and self._rf_interval:
-            # One interval for every rangefinder; 0.0 = back to each one's configured rate.
+        """Set a message's interval directly (None = off), for fault injection and tests.
+        False for a message the vehicle does not stream. A companion-side rangefinder's
+        DISTANCE_SENSOR: one interval for all (0.0 = back to each one's own rate)."""
+        if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR and self._companion_rangefinders:
             for i, rf in enumerate(self.scenario.sensors.rangefinders):
                 if interval_s is None:
                     self._rf_interval[i] = self._rf_due[i] = math.inf
@@ -455,73 +557,101 @@ class Autopilot:
                     self._rf_due[i] = self.now + self._rf_interval[i]
             self._next_event = min(self._next_event, *self._rf_due)
             return True
-        stream = self._streams.get(msg_id)
-        if stream is None:
-            return False
-        stream.interval = interval_s
-        if interval_s is not None:
-            stream.next_due = self.now + interval_s
-            self._next_event = min(self._next_event, stream.next_due)
-        return True
+        ok = self.streams.set_interval_s(msg_id, interval_s, self.now)
+        self._next_event = min(self._next_event, self.streams.next_event())
+        return ok
 
     def interval_of(self, msg_id: int) -> float | None:
-        if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR and self._rf_interval:
+        """The interval (s) a message goes out at now, None if it is not sent."""
+        if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR and self._companion_rangefinders:
             return self._rf_interval[0] if math.isfinite(self._rf_interval[0]) else None
-        stream = self._streams.get(msg_id)
-        return None if stream is None else stream.interval
+        ms = self.streams.interval_ms(msg_id)
+        return ms / 1000.0 if ms else None
+
+    @property
+    def _companion_rangefinders(self) -> bool:
+        return bool(self._rf_interval) and not self._rf_streamed
+
+    @property
+    def param_transfer_active(self) -> bool:
+        return self.now < self._param_transfer_until
 
     def _emit_due(self) -> None:
         now = self.now
         eps = 1e-9
-        nxt = math.inf
-        for s in self._streams.values():
-            if s.interval is None:
-                continue
-            if s.next_due <= now + eps:
-                self._send_message(s.msg_id)
-                s.next_due += s.interval
-                if s.next_due <= now + eps:  # fell behind (e.g. a tiny interval): no burst
-                    s.next_due = now + s.interval
-            nxt = min(nxt, s.next_due)
+        slow = 4 if self.param_transfer_active else 1
+        if slow != self.streams.slowdown:
+            self.streams.slowdown = slow
         v = self.vehicle
-        due = [i for i, t in enumerate(self._rf_due) if t <= now + eps]
-        if due:
-            for msg in self.sensors.distance_sensors(
-                due, self.time_boot_ms, v.north, v.east, v.heading, now
-            ):
-                self._send(msg, self.rangefinder_component_id)
-            for i in due:
-                self._rf_due[i] = max(self._rf_due[i] + self._rf_interval[i], now + eps * 2)
-        if self._rf_due:
-            nxt = min(nxt, *self._rf_due)
+        for msg_id in self.streams.due(now):
+            if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR:
+                if self._rf_streamed and self._rf_due:
+                    for msg in self.sensors.distance_sensors(
+                        list(range(len(self._rf_due))), self.time_boot_ms, v.north, v.east,
+                        v.heading, now,
+                    ):  # fmt: skip
+                        self._send(msg)
+                continue
+            self._send_message(msg_id)
+        nxt = self.streams.next_event()
+        if not self._rf_streamed:
+            due = [i for i, t in enumerate(self._rf_due) if t <= now + eps]
+            if due:
+                for msg in self.sensors.distance_sensors(
+                    due, self.time_boot_ms, v.north, v.east, v.heading, now
+                ):
+                    self._send(msg, self.rangefinder_component_id)
+                for i in due:
+                    self._rf_due[i] = max(self._rf_due[i] + self._rf_interval[i], now + eps * 2)
+            if self._rf_due:
+                nxt = min(nxt, *self._rf_due)
         if self.lidar_enabled:
             if self._lidar_hb_due <= now + eps:
-                self._send(
+                self._send_lidar(
                     M.MAVLink_heartbeat_message(
                         M.MAV_TYPE_GENERIC, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3
-                    ),
-                    self.lidar_component_id,
+                    )
                 )
                 self._lidar_hb_due += LIDAR_HEARTBEAT_PERIOD_S
             if self._lidar_due <= now + eps:
                 msg = self.sensors.obstacle_distance(
-                    int(now * 1e6), v.north, v.east, v.heading, now
+                    int(now * 1e6), v.north, v.east, v.heading, now, self.lidar_frame
                 )
                 if msg is not None:
-                    self._send(msg, self.lidar_component_id)
+                    self._send_lidar(msg)
+                    if self.lidar_routed:
+                        self._last_proximity_t = now  # the autopilot itself is fed
                 self._lidar_due = max(self._lidar_due + self._lidar_interval, now + eps * 2)
             nxt = min(nxt, self._lidar_due, self._lidar_hb_due)
+        if self.param_transfer_active:
+            nxt = min(nxt, self._param_transfer_until)
         self._next_event = nxt
+
+    def _send_lidar(self, msg: MAVLinkMessage) -> None:
+        if self.lidar_routed:
+            self._send(msg, self.lidar_component_id)
+        elif self.link_cut:
+            self.cut_tx += 1
+        else:
+            self.lidar_outbox.append((self.lidar_component_id, msg))
+
+    def drain_lidar(self) -> list[Outgoing]:
+        """What the bridge sends on its own link (wiring (c)), in order."""
+        out = list(self.lidar_outbox)
+        self.lidar_outbox.clear()
+        return out
 
     def _send_message(self, msg_id: int) -> bool:
         """Build and queue one message by id; False if we cannot produce it."""
         build = self._build.get(msg_id)
         if build is None:
             return False
-        self._send(build())
+        msg = build()
+        if msg is not None:  # e.g. no origin yet: nothing to say
+            self._send(msg)
         return True
 
-    def _make_builders(self) -> dict[int, Callable[[], MAVLinkMessage]]:
+    def _make_builders(self) -> dict[int, Callable[[], MAVLinkMessage | None]]:
         return {
             M.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat_message,
             M.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
@@ -586,7 +716,9 @@ class Autopilot:
         u = v.speed
         return u * math.cos(v.heading), u * math.sin(v.heading)
 
-    def _local_position(self) -> MAVLinkMessage:
+    def _local_position(self) -> MAVLinkMessage | None:
+        if not self.has_origin:
+            return None  # send_local_position: no position relative to an origin
         v = self.vehicle
         vn, ve = self._velocity_ne()
         return M.MAVLink_local_position_ned_message(
@@ -601,7 +733,8 @@ class Autopilot:
 
     def _global_position(self) -> MAVLinkMessage:
         v = self.vehicle
-        lat, lon = self.geo.to_global_e7(v.north, v.east)
+        # Without an origin ArduPilot sends its (zero) stale location anyway.
+        lat, lon = self.geo.to_global_e7(v.north, v.east) if self.has_origin else (0, 0)
         vn, ve = self._velocity_ne()
         hdg = round(math.degrees(v.heading) * 100.0) % 36000
         alt = round(self.geo.alt_m * 1000.0)
@@ -609,13 +742,17 @@ class Autopilot:
             self.time_boot_ms, lat, lon, alt, 0, round(vn * 100.0), round(ve * 100.0), 0, hdg
         )
 
-    def _origin(self) -> MAVLinkMessage:
+    def _origin(self) -> MAVLinkMessage | None:
+        if not self.has_origin:
+            return None
         lat, lon = self.geo.to_global_e7(0.0, 0.0)
         return M.MAVLink_gps_global_origin_message(
             lat, lon, round(self.geo.alt_m * 1000.0), int(self.now * 1e6)
         )
 
-    def _home_position(self) -> MAVLinkMessage:
+    def _home_position(self) -> MAVLinkMessage | None:
+        if not self.has_origin:
+            return None
         lat, lon = self.geo.to_global_e7(*self.home)
         return M.MAVLink_home_position_message(
             lat, lon, round(self.geo.alt_m * 1000.0), self.home[0], self.home[1], 0.0,
@@ -685,35 +822,26 @@ class Autopilot:
         result = M.MAV_RESULT_ACCEPTED
         after: Callable[[], object] | None = None
         if cmd == M.MAV_CMD_DO_SET_MODE:
+            # _set_mode_common: no custom mode -> DENIED; a refused mode -> FAILED.
             if not int(p1) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                result = M.MAV_RESULT_UNSUPPORTED
-            elif not self._set_mode(int(p2)):
                 result = M.MAV_RESULT_DENIED
+            elif not self._set_mode(int(p2)):
+                result = M.MAV_RESULT_FAILED
         elif cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
             if p1 in (0.0, 1.0):
-                self._arm(p1 == 1.0)
+                if not self._arm(p1 == 1.0, force=p2 == FORCE_ARM_MAGIC):
+                    result = M.MAV_RESULT_FAILED
             else:
-                result = M.MAV_RESULT_DENIED
-        elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            msg_id = int(p1)
-            if p2 == 0.0:
-                interval = DEFAULT_INTERVALS.get(msg_id)
-            elif p2 < 0.0:
-                interval = None
-            else:
-                interval = p2 * 1e-6
-            if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR and p2 == 0.0:
-                interval = 0.0  # back to each rangefinder's configured rate
-            if not self.set_interval(msg_id, interval):
                 result = M.MAV_RESULT_UNSUPPORTED
+        elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result, text = self._set_message_interval(int(p1), p2, float(msg.param3))
+            if text is not None:
+                self.statustext(text)
         elif cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
             msg_id = int(p1)
-            if msg_id in self._streams or msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR:
-                interval = self.interval_of(msg_id)
-                us = -1 if interval is None else round(interval * 1e6)
-                after = lambda: self._send(M.MAVLink_message_interval_message(msg_id, us))  # noqa: E731
-            else:
-                result = M.MAV_RESULT_UNSUPPORTED
+            interval = self.interval_of(msg_id)
+            us = -1 if interval is None else round(interval * 1e6)
+            after = lambda: self._send(M.MAVLink_message_interval_message(msg_id, us))  # noqa: E731
         elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
             msg_id = int(p1)
             if msg_id in self._build:
@@ -730,19 +858,37 @@ class Autopilot:
         if after is not None:
             after()
 
+    def _set_message_interval(
+        self, msg_id: int, interval_us: float, param3: float
+    ) -> tuple[int, str | None]:
+        if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR and self._companion_rangefinders:
+            # A companion-side rangefinder is not the autopilot's to schedule; accepted
+            # (0 = its own rate), as a set of sensors behind a router might be.
+            if interval_us < -1.0:
+                return M.MAV_RESULT_DENIED, None
+            self.set_interval(msg_id, None if interval_us == -1.0 else interval_us * 1e-6)
+            return M.MAV_RESULT_ACCEPTED, None
+        result = self.streams.set_message_interval(msg_id, interval_us, param3, self.now)
+        self._next_event = min(self._next_event, self.streams.next_event())
+        return result
+
+    def _on_request_data_stream(self, msg: MAVLinkMessage) -> None:
+        if not self._for_us(msg):
+            return
+        if self.streams.request_data_stream(
+            int(msg.req_stream_id), int(msg.req_message_rate), int(msg.start_stop), self.now
+        ):
+            self._next_event = min(self._next_event, self.streams.next_event())
+
     def _on_set_mode(self, msg: MAVLinkMessage) -> None:
+        # GCS_MAVLINK::handle_set_mode (master) applies the mode and sends no ACK.
         if not self._for_us(msg, component_too=False):
             return
-        ok = int(msg.base_mode) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and self._set_mode(
-            int(msg.custom_mode)
-        )
-        # ArduPilot acks SET_MODE with a COMMAND_ACK whose command is SET_MODE's id (11).
-        self._ack(
-            msg, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_DENIED
-        )
+        if int(msg.base_mode) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self._set_mode(int(msg.custom_mode))
 
     def _on_position_target(self, msg: MAVLinkMessage) -> None:
-        if not self._for_us(msg) or self.mode != GUIDED:
+        if not self._for_us(msg) or self.mode != GUIDED or not self.has_origin:
             return
         mask = int(msg.type_mask)
         frame = int(msg.coordinate_frame)
@@ -780,6 +926,8 @@ class Autopilot:
             tg.heading = float(msg.yaw) + (heading if body else 0.0)
         if tg.heading is not None and tg.position is None and tg.u < 0.0:
             tg.heading = None  # reversing along a direction: just hold the current yaw
+        speed_max = self.params["WP_SPEED"]  # constrained to get_speed_default()
+        tg.u = min(max(tg.u, -speed_max), speed_max)
         self._accept_target(tg)
 
     def _on_attitude_target(self, msg: MAVLinkMessage) -> None:
@@ -797,9 +945,7 @@ class Autopilot:
         self._accept_target(tg)
 
     def _accept_target(self, tg: _Target) -> None:
-        if self._timed_out:
-            self._timed_out = False
-            self.statustext("Guided: setpoints resumed")
+        self._timed_out = False
         self._target = tg
 
     def _on_timesync(self, msg: MAVLinkMessage) -> None:
@@ -884,6 +1030,9 @@ class Autopilot:
         if self._for_us(msg):
             for name in self.params:
                 self._send(self._param_value(name))
+            # The channel is busy with Rover's whole table for this long: streams x4.
+            self._param_transfer_until = self.now + self.param_transfer_s
+            self._next_event = self.now
 
     def _on_param_request_read(self, msg: MAVLinkMessage) -> None:
         if not self._for_us(msg):
@@ -906,7 +1055,15 @@ class Autopilot:
             msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
         )
         name = name.rstrip("\x00")
-        if name in ("GUID_TIMEOUT", "WP_SPEED", "WP_RADIUS") and math.isfinite(msg.param_value):
+        settable: tuple[str, ...] = (
+            "WP_SPEED",
+            "WP_RADIUS",
+            "ATC_STR_RAT_MAX",
+            "ATC_STR_ACC_MAX",
+            "ATC_ACCEL_MAX",
+        )
+        settable += ("ATC_DECEL_MAX", "PRX1_TYPE")
+        if name in settable and math.isfinite(msg.param_value):
             self.params[name] = max(float(msg.param_value), 0.0)
         if name in self.params:
             self._send(self._param_value(name))
@@ -928,4 +1085,5 @@ _HANDLERS: dict[str, Callable[[Autopilot, MAVLinkMessage], None]] = {
     "PARAM_REQUEST_LIST": Autopilot._on_param_request_list,
     "PARAM_REQUEST_READ": Autopilot._on_param_request_read,
     "PARAM_SET": Autopilot._on_param_set,
+    "REQUEST_DATA_STREAM": Autopilot._on_request_data_stream,
 }

@@ -20,7 +20,7 @@ from smz_rover.config import ConfigError
 from smz_rover.mavlink.endpoint import Endpoint, parse_endpoint
 from smz_rover.mavlink.link import MavLink, signing_timestamp_now
 from smz_rover.scenario.model import Scenario
-from smz_rover.sim.autopilot import PHYSICS_DT_S, Autopilot, Outgoing
+from smz_rover.sim.autopilot import EKF_ORIGIN_DELAY_S, PHYSICS_DT_S, Autopilot, Outgoing
 from smz_rover.sim.clock import lockstep_physics_dt, run_lockstep, run_realtime
 from smz_rover.sim.faults import Fault, FaultSchedule
 
@@ -121,6 +121,9 @@ async def run_sim(
     lockstep_barrier: Callable[[float], Awaitable[None]] | None = None,
     signing_key: bytes | None = None,
     require_signing: bool = False,
+    ekf_origin_delay_s: float = EKF_ORIGIN_DELAY_S,
+    lidar_endpoint: str | Endpoint | None = None,
+    params: dict[str, float] | None = None,
 ) -> Autopilot:
     """Simulate ``scenario`` behind ``endpoint`` until ``stop`` is set or ``duration_s``
     of simulated time has passed (forever if neither); returns the Autopilot, whose
@@ -136,12 +139,19 @@ async def run_sim(
     ``lockstep_barrier`` is awaited after every lockstep tick (``run_lockstep``'s
     ``barrier``): the fleet runner's shared clock. ``signing_key`` (32 bytes) signs
     everything the vehicle sends; ``require_signing`` drops unsigned or badly signed
-    frames it receives (MavLink's arguments of the same names).
+    frames it receives (MavLink's arguments of the same names). ``ekf_origin_delay_s``:
+    how long after boot the EKF has an origin (no local position, no GUIDED before).
+    ``lidar_endpoint``: the lidar bridge talks on its own link there (wiring (c) of
+    docs/service.md) instead of through the autopilot's. ``params`` overrides
+    parameters (ArduPilot names) after the scenario's autopilot block.
 
     Raises SimError (one line) when the endpoint is malformed or cannot be opened.
     """
     try:
         ep = parse_endpoint(endpoint) if isinstance(endpoint, str) else endpoint
+        lidar_ep = (
+            parse_endpoint(lidar_endpoint) if isinstance(lidar_endpoint, str) else lidar_endpoint
+        )
     except ValueError as exc:
         raise SimError(str(exc)) from None
     if lockstep_period_s is not None and not lockstep_period_s > 0.0:
@@ -156,6 +166,9 @@ async def run_sim(
         seed=seed,
         physics_dt=dt,
         tx_delay_s=tx_delay_s,
+        ekf_origin_delay_s=ekf_origin_delay_s,
+        lidar_routed=lidar_ep is None,
+        params=params,
     )
     schedule = list(faults)
     if schedule:
@@ -170,6 +183,17 @@ async def run_sim(
         require_signing=require_signing,
     )
     await link.start()
+    lidar_link: MavLink | None = None
+    if lidar_ep is not None:
+        # The bridge's own link: it only sends (OBSTACLE_DISTANCE, its HEARTBEAT).
+        lidar_link = MavLink(
+            lidar_ep,
+            source_system=system_id,
+            source_component=scenario.sensors.lidar.component_id,
+            on_message=lambda msg: None,
+            signing_key=signing_key,
+        )
+        await lidar_link.start()
     try:
         if ep.kind != "tcp" and not link.connected and link.local_address is None:
             # Listening sockets and serial ports open at once or not at all (a tcp
@@ -179,6 +203,15 @@ async def run_sim(
         if on_ready is not None:
             on_ready(ap, link)
         send = LinkSender(link)
+        if lidar_link is not None:
+            bridge = LinkSender(lidar_link)
+            to_autopilot_link = send
+
+            def send_both(items: list[Outgoing]) -> None:
+                to_autopilot_link(items)
+                bridge(ap.drain_lidar())
+
+            send = send_both  # type: ignore[assignment]
         if lockstep_period_s is None:
             await run_realtime(ap, send, speedup=speedup, stop=stop, duration_s=duration_s)
         else:
@@ -194,6 +227,8 @@ async def run_sim(
             )
     finally:
         await link.close()
+        if lidar_link is not None:
+            await lidar_link.close()
         if truth_csv is not None:
             ap.write_csv(truth_csv)
     return ap

@@ -98,9 +98,17 @@ class RangeSensors:
     # --------------------------------------------------------------- messages
 
     def obstacle_distance(
-        self, time_usec: int, north: float, east: float, heading: float, t: float
+        self,
+        time_usec: int,
+        north: float,
+        east: float,
+        heading: float,
+        t: float,
+        frame: int = mavlink.MAV_FRAME_BODY_FRD,
     ) -> MAVLinkMessage | None:
-        """One OBSTACLE_DISTANCE (frame BODY_FRD), or None for a dropout."""
+        """One OBSTACLE_DISTANCE, or None for a dropout. The sectors are body-relative
+        whatever ``frame`` says: bridges written for ArduPilot leave it 0, since
+        AP_Proximity_MAV never reads it."""
         if self._dropped():
             return None
         lidar = self.cfg.lidar
@@ -117,7 +125,7 @@ class RangeSensors:
             self._lidar_max_cm,
             float(lidar.increment_deg),
             float(lidar.angle_offset_deg),
-            mavlink.MAV_FRAME_BODY_FRD,
+            frame,
         )
 
     @property

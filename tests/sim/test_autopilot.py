@@ -53,6 +53,12 @@ def guided_armed(ap: Autopilot) -> None:
     assert command(ap, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
 
 
+def ask(ap: Autopilot, hz: float, *msg_ids: int) -> None:
+    """What a controller does first: ask for its streams (Rover sends 1 Hz until asked)."""
+    for msg_id in msg_ids or (32, 30, 33):
+        command(ap, M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+
+
 def run(ap: Autopilot, seconds: float, sp: Any = None, every_s: float = 0.05) -> list[Any]:
     """Step for `seconds` of sim time, sending `sp` every `every_s`; all messages out."""
     out: list[Any] = []
@@ -100,7 +106,7 @@ def test_motor_lag_and_kinematics() -> None:
 
 
 def test_heartbeat_mode_and_arming() -> None:
-    ap = Autopilot(scenario())
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     ap.start()
     hb = next(m for _, m in ap.drain() if m.get_type() == "HEARTBEAT")
     assert (hb.type, hb.autopilot, hb.custom_mode) == (10, 3, MANUAL)
@@ -111,24 +117,25 @@ def test_heartbeat_mode_and_arming() -> None:
     hb = ap.heartbeat_message()
     assert hb.custom_mode == GUIDED and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     assert hb.system_status == M.MAV_STATE_ACTIVE
-    assert command(ap, M.MAV_CMD_DO_SET_MODE, 1, 99).result == M.MAV_RESULT_DENIED
+    # A refused mode is FAILED (GCS_Common.cpp _set_mode_common).
+    assert command(ap, M.MAV_CMD_DO_SET_MODE, 1, 99).result == M.MAV_RESULT_FAILED
     assert ap.mode == GUIDED
-    # SET_MODE is acked as ArduPilot does, with the message id as the command.
+    # SET_MODE is applied and, as in ArduPilot master (handle_set_mode), never acked.
     ap.handle(wire(M.MAVLink_set_mode_message(1, 1, HOLD)))
-    ack = next(m for _, m in ap.drain() if m.get_type() == "COMMAND_ACK")
-    assert (ack.command, ack.result, ap.mode) == (11, 0, HOLD)
+    assert not [m for _, m in ap.drain() if m.get_type() == "COMMAND_ACK"]
+    assert ap.mode == HOLD
     assert [t for _, t in ap.statustexts][:2] == ["Mode GUIDED", "Arming motors"]
 
 
 def test_commands_to_other_systems_are_ignored() -> None:
-    ap = Autopilot(scenario())
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     assert command(ap, M.MAV_CMD_DO_SET_MODE, 1, GUIDED, target=7) is None
     assert ap.mode == MANUAL
     assert command(ap, M.MAV_CMD_DO_SET_MODE, 1, GUIDED, target=0).result == 0  # broadcast
 
 
 def test_guided_setpoint_moves_the_vehicle_north() -> None:
-    ap = Autopilot(scenario())
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     ap.start()
     guided_armed(ap)
     run(ap, 2.0, setpoint(1.0, 0.0))
@@ -138,7 +145,7 @@ def test_guided_setpoint_moves_the_vehicle_north() -> None:
 
 
 def test_setpoints_ignored_outside_guided_and_when_disarmed() -> None:
-    ap = Autopilot(scenario())
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     ap.start()
     command(ap, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     for mode in (MANUAL, HOLD):
@@ -152,7 +159,7 @@ def test_setpoints_ignored_outside_guided_and_when_disarmed() -> None:
 
 
 def test_guid_timeout_stops_with_statustext() -> None:
-    ap = Autopilot(scenario())
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     ap.start()
     guided_armed(ap)
     ap.handle(setpoint(1.0, 0.0))
@@ -160,21 +167,21 @@ def test_guid_timeout_stops_with_statustext() -> None:
     assert ap.vehicle.cmd_u == 1.0
     out = run(ap, 0.2)
     texts = [m.text for m in out if m.get_type() == "STATUSTEXT"]
-    assert any("timeout" in t for t in texts)
+    assert "target not received last 3secs, stopping" in texts  # Rover/mode_guided.cpp
     assert ap.vehicle.cmd_u == 0.0
     run(ap, 1.0)
     assert abs(ap.vehicle.speed) < 1e-3
 
 
 def test_yaw_rate_sign_and_frames() -> None:
-    ap = Autopilot(scenario())
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     ap.start()
     guided_armed(ap)
     run(ap, 1.0, setpoint(0.0, 0.5))  # +0.5 rad/s clockwise (NED)
     assert math.degrees(ap.vehicle.heading) == pytest.approx(28.6 - 1.4, abs=1.0)
     assert ap.vehicle.cmd_r == -0.5  # planar: counter-clockwise positive
     # LOCAL_NED velocity: forward speed is the projection on the heading.
-    ap2 = Autopilot(scenario())
+    ap2 = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     guided_armed(ap2)
     ap2.handle(setpoint(1.0, 0.0, frame=M.MAV_FRAME_LOCAL_NED, vy=1.0))
     ap2.step()
@@ -182,7 +189,7 @@ def test_yaw_rate_sign_and_frames() -> None:
 
 
 def test_set_attitude_target_thrust_and_yaw_rate() -> None:
-    ap = Autopilot(scenario())
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     guided_armed(ap)
     mask = (
         M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
@@ -195,28 +202,33 @@ def test_set_attitude_target_thrust_and_yaw_rate() -> None:
 
 
 def test_stream_intervals_count_over_sim_time() -> None:
-    ap = Autopilot(scenario())
+    """Rover's 1 Hz stream groups until asked (GCS_MAVLink_Parameters.cpp); 40 Hz is the
+    fastest SET_MESSAGE_INTERVAL takes on a 50 Hz loop (GCS_Common.cpp)."""
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     ap.start()
     ack = command(ap, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20_000)
+    assert ack.result == M.MAV_RESULT_DENIED  # 50 Hz > 0.8 x SCHED_LOOP_RATE
+    assert any("too fast. Increase SCHED_LOOP_RATE" in t for _, t in ap.statustexts)
+    ack = command(ap, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 25_000)
     assert ack.result == M.MAV_RESULT_ACCEPTED
     command(ap, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -1)
     out = run(ap, 10.0)
     counts: dict[str, int] = {}
     for m in out:
         counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
-    assert counts["LOCAL_POSITION_NED"] == pytest.approx(500, abs=2)
+    assert counts["LOCAL_POSITION_NED"] == pytest.approx(400, abs=2)
     assert "ATTITUDE" not in counts
-    assert counts["GLOBAL_POSITION_INT"] == pytest.approx(100, abs=2)
+    assert counts["GLOBAL_POSITION_INT"] == pytest.approx(10, abs=1)
     assert counts["HEARTBEAT"] == pytest.approx(20, abs=1)  # autopilot + lidar bridge
     assert counts["SYS_STATUS"] == pytest.approx(10, abs=1)
     command(ap, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 0)  # default again
-    assert sum(m.get_type() == "ATTITUDE" for m in run(ap, 1.0)) == pytest.approx(10, abs=1)
+    assert sum(m.get_type() == "ATTITUDE" for m in run(ap, 2.0)) == pytest.approx(2, abs=1)
     unknown = command(ap, M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000)
-    assert unknown.result == M.MAV_RESULT_UNSUPPORTED
+    assert unknown.result == M.MAV_RESULT_DENIED  # no ap_message for it (GCS_Common.cpp)
 
 
 def test_request_message_and_unknown_command() -> None:
-    ap = Autopilot(scenario())
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     ap.handle(wire(M.MAVLink_command_long_message(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0)))
     kinds = [m.get_type() for _, m in ap.drain()]
     assert kinds == ["COMMAND_ACK", "HOME_POSITION"]
@@ -224,8 +236,11 @@ def test_request_message_and_unknown_command() -> None:
 
 
 def test_pose_messages_agree() -> None:
-    ap = Autopilot(scenario(start={"north": 3.0, "east": -2.0, "heading_deg": 200.0}))
+    ap = Autopilot(
+        scenario(start={"north": 3.0, "east": -2.0, "heading_deg": 200.0}), ekf_origin_delay_s=0.0
+    )
     guided_armed(ap)
+    ask(ap, 10.0)
     out = run(ap, 1.0, setpoint(1.0, 0.0))
     lpn = [m for m in out if m.get_type() == "LOCAL_POSITION_NED"][-1]
     att = [m for m in out if m.get_type() == "ATTITUDE"][-1]
@@ -242,7 +257,7 @@ def test_pose_messages_agree() -> None:
 
 
 def test_mission_download() -> None:
-    ap = Autopilot(scenario())
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     ap.handle(wire(M.MAVLink_mission_request_list_message(1, 1, 0)))
     (count,) = [m for _, m in ap.drain()]
     assert count.get_type() == "MISSION_COUNT" and count.count == 4  # home + 3 waypoints
@@ -262,7 +277,7 @@ def test_mission_download() -> None:
 
 
 def test_auto_drives_the_mission_then_holds() -> None:
-    ap = Autopilot(scenario())
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     command(ap, M.MAV_CMD_DO_SET_MODE, 1, AUTO)
     command(ap, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     run(ap, 30.0)
@@ -271,7 +286,7 @@ def test_auto_drives_the_mission_then_holds() -> None:
 
 
 def test_timesync_answered_like_ardupilot() -> None:
-    ap = Autopilot(scenario())
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     run(ap, 1.0)
     ap.handle(wire(M.MAVLink_timesync_message(0, 123456)))
     (reply,) = [m for _, m in ap.drain()]
@@ -279,7 +294,7 @@ def test_timesync_answered_like_ardupilot() -> None:
 
 
 def test_reboot_and_lidar_switch() -> None:
-    ap = Autopilot(scenario())
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     guided_armed(ap)
     run(ap, 2.0)
     ap.reboot()
@@ -300,6 +315,7 @@ SENSORS = {"rangefinders": [{"orientation": k, "max_range_m": 7.0} for k in rang
 
 
 def sensor_messages(ap: Autopilot) -> tuple[Any, dict[int, int]]:
+    ask(ap, 10.0, M.MAVLINK_MSG_ID_DISTANCE_SENSOR)  # EXTRA3's 1 Hz until asked
     out = run(ap, 0.1)
     od = [m for m in out if m.get_type() == "OBSTACLE_DISTANCE"][-1]
     ds = {m.orientation: m.current_distance for m in out if m.get_type() == "DISTANCE_SENSOR"}
@@ -308,7 +324,11 @@ def sensor_messages(ap: Autopilot) -> tuple[Any, dict[int, int]]:
 
 def test_wall_ahead_and_on_the_right() -> None:
     world = {"obstacles": [{"wall": [[4, -20], [4, 20]]}, {"wall": [[-20, 3], [20, 3]]}]}
-    ap = Autopilot(scenario(world=world, sensors=SENSORS))
+    ap = Autopilot(
+        scenario(world=world, sensors=SENSORS),
+        ekf_origin_delay_s=0.0,
+        lidar_frame=M.MAV_FRAME_BODY_FRD,  # a bridge that fills frame in (default: 0)
+    )
     od, ds = sensor_messages(ap)
     assert od.frame == M.MAV_FRAME_BODY_FRD and od.increment == 5 and od.increment_f == 5.0
     assert od.distances[0] == 400 and ds[0] == 400
@@ -319,7 +339,7 @@ def test_wall_ahead_and_on_the_right() -> None:
 
 
 def test_after_turning_right_the_wall_is_on_the_left() -> None:
-    ap = Autopilot(scenario(world=WALL_AHEAD, sensors=SENSORS))
+    ap = Autopilot(scenario(world=WALL_AHEAD, sensors=SENSORS), ekf_origin_delay_s=0.0)
     guided_armed(ap)
     run(ap, math.pi / 2 / 0.5, setpoint(0.0, 0.5))  # ~90 deg clockwise
     run(ap, 0.5, setpoint(0.0, 0.0))  # stop turning, let the motor lag settle
@@ -337,7 +357,7 @@ def test_unused_sectors_and_fov() -> None:
         "rangefinders": [{"orientation": 0, "fov_deg": 30.0}],
     }
     world = {"obstacles": [{"circle": {"center": [4.0, 0.8], "radius": 0.2}}]}
-    ap = Autopilot(scenario(world=world, sensors=sensors))
+    ap = Autopilot(scenario(world=world, sensors=sensors), ekf_origin_delay_s=0.0)
     od, ds = sensor_messages(ap)
     assert od.distances[36:] == [0xFFFF] * 36
     assert od.increment == 10
@@ -348,7 +368,10 @@ def test_noise_and_dropouts_are_seeded() -> None:
     sensors = {**SENSORS, "noise_std_m": 0.05, "dropout_prob": 0.3}
 
     def trace(seed: int) -> list[Any]:
-        ap = Autopilot(scenario(world=WALL_AHEAD, sensors=sensors), seed=seed)
+        ap = Autopilot(
+            scenario(world=WALL_AHEAD, sensors=sensors), seed=seed, ekf_origin_delay_s=0.0
+        )
+        ask(ap, 10.0, M.MAVLINK_MSG_ID_DISTANCE_SENSOR)
         out = run(ap, 3.0)
         return [m.current_distance for m in out if m.get_type() == "DISTANCE_SENSOR"]
 
@@ -361,7 +384,7 @@ def test_noise_and_dropouts_are_seeded() -> None:
 
 
 def test_collision_stops_and_is_recorded(tmp_path: Any) -> None:
-    ap = Autopilot(scenario(world=WALL_AHEAD))
+    ap = Autopilot(scenario(world=WALL_AHEAD), ekf_origin_delay_s=0.0)
     guided_armed(ap)
     out = run(ap, 8.0, setpoint(1.0, 0.0))
     assert ap.collision is not None

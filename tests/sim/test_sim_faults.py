@@ -22,7 +22,7 @@ def test_parse() -> None:
 
 
 def _with(*specs: str) -> Autopilot:
-    ap = Autopilot(scenario())
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     ap.faults = FaultSchedule(parse_fault(s) for s in specs)
     return ap
 
@@ -52,6 +52,8 @@ def test_silent_reboot_and_moving_trigger() -> None:
 
 def test_latency_pose_off_and_lidar_off() -> None:
     ap = _with("latency=200@0:1", "pose_off@2:0.5", "lidar_off@3:0.6")
+    for msg_id in (32, 30, 33):  # a controller's streams (Rover sends 1 Hz until asked)
+        ap.set_interval(msg_id, 0.1)
     ap.start()
     assert ap.drain() == [] and ap.tx_delay_s == 0.2
     run(ap, 1.5)

@@ -59,7 +59,11 @@ async def sim_task(
     stop = asyncio.Event()
     task = asyncio.create_task(
         run_sim(
-            sc, endpoint, stop=stop, on_ready=lambda ap, link: ready.set_result((ap, link)), **kw
+            sc,
+            endpoint,
+            stop=stop,
+            on_ready=lambda ap, link: ready.set_result((ap, link)),
+            **{"ekf_origin_delay_s": 0.0, **kw},
         )
     )
     pending: set[asyncio.Future[Any]] = {task, ready}
@@ -97,7 +101,7 @@ async def exchange(peer: SimPeer, ap: Autopilot) -> None:
     hb = await peer.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, T)
     assert hb.custom_mode == GUIDED and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     ack = await peer.set_mode(99)
-    assert ack.result == M.MAV_RESULT_DENIED
+    assert ack.result == M.MAV_RESULT_FAILED  # GCS_Common.cpp _set_mode_common
     # Both components are heard, each with its own component id.
     lidar = await peer.wait_type("OBSTACLE_DISTANCE", T)
     assert lidar.get_srcComponent() == 158 and lidar.get_srcSystem() == 1
@@ -179,7 +183,7 @@ def test_streams_at_requested_intervals_in_sim_time() -> None:
         try:
             async with sim_task(scenario(), f"udpout:127.0.0.1:{peer.port}", speedup=20.0):
                 await peer.wait_type("HEARTBEAT", T)
-                ack = await peer.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 20_000)
+                ack = await peer.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 25_000)
                 assert ack.result == M.MAV_RESULT_ACCEPTED
                 await peer.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 30, -1)
                 first = await peer.wait_type("LOCAL_POSITION_NED", T)
@@ -194,12 +198,11 @@ def test_streams_at_requested_intervals_in_sim_time() -> None:
                     if t0 < getattr(m, "time_boot_ms", -1) <= t0 + 3000
                 ]
                 kinds = [m.get_type() for m in window]
-                assert kinds.count("LOCAL_POSITION_NED") == pytest.approx(150, abs=2)  # 50 Hz
-                assert kinds.count("GLOBAL_POSITION_INT") == pytest.approx(
-                    30, abs=1
-                )  # 10 Hz default
+                assert kinds.count("LOCAL_POSITION_NED") == pytest.approx(120, abs=2)  # 40 Hz
+                # Rover's 1 Hz POSITION and EXTRA3 groups (GCS_MAVLink_Parameters.cpp).
+                assert kinds.count("GLOBAL_POSITION_INT") == pytest.approx(3, abs=1)
                 assert kinds.count("ATTITUDE") == 0
-                assert kinds.count("DISTANCE_SENSOR") == pytest.approx(60, abs=2)  # 2 x 10 Hz
+                assert kinds.count("DISTANCE_SENSOR") == pytest.approx(6, abs=2)  # 2 x 1 Hz
         finally:
             await peer.close()
 
@@ -220,7 +223,7 @@ def test_guided_timeout_over_the_link() -> None:
                 await peer.set_mode(GUIDED)
                 await peer.arm()
                 timeout = peer.expect(
-                    lambda m: m.get_type() == "STATUSTEXT" and "timeout" in m.text
+                    lambda m: m.get_type() == "STATUSTEXT" and "last 3secs" in m.text
                 )
                 peer.send(
                     M.MAVLink_set_position_target_local_ned_message(
@@ -256,14 +259,18 @@ async def lockstep_run(sc: Scenario, duration: float) -> tuple[Autopilot, SimPee
     async def setup() -> None:
         await peer.wait_for(lambda _m: True, T)
         peer.heartbeat()
-        await peer.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 20_000)
+        await peer.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 25_000)  # 40 Hz
         await peer.set_mode(GUIDED)
         await peer.arm()
 
     try:
         configure = asyncio.create_task(setup())
         ap = await run_sim(
-            sc, f"udpout:127.0.0.1:{peer.port}", lockstep_period_s=0.05, duration_s=duration
+            sc,
+            f"udpout:127.0.0.1:{peer.port}",
+            lockstep_period_s=0.05,
+            duration_s=duration,
+            ekf_origin_delay_s=0.0,
         )
         await configure
     finally:
@@ -284,7 +291,7 @@ def test_lockstep_is_deterministic_and_ticks_every_period() -> None:
     kinds = [m.get_type() for m in peer1.received]
     first_tick = kinds.index("TIMESYNC")
     between = kinds[first_tick:].count("LOCAL_POSITION_NED")
-    assert between == pytest.approx(8.0 / 0.02, abs=2)
+    assert between == pytest.approx(8.0 / 0.025, abs=3)
 
 
 def test_lockstep_without_a_controller_moves_on() -> None:
