@@ -39,7 +39,7 @@ sensors:
     min_range_m: 0.05
     max_range_m: 12.0
     rate_hz: 10
-    frame: auto                 # auto (as sent), body, north
+    frame: body                 # body (as ArduPilot reads it, frame field ignored), north, auto
   rangefinders: []              # DISTANCE_SENSORs: [{orientation: 0..7, min_range_m, max_range_m, fov_deg, rate_hz}]
   rangefinder_component_id: 1
   noise_std_m: 0.0              # simulator only

@@ -90,8 +90,10 @@ class LidarConfig(_Strict):
     min_range_m: NonNegFloat = 0.05
     max_range_m: PosFloat = 12.0
     rate_hz: Annotated[float, Field(gt=0.0, le=100.0)] = 10.0
-    # How to read OBSTACLE_DISTANCE's frame: as sent ("auto"), always body, always north.
-    frame: Literal["auto", "body", "north"] = "auto"
+    # How to read OBSTACLE_DISTANCE: body-relative (as ArduPilot's AP_Proximity_MAV does,
+    # whatever the frame field says; bridges written for ArduPilot leave it 0), always
+    # north-aligned, or as the frame field says ("auto": 12 body, anything else north).
+    frame: Literal["auto", "body", "north"] = "body"
 
 
 class RangefinderConfig(_Strict):
@@ -301,12 +303,6 @@ class Config(_Strict):
                 f"guidance.rate_hz = {self.guidance.rate_hz:g}: the autopilot streams at most "
                 f"0.8 x autopilot.loop_rate_hz = {ap.stream_rate_max_hz:g} Hz"
             )
-        if self.guidance.cruise_speed_m_s > ap.speed_max_m_s:
-            raise ValueError(
-                f"guidance.cruise_speed_m_s = {self.guidance.cruise_speed_m_s:g}: the autopilot "
-                f"clamps GUIDED speeds to autopilot.speed_max_m_s (WP_SPEED) = "
-                f"{ap.speed_max_m_s:g}"
-            )
         return self
 
     @model_validator(mode="after")
@@ -429,9 +425,20 @@ def parse_config(data: Any, source: str = "config") -> Config:
         raise ConfigError(f"{source}: {format_validation_error(exc)}") from None
     try:
         check_admissible(cfg.vehicle.core(), cfg.gains())
+        check_autopilot(cfg)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
     return cfg
+
+
+def check_autopilot(cfg: Config) -> None:
+    """What the autopilot would not execute, as one-line ConfigErrors (after (10)/(18))."""
+    ap = cfg.autopilot
+    if cfg.guidance.cruise_speed_m_s > ap.speed_max_m_s:
+        raise ConfigError(
+            f"guidance.cruise_speed_m_s = {cfg.guidance.cruise_speed_m_s:g}: the autopilot "
+            f"clamps GUIDED speeds to autopilot.speed_max_m_s (WP_SPEED) = {ap.speed_max_m_s:g}"
+        )
 
 
 def load_config(path: str | FsPath | None = None) -> Config:

@@ -95,14 +95,17 @@ def decode_obstacle_distance(
     """One OBSTACLE_DISTANCE -> ``(bearings_ccw_rad, distances_m)`` float64 arrays.
 
     Sector i points at ``angle_offset + i * step`` degrees clockwise, where step is
-    increment_f if non-zero, else increment. Sectors holding UINT16_MAX (no data),
-    more than max_distance (max_distance + 1 = "nothing seen", i.e. free) or less
-    than min_distance carry no obstacle and are left out.
+    increment_f if non-zero, else increment; only the first ``360 / |step|`` sectors
+    are read (``AP_Proximity_MAV::handle_msg``). Sectors holding 0 or UINT16_MAX (no
+    data), more than max_distance (max_distance + 1 = "nothing seen", i.e. free) or
+    less than min_distance carry no obstacle and are left out.
 
-    The message frame BODY_FRD (12) is body-relative; GLOBAL (0) and anything else
-    is north-aligned, so the vehicle yaw (NED, clockwise from north) is subtracted.
-    ``frame_override`` ("body" / "north") forces one reading: ArduPilot itself
-    treats every OBSTACLE_DISTANCE as body-relative, and many bridges leave frame 0.
+    ``frame_override`` None reads the frame field: BODY_FRD (12) is body-relative,
+    GLOBAL (0) and anything else north-aligned (the vehicle yaw, NED clockwise from
+    north, is subtracted). "body" / "north" force one reading: ArduPilot itself treats
+    every OBSTACLE_DISTANCE as body-relative (``AP_Proximity_MAV`` never reads
+    ``frame``), and bridges written for it leave frame 0; the service's default is
+    "body" (``sensors.lidar.frame``).
 
     Raises ValueError only for a bad ``frame_override`` (a configuration bug).
     """
@@ -142,8 +145,15 @@ def decode_obstacle_distance(
             _drop(stats, "non_finite")
             return _EMPTY, _EMPTY
 
+    # As AP_Proximity_MAV reads it: only the first 360/|step| sectors (rounded, at most
+    # the 72 the message has) and never a sector of 0 (no reading), so that a bridge
+    # that works with ArduPilot means the same here.
+    with np.errstate(over="ignore"):
+        read = 360.0 / abs(step) + 0.5  # inf for a subnormal step: then every sector
+    sectors = raw.shape[0] if not math.isfinite(read) else min(int(read), raw.shape[0])
+    raw = raw[:sectors]
     with np.errstate(invalid="ignore", over="ignore"):
-        keep = np.isfinite(raw) & (raw != UINT16_MAX) & (raw >= lo) & (raw <= hi)
+        keep = np.isfinite(raw) & (raw != UINT16_MAX) & (raw != 0.0) & (raw >= lo) & (raw <= hi)
         index = np.flatnonzero(keep)
         # Clockwise degrees -> counter-clockwise radians relative to the heading.
         bearings = _wrap_array(yaw - np.radians(offset + index * step))

@@ -32,7 +32,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from smz_rover import __version__
 from smz_rover.config import Config, ConfigError, check_admissible
 from smz_rover.core.angles import psi_to_heading_ned
-from smz_rover.core.design import DesignReport, design
+from smz_rover.core.design import DesignReport, cap_turn_rate, design
 from smz_rover.core.fleet import FleetParams, follow_speed, neighbour_impacts
 from smz_rover.core.guidance import (
     Command,
@@ -62,6 +62,7 @@ from smz_rover.service.mission import MissionDownload
 from smz_rover.service.notify import Notifier
 from smz_rover.service.sensing import PoseTracker, RangeTracker
 from smz_rover.service.statefile import StateWriter
+from smz_rover.service.streams import StreamMonitor, ask_rate
 from smz_rover.service.supervisor import REASON_END, Action, Decision, Inputs, decide
 
 SEV_CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
@@ -70,13 +71,10 @@ SEV_NOTICE = mavlink.MAV_SEVERITY_NOTICE
 SEV_INFO = mavlink.MAV_SEVERITY_INFO
 
 _PHASE_GAIN = 0.1
-_STREAM_RETRY_S = 1.0
 _FAULT_HOLDOFF_S = 1.0  # a guidance fault stops the rover for at least this long
-_STREAM_MAX_TRIES = 5
 # Link latency: TIMESYNC round trips to the autopilot, the minimum of the last few
 # (scheduling jitter cannot inflate a minimum; a lasting delay shows within a few s).
 _RTT_SAMPLES = 3
-_RATE_WINDOW_S = 5.0
 # time_boot_ms going back by more than this means the autopilot restarted (a new
 # boot, or a new simulator on the same endpoint). Small steps back are reordering.
 _REBOOT_STEP_BACK_MS = 1000
@@ -96,15 +94,6 @@ class Telemetry(Protocol):
 
 
 @dataclass
-class StreamRequest:
-    msg_id: int
-    rate_hz: float
-    acked: bool = False
-    result: int | None = None
-    tries: int = 0
-
-
-@dataclass
 class Counters:
     ticks: int = 0
     late_ticks: int = 0
@@ -113,6 +102,7 @@ class Counters:
     stops: int = 0
     clipped_setpoints: int = 0
     guidance_faults: int = 0
+    turn_rate_capped: int = 0  # setpoints slowed to keep the yaw rate the autopilot executes
     ignored: Counter[str] = field(default_factory=Counter)  # reason -> count
     rx: Counter[str] = field(default_factory=Counter)  # message type -> count
 
@@ -221,25 +211,42 @@ class Service:
         self._pose_complete_t: float | None = None
         self._last_watchdog_t = -math.inf
 
-        # Streams we ask for, and how many of each we actually receive.
-        rate = cfg.guidance.rate_hz
-        self.streams = {
-            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: StreamRequest(
-                mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate
-            ),
-            mavlink.MAVLINK_MSG_ID_ATTITUDE: StreamRequest(mavlink.MAVLINK_MSG_ID_ATTITUDE, rate),
-            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: StreamRequest(
-                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0
-            ),
-        }
-        self._rate_counts: Counter[int] = Counter()
-        self._rate_window_t = 0.0
-        self.measured_rates: dict[str, float] = {}
+        # Streams we ask for, and whether they arrive at that rate (service/streams.py).
+        self.stream_monitor = StreamMonitor(
+            cfg.autopilot.stream_rate_max_hz, self._ask_interval, self.log.warning
+        )
+        self.stream_monitor.want(
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self._pose_ask_rate(cfg)
+        )
+        self.stream_monitor.want(mavlink.MAVLINK_MSG_ID_ATTITUDE, self._pose_ask_rate(cfg))
+        self.stream_monitor.want(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0)
+        rfs = cfg.sensors.rangefinders
+        if rfs and cfg.sensors.rangefinder_component_id == cfg.mavlink.autopilot_component_id:
+            # The autopilot streams its rangefinders in EXTRA3 (1 Hz until asked).
+            self.stream_monitor.want(
+                mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR,
+                ask_rate(
+                    max(rf.rate_hz for rf in rfs),
+                    cfg.service.range_timeout_s,
+                    cfg.autopilot.stream_rate_max_hz,
+                ),
+            )
+        self.streams = self.stream_monitor.streams
 
         self._stop_event: asyncio.Event | None = None
         self._exit_code = 0
 
     # -- lifecycle -------------------------------------------------------------------
+
+    @staticmethod
+    def _pose_ask_rate(cfg: Config) -> float:
+        return ask_rate(
+            cfg.guidance.rate_hz, cfg.service.pose_timeout_s, cfg.autopilot.stream_rate_max_hz
+        )
+
+    @property
+    def measured_rates(self) -> dict[str, float]:
+        return self.stream_monitor.measured(self.clock.now())
 
     async def run(self) -> int:
         """Run until SIGTERM/SIGINT or ``request_stop``; returns the exit code."""
@@ -248,7 +255,6 @@ class Service:
         if not self.lockstep:
             self.clock = MonotonicClock(loop)
         self._boot_t = self.clock.now()
-        self._rate_window_t = self._boot_t  # measured rates count from here
         handled: list[signal.Signals] = []
         for sig in (signal.SIGTERM, signal.SIGINT):
             try:
@@ -461,7 +467,7 @@ class Service:
         now = self.clock.now()
         if self.pose.on_local_position(msg, now):
             self._pose_new_position = True
-            self._rate_counts[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED] += 1
+            self.stream_monitor.arrived(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, now)
             self._pose_arrived(now)
 
     def _on_attitude(self, msg: Any, now: float) -> None:
@@ -469,11 +475,11 @@ class Service:
         now = self.clock.now()
         if self.pose.on_attitude(msg, now):
             self._pose_new_attitude = True
-            self._rate_counts[mavlink.MAVLINK_MSG_ID_ATTITUDE] += 1
+            self.stream_monitor.arrived(mavlink.MAVLINK_MSG_ID_ATTITUDE, now)
             self._pose_arrived(now)
 
     def _on_global_position(self, msg: Any, now: float) -> None:
-        self._rate_counts[mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] += 1
+        self.stream_monitor.arrived(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, now)
         if (
             self.pose.on_global_position(msg, now)
             and now - self.pose.local_t > self.cfg.service.pose_timeout_s
@@ -498,17 +504,20 @@ class Service:
             self.counters.ignored["ack_for_another"] += 1
             return
         if msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            # The ACK does not say which message; mark the oldest unacked request.
-            for req in self.streams.values():
-                if req.tries and not req.acked:
-                    req.acked, req.result = True, int(msg.result)
-                    if msg.result != mavlink.MAV_RESULT_ACCEPTED:
-                        self.log.warning("stream %d refused: result %d", req.msg_id, msg.result)
-                    break
+            self.stream_monitor.on_ack(int(msg.result), now)
         elif (
             msg.command == mavlink.MAV_CMD_DO_SET_MODE and msg.result != mavlink.MAV_RESULT_ACCEPTED
         ):
             self.log.warning("mode change refused: result %d", msg.result)
+        elif (
+            msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+            and msg.result != mavlink.MAV_RESULT_ACCEPTED
+        ):
+            # ArduPilot says why in "PreArm: ..." STATUSTEXTs (logged as they come).
+            self.counters.ignored["arm_refused"] += 1
+            self.log.warning(
+                "arming refused: result %d (see the autopilot's PreArm text)", msg.result
+            )
 
     def _on_timesync(self, msg: Any, now: float) -> None:
         if msg.tc1 != 0:
@@ -631,6 +640,8 @@ class Service:
 
     def _on_range(self, msg: Any, kind: str, src_comp: int, now: float) -> None:
         sensors = self.cfg.sensors
+        if kind == "DISTANCE_SENSOR" and src_comp == self.cfg.mavlink.autopilot_component_id:
+            self.stream_monitor.arrived(mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR, now)
         if self.pose.age(now) > self.cfg.service.pose_timeout_s:
             # Without a fresh pose a scan cannot be placed in the world: a point put at
             # the wrong place would outlive the outage as a phantom (or hide an obstacle).
@@ -660,9 +671,7 @@ class Service:
 
     def _start_session(self) -> None:
         """Ask a (new or restarted) autopilot for what the service needs."""
-        for req in self.streams.values():
-            req.acked, req.tries = False, 0
-        self._request_streams()
+        self.stream_monitor.request_all(self.clock.now())
         self._request_message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
         self._request_timesync(self.clock.now())  # the latency before the first drive
         if self.cfg.path.source == "mission" and self.path is None and self._mission is None:
@@ -681,12 +690,8 @@ class Service:
             )
         )
 
-    def _request_streams(self) -> None:
-        for req in self.streams.values():
-            if req.acked or req.tries >= _STREAM_MAX_TRIES:
-                continue
-            req.tries += 1
-            self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, req.msg_id, 1e6 / req.rate_hz)
+    def _ask_interval(self, msg_id: int, interval_us: float) -> None:
+        self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
 
     def _request_message(self, msg_id: int) -> None:
         self._command(mavlink.MAV_CMD_REQUEST_MESSAGE, msg_id)
@@ -761,22 +766,9 @@ class Service:
         now = self.clock.now()
         self._check_link(now)
         if self.link_up:
-            self._request_streams()
             self._request_timesync(now)
             if self.pose.origin is None:
                 self._request_message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
-        if now - self._rate_window_t >= _RATE_WINDOW_S:
-            span = now - self._rate_window_t
-            for msg_id, req in self.streams.items():
-                got = self._rate_counts[msg_id] / span
-                name = mavlink.mavlink_map[msg_id].msgname
-                self.measured_rates[name] = round(got, 2)
-                if self.link_up and req.acked and got < 0.8 * req.rate_hz:
-                    self.log.warning(
-                        "%s arrives at %.1f Hz, asked for %.1f Hz", name, got, req.rate_hz
-                    )
-            self._rate_counts.clear()
-            self._rate_window_t = now
         # ap_mode is None until a heartbeat (of this boot) says what the autopilot does.
         known = self.link_up and self.ap_mode is not None
         if self.cfg.service.arm_at_start and known and not self.ap_armed and not self._armed_once:
@@ -879,6 +871,8 @@ class Service:
                 time.sleep(3600)
         timeout = self.cfg.service.range_timeout_s
         self._check_link(now)
+        if self.link_up:
+            self.stream_monitor.check(now)
         inputs = Inputs(
             link_up=self.link_up,
             guided=self.ap_mode == RoverMode.GUIDED,
@@ -965,6 +959,9 @@ class Service:
         u, r, clipped = within_wheel_limits(cmd.u, cmd.r, self.params.vehicle)
         if clipped:
             self.counters.clipped_setpoints += 1
+        u, r, capped = cap_turn_rate(u, r, self.design.turn_rate_cap_rad_s)
+        if capped:
+            self.counters.turn_rate_capped += 1
         if cmd.reached:
             self.reached = True  # the core already commands zero
         self._send_setpoint(u, r)
@@ -1120,6 +1117,9 @@ class Service:
                 "rx_bad": dict(link.stats.rx_bad) if link else {},
                 "tx_dropped": link.stats.tx_dropped if link else 0,
                 "reconnects": link.stats.reconnects if link else 0,
+                "stream_reasks": self.stream_monitor.reasks,
+                "stream_denied": self.stream_monitor.denied,
+                "turn_rate_capped": c.turn_rate_capped,
             },
         }
 

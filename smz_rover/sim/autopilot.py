@@ -94,6 +94,13 @@ LIDAR_HEARTBEAT_PERIOD_S = 1.0
 
 M = mavlink  # short alias for the dialect's constants
 
+_POSE_MESSAGES = frozenset(
+    {
+        M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        M.MAVLINK_MSG_ID_ATTITUDE,
+        M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    }
+)
 GUIDED_TIMEOUT_S = 3.0  # Rover/mode_guided.cpp: "target not received last 3secs"
 EKF_ORIGIN_DELAY_S = 3.0  # default: the EKF has an origin a few seconds after boot
 PARAM_TABLE_SIZE = 1000  # about Rover's parameter count
@@ -225,6 +232,10 @@ class Autopilot:
         # link is "cut" during a link_drop or a silent reboot: nothing in or out.
         self.faults: FaultSchedule | None = None
         self.link_cut = False
+        # Faults: no pose messages at all (an EKF failure), silent rangefinders; the
+        # stream intervals are left as they are.
+        self.pose_off = False
+        self.rangefinders_off = False
         self.cut_rx = 0  # messages lost to a cut link, each way
         self.cut_tx = 0
 
@@ -585,7 +596,7 @@ class Autopilot:
         v = self.vehicle
         for msg_id in self.streams.due(now):
             if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR:
-                if self._rf_streamed and self._rf_due:
+                if self._rf_streamed and self._rf_due and not self.rangefinders_off:
                     for msg in self.sensors.distance_sensors(
                         list(range(len(self._rf_due))), self.time_boot_ms, v.north, v.east,
                         v.heading, now,
@@ -596,7 +607,7 @@ class Autopilot:
         nxt = self.streams.next_event()
         if not self._rf_streamed:
             due = [i for i, t in enumerate(self._rf_due) if t <= now + eps]
-            if due:
+            if due and not self.rangefinders_off:
                 for msg in self.sensors.distance_sensors(
                     due, self.time_boot_ms, v.north, v.east, v.heading, now
                 ):
@@ -646,6 +657,8 @@ class Autopilot:
         build = self._build.get(msg_id)
         if build is None:
             return False
+        if self.pose_off and msg_id in _POSE_MESSAGES:
+            return True
         msg = build()
         if msg is not None:  # e.g. no origin yet: nothing to say
             self._send(msg)

@@ -182,14 +182,11 @@ class FaultSchedule:
         elif kind == "lidar_off":
             ap.set_lidar(False)
         elif kind == "rangefinders_off":
-            act.saved[mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR] = ap.interval_of(
-                mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR
-            )
-            ap.set_interval(mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR, None)
+            # The sensors fall silent; the streams stay as asked (a service asking for
+            # them again cannot bring them back).
+            ap.rangefinders_off = True
         elif kind == "pose_off":
-            for msg_id in _POSE_IDS:
-                act.saved[msg_id] = ap.interval_of(msg_id)
-                ap.set_interval(msg_id, None)
+            ap.pose_off = True  # the EKF gives no pose: nothing to stream
         elif kind == "link_drop":
             ap.link_cut = True
         elif kind == "latency":
@@ -207,9 +204,10 @@ class FaultSchedule:
             ap.link_cut = any(a.fault.kind in ("reboot", "link_drop") for a in self.active)
         elif kind == "lidar_off":
             ap.set_lidar(True)
-        elif kind in ("rangefinders_off", "pose_off"):
-            for msg_id, interval in act.saved.items():
-                ap.set_interval(msg_id, interval)
+        elif kind == "rangefinders_off":
+            ap.rangefinders_off = False
+        elif kind == "pose_off":
+            ap.pose_off = False
         elif kind == "latency":
             ap.tx_delay_s = 0.0
 

@@ -420,7 +420,6 @@ class SimHarness:
     hold_heartbeat_t: float | None = None  # first HEARTBEAT sent that says HOLD
     muted: bool = False  # drop everything the vehicle sends (a dead downlink)
     faults: list[Fault] = field(default_factory=list)  # run_sim's fault schedule
-    guid_timeout_s: float | None = None  # the vehicle's GUID_TIMEOUT (default 3 s)
     # What the vehicle heard (a message lost to a cut link is not here), with the
     # simulation time of arrival: STATUSTEXTs of the service (its decisions), and
     # SET_MESSAGE_INTERVAL requests as (t, message id, interval us).
@@ -460,8 +459,6 @@ class SimHarness:
         finally:
             setattr(sim_run, "Autopilot", original)  # noqa: B010
         self.ap = ap
-        if self.guid_timeout_s is not None:
-            ap.params["GUID_TIMEOUT"] = self.guid_timeout_s
         addr = link.local_address
         self.port = addr[1] if addr else None
         return ap

@@ -13,7 +13,6 @@ from pathlib import Path
 
 from svc_harness import (
     EPS,
-    POSE_IDS,
     ServiceRun,
     SimHarness,
     config_from,
@@ -80,15 +79,13 @@ def _stale_data_run(tmp_path: Path, cut: str) -> None:
             timeout = cfg.service.pose_timeout_s
             kinds: tuple[str, ...] = ("LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT")
 
+            # The EKF gives no pose (global position alone would still be one): the
+            # streams stay as asked, so asking for them again cannot end the outage.
             def off(ap: Autopilot) -> None:
-                for msg_id in POSE_IDS:  # global position alone would still be a pose
-                    ap.set_interval(msg_id, None)
+                ap.pose_off = True
 
             def on(ap: Autopilot) -> None:
-                for msg_id in POSE_IDS:
-                    req = svc.service.streams[msg_id] if svc.service else None
-                    assert req is not None and req.acked
-                    ap.set_interval(msg_id, 1.0 / req.rate_hz)  # what the service asked for
+                ap.pose_off = False
         else:
             timeout = cfg.service.range_timeout_s
             kinds = ("OBSTACLE_DISTANCE",)

@@ -38,7 +38,7 @@ from svc_harness import (
 
 from smz_rover.scenario.model import Scenario
 from smz_rover.service.supervisor import Action
-from smz_rover.sim.autopilot import GUIDED, HOLD, Autopilot
+from smz_rover.sim.autopilot import GUIDED, GUIDED_TIMEOUT_S, HOLD, Autopilot
 from smz_rover.sim.faults import parse_fault
 
 MOTOR_SETTLE_S = 0.4  # several motor time constants (0.05 s) and the deceleration
@@ -123,12 +123,14 @@ def test_autopilot_reboot_idles_at_once_and_drives_only_when_engaged_again(
             operator_mode(ap, GUIDED)
             operator_arm(ap)
 
-        await within(sim.at(0.5, engage), 30.0, "the first engagement")
+        # The operator can engage once the EKF has an origin (ArduPilot refuses GUIDED
+        # and arming before), after the boot and again after the reboot.
+        await within(sim.when(lambda ap: ap.has_origin, engage), 30.0, "the first engagement")
         sched = sim.schedule
 
         def rebooted_a_while_ago(ap: Autopilot) -> bool:
             t = sched.started("reboot")
-            return t is not None and ap.now >= t + reengage_after_s
+            return t is not None and ap.now >= t + reengage_after_s and ap.has_origin
 
         t_engage = await within(sim.when(rebooted_a_while_ago, engage), 60.0, "the reboot")
         t_reboot = sched.started("reboot")
@@ -141,9 +143,10 @@ def test_autopilot_reboot_idles_at_once_and_drives_only_when_engaged_again(
         service = svc.service
         assert service is not None
 
-        # The new boot is visible in the first messages it sends, at t_reboot.
+        # The new boot is visible in the first messages it sends, at t_reboot (no
+        # LOCAL_POSITION_NED before its EKF has an origin again: ATTITUDE carries it).
         assert sim.first_sent_after("HEARTBEAT", t_reboot) <= t_reboot + EPS
-        assert sim.first_sent_after("LOCAL_POSITION_NED", t_reboot) <= t_reboot + EPS
+        assert sim.first_sent_after("ATTITUDE", t_reboot) <= t_reboot + EPS
         drive_before = [k for k in svc.ticks if k.t < t_reboot - EPS][-1]
         assert drive_before.decision.action is Action.DRIVE, "not driving when rebooted"
         idle = _first(svc, t_reboot - EPS, Action.IDLE)
@@ -253,7 +256,7 @@ def test_link_drops_for_5_s(tmp_path: Path) -> None:
     """The link is cut both ways for 5 s while the rover drives. The service stops the
     rover from the first tick after pose_timeout (its setpoints are sent, and lost), sends
     one more zero setpoint when link_timeout declares the link lost, then nothing; the
-    vehicle's GUID_TIMEOUT (1 s, as sitl/ardupilot/smz-rover.parm sets it) stops it. After
+    vehicle's own GUIDED timeout (3 s, fixed in Rover/mode_guided.cpp) stops it. After
     the link returns, the vehicle gets no motion setpoint before the service has a
     heartbeat, a pose and a scan sent after the return; then it drives to the goal."""
     sc = scenario("box")
@@ -264,7 +267,6 @@ def test_link_drops_for_5_s(tmp_path: Path) -> None:
             sc,
             lockstep_period_s=period,
             faults=[parse_fault("link_drop@moving+1:5")],
-            guid_timeout_s=1.0,
         )
         ap, svc = await _drive_to_end(sim, sc, tmp_path)
         cfg = svc.cfg
@@ -295,10 +297,10 @@ def test_link_drops_for_5_s(tmp_path: Path) -> None:
         assert abs(during[-1][0] - idle.t) < EPS, "no final stop when the link was declared lost"
         assert [s for s in svc.sent if idle.t + EPS < s[0] < t_back - EPS] == []
 
-        # The vehicle: nothing received during the cut; GUID_TIMEOUT stopped it (truth).
+        # The vehicle: nothing received during the cut; its GUIDED timeout stopped it.
         last_rx = max(sp.t for sp in sim.setpoints if sp.t < t_back)
         assert last_rx <= t_cut + EPS
-        t_guid_stop = last_rx + ap.params["GUID_TIMEOUT"]
+        t_guid_stop = last_rx + GUIDED_TIMEOUT_S
         w_max = sc.vehicle.wheel_speed_max_rad_s
         assert _max_wheel(ap, t_guid_stop + MOTOR_SETTLE_S, t_back) < 0.02 * w_max
 

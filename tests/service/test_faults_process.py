@@ -1,6 +1,6 @@
 """Issue 8: the service process is SIGKILLed while the rover moves and restarted as
 systemd's policy would (``systemd/smz-rover.service``: Restart=on-failure after
-RestartSec). Real time: the service is a process, and the vehicle's GUID_TIMEOUT has
+RestartSec). Real time: the service is a process, and the vehicle's 3 s GUIDED timeout has
 to run on a clock while nobody sends setpoints.
 """
 
@@ -27,7 +27,7 @@ from svc_harness import (
 )
 
 from smz_rover.scenario.model import parse_scenario
-from smz_rover.sim.autopilot import GUIDED, HOLD, Autopilot
+from smz_rover.sim.autopilot import GUIDED, GUIDED_TIMEOUT_S, HOLD, Autopilot
 
 PILLAR = {
     "name": "short-pillar",
@@ -54,11 +54,12 @@ def _driving(ap: Autopilot) -> bool:
 
 
 def test_sigkill_while_moving_then_restart_takes_over(tmp_path: Path) -> None:
-    """kill -9 of a driving service: the vehicle's GUID_TIMEOUT (1 s here, the value
-    sitl/ardupilot/smz-rover.parm sets) stops it (truth: wheels at rest within
-    GUID_TIMEOUT + the motor lag of the last setpoint). A new process, started
-    RestartSec after the exit as Restart=on-failure does, sends no motion setpoint
-    before it has the link, pose and scans of after its start, and drives to the goal."""
+    """kill -9 of a driving service: the vehicle's own GUIDED timeout (3 s, fixed in
+    Rover/mode_guided.cpp) stops it (truth: wheels at rest within 3 s + the motor lag
+    of the last setpoint). A new process, started once that timeout has passed (systemd's
+    RestartSec=1s would restart it sooner: then the new process takes over and the rover
+    coasts on its last setpoint until it does), sends no motion setpoint before it has
+    the link, pose and scans of after its start, and drives to the goal."""
     restart, restart_sec = _unit_restart_policy()
     assert restart == "on-failure"  # SIGKILL is an unclean exit: on-failure restarts
     sc = parse_scenario(PILLAR)
@@ -75,7 +76,7 @@ def test_sigkill_while_moving_then_restart_takes_over(tmp_path: Path) -> None:
             )
 
     async def main() -> None:
-        sim = SimHarness(sc, endpoint=f"udpout:127.0.0.1:{port}", guid_timeout_s=1.0)
+        sim = SimHarness(sc, endpoint=f"udpout:127.0.0.1:{port}")
         procs = [await spawn(logs[0])]
         try:
             await sim.start()
@@ -91,7 +92,8 @@ def test_sigkill_while_moving_then_restart_takes_over(tmp_path: Path) -> None:
             t_exit = ap.now
             # systemd: Restart=on-failure, RestartSec after the exit (simulation time
             # is real time here).
-            await within(sim.at(t_exit + restart_sec, lambda ap: None), 10.0, "RestartSec")
+            delay = max(restart_sec, GUIDED_TIMEOUT_S + 1.0)
+            await within(sim.at(t_exit + delay, lambda ap: None), 10.0, "RestartSec")
             t_restart = ap.now
             procs.append(await spawn(logs[1]))
             await within(sim.when(lambda ap: ap.mode == HOLD and ap.armed), 60.0, "the goal")
@@ -106,10 +108,10 @@ def test_sigkill_while_moving_then_restart_takes_over(tmp_path: Path) -> None:
         old = [sp for sp in sim.setpoints if sp.t < t_restart]
         assert old and old[-1].t <= t_kill + 0.1, "setpoints after the kill"
         last_rx = old[-1].t
-        # The vehicle's own failsafe, in the truth: GUID_TIMEOUT, then wheels at rest.
-        timeout_texts = [t for t, text in ap.statustexts if "setpoint timeout" in text]
+        # The vehicle's own failsafe, in the truth: the 3 s GUIDED timeout, then wheels at rest.
+        timeout_texts = [t for t, text in ap.statustexts if "last 3secs, stopping" in text]
         t_timeout = next(t for t in timeout_texts if t > last_rx)
-        assert abs(t_timeout - (last_rx + ap.params["GUID_TIMEOUT"])) <= 0.01
+        assert abs(t_timeout - (last_rx + GUIDED_TIMEOUT_S)) <= 0.01
         w_max = sc.vehicle.wheel_speed_max_rad_s
         still = next(
             r.t
@@ -139,7 +141,7 @@ def test_sigkill_while_moving_then_restart_takes_over(tmp_path: Path) -> None:
         assert clearance >= sc.guidance.safety_margin_m
         print(
             f"\nFAULT sigkill: t_kill={t_kill:.3f}, last setpoint {last_rx:.3f}, "
-            f"GUID_TIMEOUT stop {t_timeout:.3f} (+{t_timeout - last_rx:.3f} s), wheels at rest "
+            f"GUIDED timeout stop {t_timeout:.3f} (+{t_timeout - last_rx:.3f} s), wheels at rest "
             f"{still:.3f} (+{still - t_timeout:.3f} s), exit {t_exit:.3f}, restart "
             f"{t_restart:.3f} (RestartSec={restart_sec:g}), first setpoint {new[0].t:.3f}, "
             f"first motion {first_motion.t:.3f} ({first_motion.t - fresh:.3f} s after fresh "

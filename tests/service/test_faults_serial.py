@@ -2,7 +2,7 @@
 plugged again) while the rover drives. The simulator and the service are joined by a
 ``SerialCable`` (two ptys, the service's reached through a symlink that is removed and
 re-created). Real time: the service's reconnect back-off and timeouts run on its
-monotonic clock, the vehicle's GUID_TIMEOUT on the simulator's; both clocks are the
+monotonic clock, the vehicle's GUIDED timeout on the simulator's; both clocks are the
 event loop's here (simulation time = loop time - the simulator's start).
 """
 
@@ -25,9 +25,9 @@ from svc_harness import (
 )
 
 from smz_rover.service.supervisor import Action
-from smz_rover.sim.autopilot import GUIDED, HOLD, Autopilot
+from smz_rover.sim.autopilot import GUIDED, GUIDED_TIMEOUT_S, HOLD, Autopilot
 
-UNPLUGGED_S = 1.5
+UNPLUGGED_S = 4.0  # longer than the vehicle's fixed 3 s GUIDED timeout
 # Real time on a shared 2-core machine: a tick may run this late (asserted in ticks
 # with this much slack, and the measured figure printed).
 JITTER_S = 0.03
@@ -38,9 +38,10 @@ def _driving(ap: Autopilot) -> bool:
 
 
 def test_serial_device_disappears_and_reappears(tmp_path: Path) -> None:
-    """Unplug for 1.5 s while driving: the service sees its port hang up at once and
+    """Unplug for 4 s while driving: the service sees its port hang up at once and
     stops (zero setpoints, which cannot leave: counted as dropped) from the first tick
-    after pose_timeout; the vehicle gets nothing and its GUID_TIMEOUT (1 s) stops it.
+    after pose_timeout; the vehicle gets nothing and its GUIDED timeout (3 s, fixed in
+    Rover/mode_guided.cpp) stops it.
     The service reopens the re-created device by itself; the vehicle gets no motion
     setpoint before the service has a pose and a scan sent after the reopening; the
     rover then reaches the goal."""
@@ -49,7 +50,7 @@ def test_serial_device_disappears_and_reappears(tmp_path: Path) -> None:
     cable = SerialCable(tmp_path / "ttyAutopilot")
 
     async def main() -> None:
-        sim = SimHarness(sc, endpoint=f"serial:{cable.sim_device}:115200", guid_timeout_s=1.0)
+        sim = SimHarness(sc, endpoint=f"serial:{cable.sim_device}:115200")
         ap = await sim.start()
         doc = service_config(sc, f"serial:{cable.path}:115200")
         cfg = config_from(doc, tmp_path)
@@ -113,7 +114,7 @@ def test_serial_device_disappears_and_reappears(tmp_path: Path) -> None:
         assert [sp for sp in sim.setpoints if t_down + EPS < sp.t < t_up - EPS] == []
         last_rx = max(sp.t for sp in sim.setpoints if sp.t < t_up)
         w_max = sc.vehicle.wheel_speed_max_rad_s
-        rest = [r for r in ap.truth if last_rx + 1.0 + 0.4 <= r.t <= t_up]
+        rest = [r for r in ap.truth if last_rx + GUIDED_TIMEOUT_S + 0.4 <= r.t <= t_up]
         assert rest and max(max(abs(r.w_left), abs(r.w_right)) for r in rest) < 0.02 * w_max
 
         # Reopened: no motion before a pose and a scan sent after the reopening (the

@@ -1,0 +1,168 @@
+"""The streams the service asks the autopilot for, and whether they arrive (no I/O).
+
+ArduPilot does not keep a rate once asked (docs/service.md, "Streams"): a ground station
+on the same channel resets every stream group with REQUEST_DATA_STREAM, undoing
+SET_MESSAGE_INTERVAL (``GCS_Param.cpp`` ``handle_request_data_stream``; MAVProxy sends
+one every 15 s), a parameter or mission transfer on the channel slows every stream 4x
+(``GCS_Common.cpp`` ``get_reschedule_interval_ms``), and an interval faster than
+0.8 x SCHED_LOOP_RATE is DENIED (``set_message_interval``). So every stream is watched:
+the rate over the last window is compared with what was asked, and one arriving at
+less than 80 % of it is asked for again, at most once a second (the same interval
+asked again moves nothing in ArduPilot, so a 4x slowdown costs a request a second and
+no phase). The first shortfall of an episode is logged; the episode ends when the
+rate is back. A DENIED rate falls back to the fastest the autopilot takes, once; a
+second refusal leaves the stream as it is (what arrives is still measured).
+
+The ask rate itself leaves room for the x4 slowdown: a stream with a freshness timeout
+(pose, rangefinders) is asked for at no less than 4 / (0.8 x timeout), so that it stays
+fresh while a transfer runs (``ask_rate``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+SLOWDOWN = 4.0  # GCS_Common.cpp get_reschedule_interval_ms, per transfer in progress
+LOW_FRACTION = 0.8  # a rate below 80 % of the asked one is asked for again
+REASK_S = 1.0  # at most one request per stream per second
+WINDOW_S = 0.5  # the rate is measured over this sliding window (at least 3 periods)
+ACK_TIMEOUT_S = 2.0  # an unanswered request is forgotten (a lost ACK)
+
+
+def ask_rate(wanted_hz: float, timeout_s: float | None, ceiling_hz: float) -> float:
+    """The rate to ask for: ``wanted_hz``, raised so that a 4x slowdown still beats
+    ``timeout_s`` with 20 % to spare, capped at the autopilot's ceiling."""
+    rate = wanted_hz
+    if timeout_s is not None and timeout_s > 0.0:
+        rate = max(rate, SLOWDOWN / (0.8 * timeout_s))
+    return min(rate, ceiling_hz)
+
+
+def interval_us(rate_hz: float) -> float:
+    """SET_MESSAGE_INTERVAL's param2 for a rate, in whole microseconds; ArduPilot
+    truncates it to whole milliseconds (``set_message_interval``), so it is rounded
+    down to a whole millisecond here: the rate asked is never below the one wanted."""
+    return float(math.floor(1e3 / rate_hz) * 1000)
+
+
+@dataclass
+class Stream:
+    msg_id: int
+    rate_hz: float  # what is asked for (lowered once after a DENIED)
+    accepted: bool = False  # the last request was ACCEPTED
+    denied: int = 0  # DENIED answers so far
+    given_up: bool = False  # refused twice: no more requests
+    asked_t: float = -math.inf
+    low: bool = False  # in a low-rate episode
+    arrivals: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
+
+    @property
+    def name(self) -> str:
+        return str(mavlink.mavlink_map[self.msg_id].msgname)
+
+
+class StreamMonitor:
+    """Requests, answers and arrival rates of the service's streams."""
+
+    def __init__(
+        self,
+        ceiling_hz: float,
+        send_request: Callable[[int, float], None],
+        log: Callable[[str], None],
+    ) -> None:
+        self.ceiling_hz = ceiling_hz
+        self._send = send_request  # (message id, interval us)
+        self._log = log
+        self.streams: dict[int, Stream] = {}
+        self._pending: deque[tuple[int, float]] = deque()  # (msg id, sent at), FIFO
+        self.reasks = 0  # requests sent again because the rate fell short
+        self.denied = 0
+
+    def want(self, msg_id: int, rate_hz: float) -> None:
+        self.streams[msg_id] = Stream(msg_id, min(rate_hz, self.ceiling_hz))
+
+    def request_all(self, now: float) -> None:
+        """A new session (link up, autopilot restarted): ask for everything afresh."""
+        self._pending.clear()
+        for s in self.streams.values():
+            s.accepted, s.denied, s.given_up, s.low = False, 0, False, False
+            s.arrivals.clear()
+            self._request(s, now)
+
+    def _request(self, s: Stream, now: float) -> None:
+        s.asked_t = now
+        self._pending.append((s.msg_id, now))
+        self._send(s.msg_id, interval_us(s.rate_hz))
+
+    def arrived(self, msg_id: int, now: float) -> None:
+        s = self.streams.get(msg_id)
+        if s is not None:
+            s.arrivals.append(now)
+
+    def on_ack(self, result: int, now: float) -> None:
+        """A COMMAND_ACK for SET_MESSAGE_INTERVAL, ours: answers the oldest request
+        (the ACK does not say which message; ArduPilot answers in order)."""
+        while self._pending and now - self._pending[0][1] > ACK_TIMEOUT_S:
+            self._pending.popleft()
+        if not self._pending:
+            return
+        msg_id, _ = self._pending.popleft()
+        s = self.streams.get(msg_id)
+        if s is None:
+            return
+        if result == mavlink.MAV_RESULT_ACCEPTED:
+            s.accepted = True
+            return
+        s.accepted = False
+        if result == mavlink.MAV_RESULT_DENIED:
+            self.denied += 1
+            s.denied += 1
+            if s.denied == 1 and s.rate_hz > 0.5 * self.ceiling_hz:
+                # Faster than the autopilot takes: ask once more at half its ceiling.
+                s.rate_hz = 0.5 * self.ceiling_hz
+                self._log(f"{s.name}: rate refused (DENIED); asking for {s.rate_hz:g} Hz instead")
+                self._request(s, now)
+                return
+        s.given_up = True
+        self._log(f"{s.name}: rate refused (result {result}); using what arrives")
+
+    def rate(self, s: Stream, now: float) -> float:
+        """Arrivals per second over the last window."""
+        window = max(WINDOW_S, 3.0 / s.rate_hz)
+        while s.arrivals and s.arrivals[0] < now - window:
+            s.arrivals.popleft()
+        return len(s.arrivals) / window
+
+    def check(self, now: float) -> None:
+        """Ask again for every stream below 80 % of its rate (once a second at most)."""
+        for s in self.streams.values():
+            if s.given_up:
+                continue
+            window = max(WINDOW_S, 3.0 / s.rate_hz)
+            settling = now - s.asked_t < window + 1.0 / s.rate_hz
+            if settling:
+                continue  # the last request has not had time to show
+            got = self.rate(s, now)
+            if got >= LOW_FRACTION * s.rate_hz:
+                if s.low:
+                    s.low = False
+                    self._log(f"{s.name}: back to {got:.1f} Hz")
+                continue
+            if not s.low:
+                s.low = True
+                self._log(
+                    f"{s.name} arrives at {got:.1f} Hz, asked for {s.rate_hz:g} Hz: "
+                    "asking again (a ground station's stream request or a transfer on "
+                    "the channel; see docs/service.md)"
+                )
+            if now - s.asked_t >= REASK_S:
+                self.reasks += 1
+                self._request(s, now)
+
+    def measured(self, now: float) -> dict[str, float]:
+        return {s.name: round(self.rate(s, now), 2) for s in self.streams.values()}
