@@ -90,6 +90,9 @@ class LidarConfig(_Strict):
     min_range_m: NonNegFloat = 0.05
     max_range_m: PosFloat = 12.0
     rate_hz: Annotated[float, Field(gt=0.0, le=100.0)] = 10.0
+    # A second MAVLink endpoint, for range messages only, where the bridge talks to the
+    # service directly (wiring (c) of docs/service.md); null = through the autopilot link.
+    endpoint: Annotated[str, AfterValidator(_valid_endpoint)] | None = None
     # How to read OBSTACLE_DISTANCE: body-relative (as ArduPilot's AP_Proximity_MAV does,
     # whatever the frame field says; bridges written for ArduPilot leave it 0), always
     # north-aligned, or as the frame field says ("auto": 12 body, anything else north).
@@ -199,13 +202,26 @@ class MavlinkConfig(_Strict):
     # everything we send is signed; require_signing also drops every incoming frame
     # that is not signed with it.
     signing_key_file: FsPathText | None = None
+    # Or a passphrase (a text file), turned into the key as MAVProxy's `signing setup`
+    # does: SHA-256 of the text.
+    signing_passphrase_file: FsPathText | None = None
     require_signing: bool = False
 
     @model_validator(mode="after")
     def _signing(self) -> MavlinkConfig:
-        if self.require_signing and self.signing_key_file is None:
+        if self.signing_key_file is not None and self.signing_passphrase_file is not None:
             raise ValueError(
-                "mavlink.require_signing = True: needs mavlink.signing_key_file (the key)"
+                f"mavlink.signing_passphrase_file = {self.signing_passphrase_file!r}: give "
+                "either it or mavlink.signing_key_file, not both"
+            )
+        if (
+            self.require_signing
+            and self.signing_key_file is None
+            and self.signing_passphrase_file is None
+        ):
+            raise ValueError(
+                "mavlink.require_signing = True: needs mavlink.signing_key_file (the key) "
+                "or mavlink.signing_passphrase_file"
             )
         return self
 
@@ -294,6 +310,16 @@ class Config(_Strict):
     telemetry: TelemetryConfig = TelemetryConfig()
     fleet: FleetConfig = FleetConfig()
     autopilot: AutopilotConfig = AutopilotConfig()
+
+    @model_validator(mode="after")
+    def _range_endpoint(self) -> Config:
+        ep = self.sensors.lidar.endpoint
+        if ep is not None and ep.strip() == self.mavlink.endpoint.strip():
+            raise ValueError(
+                f"sensors.lidar.endpoint = {ep!r}: must differ from mavlink.endpoint (it is "
+                "a second link, for the range messages only)"
+            )
+        return self
 
     @model_validator(mode="after")
     def _autopilot_limits(self) -> Config:

@@ -8,6 +8,7 @@ simulator (``--signing-key-file``). Make one with, e.g.,
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 KEY_BYTES = 32
@@ -32,3 +33,24 @@ def load_signing_key(path: str | Path) -> bytes:
             f"needs {KEY_BYTES} bytes (or {2 * KEY_BYTES} hex digits), got {len(key)} bytes"
         )
     return key
+
+
+def passphrase_key(passphrase: str) -> bytes:
+    """The key MAVProxy's ``signing setup PASSPHRASE`` loads: SHA-256 of the text
+    (``passphrase_to_key`` in MAVProxy/modules/mavproxy_signing.py)."""
+    return hashlib.sha256(passphrase.encode("utf-8")).digest()
+
+
+def load_signing_passphrase(path: str | Path) -> bytes:
+    """The key for the passphrase in ``path`` (the text, without its line ending).
+    Raises ValueError, one line, when the file cannot be read or is empty."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ValueError(f"cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ValueError("not UTF-8 text") from None
+    passphrase = text.rstrip("\r\n")
+    if not passphrase:
+        raise ValueError("empty passphrase")
+    return passphrase_key(passphrase)

@@ -55,7 +55,7 @@ from smz_rover.mavlink.protocol import (
     mode_name,
     mode_of,
 )
-from smz_rover.mavlink.signing import load_signing_key
+from smz_rover.mavlink.signing import load_signing_key, load_signing_passphrase
 from smz_rover.service.clock import Clock, LockstepClock, MonotonicClock, Timer
 from smz_rover.service.fleet import fleet_stamp, to_neighbours
 from smz_rover.service.mission import MissionDownload
@@ -163,6 +163,12 @@ class Service:
         except ValueError as exc:
             raise ConfigError(f"mavlink.endpoint: {exc}") from None
         self._key = self._signing_key()
+        ep = cfg.sensors.lidar.endpoint
+        try:
+            self.range_endpoint: Endpoint | None = parse_endpoint(ep) if ep else None
+        except ValueError as exc:
+            raise ConfigError(f"sensors.lidar.endpoint: {exc}") from None
+        self.range_link: MavLink | None = None
         # Only `smz-rover run` writes its state directory; embedded services (the
         # scenario runner, the demo, tests) write nothing.
         self._state = (
@@ -309,6 +315,18 @@ class Service:
             )
         self.notifier.notify("STATUS=waiting for the autopilot link")
         await self.link.start()
+        if self.range_endpoint is not None:
+            # Wiring (c): the lidar bridge talks to us directly; range messages only.
+            self.range_link = MavLink(
+                self.range_endpoint,
+                source_system=self.cfg.mavlink.system_id,
+                source_component=self.cfg.mavlink.component_id,
+                on_message=self._on_range_link_message,
+                signing_key=self._key,
+                require_signing=self.cfg.mavlink.require_signing,
+                logger=self.log.getChild("range_link"),
+            )
+            await self.range_link.start()
         self._heartbeat()  # udpout/tcp: let the autopilot (or a lockstep simulator) hear us
         self._every(1.0, self._heartbeat)
         self._every(1.0, self._housekeeping)
@@ -338,6 +356,8 @@ class Service:
                 self._send_setpoint(0.0, 0.0)
                 self._statustext(SEV_NOTICE, "smz-rover: stopping, rover stopped")
             await self.link.close()
+        if self.range_link is not None:
+            await self.range_link.close()
         if self.telemetry is not None:
             await asyncio.to_thread(self.telemetry.close)  # joins its worker thread
         if self._state is not None:
@@ -345,13 +365,18 @@ class Service:
         self.notifier.close()
 
     def _signing_key(self) -> bytes | None:
-        path = self.cfg.mavlink.signing_key_file
-        if path is None:
-            return None
+        mcfg = self.cfg.mavlink
+        path = mcfg.signing_key_file
+        phrase = mcfg.signing_passphrase_file
         try:
-            return load_signing_key(path)
+            if path is not None:
+                return load_signing_key(path)
+            if phrase is not None:
+                return load_signing_passphrase(phrase)
         except ValueError as exc:
-            raise ConfigError(f"mavlink.signing_key_file = {path!r}: {exc}") from None
+            key = "signing_key_file" if path is not None else "signing_passphrase_file"
+            raise ConfigError(f"mavlink.{key} = {path or phrase!r}: {exc}") from None
+        return None
 
     def _every(self, period: float, fn: Callable[[], None]) -> None:
         def fire() -> None:
@@ -404,8 +429,9 @@ class Service:
             if points:
                 self._latlon_path(points, "the autopilot's mission")
 
+        us = (self.cfg.mavlink.system_id, self.cfg.mavlink.component_id)
         self._mission = MissionDownload(
-            self.link.send, self.link.mav, self.clock, target, done, self.log
+            self.link.send, self.link.mav, self.clock, target, done, self.log, us
         )
         self._mission.start()
 
@@ -436,6 +462,22 @@ class Service:
         handler = self._handlers.get(kind)
         if handler is not None:
             handler(self, msg, now)
+
+    def _on_range_link_message(self, msg: Any) -> None:
+        """The range-only link: OBSTACLE_DISTANCE / DISTANCE_SENSOR from the configured
+        sensor components of the vehicle's system; anything else is counted and
+        dropped (a setpoint path or a pose cannot come in this way)."""
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            return
+        if kind not in ("OBSTACLE_DISTANCE", "DISTANCE_SENSOR"):
+            self.counters.ignored["range_link_other"] += 1
+            return
+        if msg.get_srcSystem() != self.cfg.mavlink.autopilot_system_id:
+            self.counters.ignored["other_system"] += 1
+            return
+        self.counters.rx[kind] += 1
+        self._on_range(msg, kind, msg.get_srcComponent(), self.clock.now())
 
     def _from_autopilot(self, msg: Any) -> bool:
         """udpin: only the autopilot's own frames may set where replies go."""

@@ -37,9 +37,14 @@ class MissionDownload:
         target: tuple[int, int],
         on_done: Callable[[list[tuple[float, float]] | None, str], None],
         logger: logging.Logger,
+        us: tuple[int, int] | None = None,
     ) -> None:
         self._send, self._mav, self._clock = send, mav, clock
         self._target = target
+        # Our own (system, component): MISSION_COUNT / MISSION_ITEM_INT addressed to
+        # anyone else (a ground station's download on a shared link) are not ours.
+        self._us = us if us is not None else (int(mav.srcSystem), int(mav.srcComponent))
+        self.ignored = 0
         self._on_done = on_done
         self._log = logger
         self._count: int | None = None
@@ -56,6 +61,9 @@ class MissionDownload:
         if self.done:
             return
         kind = msg.get_type()
+        if not self._ours(msg):
+            self.ignored += 1
+            return
         if kind == "MISSION_COUNT" and self._count is None:
             self._count = int(msg.count)
             self._retries = 0
@@ -80,6 +88,13 @@ class MissionDownload:
                 self._finish(points, f"mission downloaded: {len(points)} waypoints")
             else:
                 self._request()
+
+    def _ours(self, msg: Any) -> bool:
+        """Addressed to us (system and component), and the mission (type 0), not a
+        ground station's fence or rally download (types 1, 2) on the same link."""
+        target = (int(getattr(msg, "target_system", 0)), int(getattr(msg, "target_component", 0)))
+        mission_type = int(getattr(msg, "mission_type", 0))
+        return target == self._us and mission_type == mavlink.MAV_MISSION_TYPE_MISSION
 
     def _request(self) -> None:
         if self._timer is not None:

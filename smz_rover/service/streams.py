@@ -10,8 +10,9 @@ the rate over the last window is compared with what was asked, and one arriving 
 less than 80 % of it is asked for again, at most once a second (the same interval
 asked again moves nothing in ArduPilot, so a 4x slowdown costs a request a second and
 no phase). The first shortfall of an episode is logged; the episode ends when the
-rate is back. A DENIED rate falls back to the fastest the autopilot takes, once; a
-second refusal leaves the stream as it is (what arrives is still measured).
+rate is back. A DENIED rate is halved and asked again (up to 4 times, not below
+1 Hz), so the service settles on a rate the autopilot takes; what arrives is measured
+against that. Other refusals leave the stream as it is.
 
 The ask rate itself leaves room for the x4 slowdown: a stream with a freshness timeout
 (pose, rangefinders) is asked for at no less than 4 / (0.8 x timeout), so that it stays
@@ -32,6 +33,7 @@ LOW_FRACTION = 0.8  # a rate below 80 % of the asked one is asked for again
 REASK_S = 1.0  # at most one request per stream per second
 WINDOW_S = 0.5  # the rate is measured over this sliding window (at least 3 periods)
 ACK_TIMEOUT_S = 2.0  # an unanswered request is forgotten (a lost ACK)
+MAX_DENIED = 4  # halvings of a DENIED rate before the stream is left as it is
 
 
 def ask_rate(wanted_hz: float, timeout_s: float | None, ceiling_hz: float) -> float:
@@ -59,6 +61,8 @@ class Stream:
     given_up: bool = False  # refused twice: no more requests
     asked_t: float = -math.inf
     low: bool = False  # in a low-rate episode
+    seen: bool = False  # arrived at all since the session began
+    first_t: float = math.inf  # its first arrival since then
     arrivals: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
 
     @property
@@ -90,7 +94,7 @@ class StreamMonitor:
         """A new session (link up, autopilot restarted): ask for everything afresh."""
         self._pending.clear()
         for s in self.streams.values():
-            s.accepted, s.denied, s.given_up, s.low = False, 0, False, False
+            s.accepted, s.denied, s.given_up, s.low, s.seen = False, 0, False, False, False
             s.arrivals.clear()
             self._request(s, now)
 
@@ -103,6 +107,8 @@ class StreamMonitor:
         s = self.streams.get(msg_id)
         if s is not None:
             s.arrivals.append(now)
+            if not s.seen:
+                s.seen, s.first_t = True, now
 
     def on_ack(self, result: int, now: float) -> None:
         """A COMMAND_ACK for SET_MESSAGE_INTERVAL, ours: answers the oldest request
@@ -122,18 +128,23 @@ class StreamMonitor:
         if result == mavlink.MAV_RESULT_DENIED:
             self.denied += 1
             s.denied += 1
-            if s.denied == 1 and s.rate_hz > 0.5 * self.ceiling_hz:
-                # Faster than the autopilot takes: ask once more at half its ceiling.
-                s.rate_hz = 0.5 * self.ceiling_hz
+            if s.denied <= MAX_DENIED and s.rate_hz / 2.0 >= 1.0:
+                # Faster than this autopilot takes (its SCHED_LOOP_RATE is lower than
+                # autopilot.loop_rate_hz says): half the rate, until it is accepted.
+                s.rate_hz /= 2.0
                 self._log(f"{s.name}: rate refused (DENIED); asking for {s.rate_hz:g} Hz instead")
                 self._request(s, now)
                 return
         s.given_up = True
         self._log(f"{s.name}: rate refused (result {result}); using what arrives")
 
+    @staticmethod
+    def _window(s: Stream) -> float:
+        return max(WINDOW_S, 5.0 / s.rate_hz)
+
     def rate(self, s: Stream, now: float) -> float:
         """Arrivals per second over the last window."""
-        window = max(WINDOW_S, 3.0 / s.rate_hz)
+        window = self._window(s)
         while s.arrivals and s.arrivals[0] < now - window:
             s.arrivals.popleft()
         return len(s.arrivals) / window
@@ -143,12 +154,20 @@ class StreamMonitor:
         for s in self.streams.values():
             if s.given_up:
                 continue
-            window = max(WINDOW_S, 3.0 / s.rate_hz)
-            settling = now - s.asked_t < window + 1.0 / s.rate_hz
-            if settling:
+            window = self._window(s)
+            if now - s.asked_t < window + 1.0 / s.rate_hz:
                 continue  # the last request has not had time to show
+            if not s.seen:
+                # Nothing yet (e.g. no EKF origin, no LOCAL_POSITION_NED before it, or
+                # a lost request): ask again, quietly, once a second.
+                if now - s.asked_t >= REASK_S:
+                    self._request(s, now)
+                continue
+            if now - s.first_t < window:
+                continue  # not a whole window of it yet
             got = self.rate(s, now)
-            if got >= LOW_FRACTION * s.rate_hz:
+            # One message either way is the window's edge, not a shortfall.
+            if len(s.arrivals) + 1 >= LOW_FRACTION * s.rate_hz * window:
                 if s.low:
                     s.low = False
                     self._log(f"{s.name}: back to {got:.1f} Hz")

@@ -420,6 +420,7 @@ class SimHarness:
     hold_heartbeat_t: float | None = None  # first HEARTBEAT sent that says HOLD
     muted: bool = False  # drop everything the vehicle sends (a dead downlink)
     faults: list[Fault] = field(default_factory=list)  # run_sim's fault schedule
+    run_kwargs: dict[str, Any] = field(default_factory=dict)  # more run_sim arguments
     # What the vehicle heard (a message lost to a cut link is not here), with the
     # simulation time of arrival: STATUSTEXTs of the service (its decisions), and
     # SET_MESSAGE_INTERVAL requests as (t, message id, interval us).
@@ -453,6 +454,7 @@ class SimHarness:
                     faults=self.faults,
                     stop=self.stop,
                     on_ready=on_ready,
+                    **self.run_kwargs,
                 )
             )
             ap, link = await asyncio.wait_for(ready, 10.0)
@@ -574,6 +576,30 @@ def operator_command(ap: Autopilot, command: int, *params: float) -> None:
     decoded = mavlink.MAVLink(None).parse_char(msg.pack(_GCS))
     assert decoded is not None
     ap.handle(decoded)
+
+
+def gcs_message(ap: Autopilot, msg: Any) -> None:
+    """A ground station's message on the vehicle's channel (source 255/190), packed and
+    decoded again, handed to the Autopilot."""
+    decoded = mavlink.MAVLink(None).parse_char(msg.pack(_GCS))
+    assert decoded is not None
+    ap.handle(decoded)
+
+
+def gcs_stream_reset(ap: Autopilot, rate_hz: int = 4) -> None:
+    """What MAVProxy sends every 15 s (mavproxy.py set_stream_rates, streamrate 4):
+    REQUEST_DATA_STREAM for every stream group."""
+    gcs_message(
+        ap,
+        _GCS.request_data_stream_encode(
+            ap.system_id, ap.component_id, mavlink.MAV_DATA_STREAM_ALL, rate_hz, 1
+        ),
+    )
+
+
+def gcs_param_download(ap: Autopilot) -> None:
+    """A ground station starting up fetches every parameter (PARAM_REQUEST_LIST)."""
+    gcs_message(ap, _GCS.param_request_list_encode(ap.system_id, ap.component_id))
 
 
 def operator_mode(ap: Autopilot, mode: int) -> None:

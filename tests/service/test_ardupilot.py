@@ -1,0 +1,469 @@
+"""The service against the simulator where it behaves as ArduPilot Rover does (issue 12).
+
+Each test is one point where a first field test on a real Rover would have failed: the
+simulator does what Rover's source does (the file is named in each docstring), the
+service must cope. Service and simulator run in one event loop, in lockstep (the
+simulator is the master of time), so "within 1 s" is simulation time, exactly.
+
+Each test was run against the service of before issue 12 (main at 54986fb) with this
+simulator, and failed there; the docstring says how.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from svc_harness import (
+    ServiceRun,
+    SimHarness,
+    at_goal,
+    config_from,
+    free_udp_port,
+    gcs_param_download,
+    gcs_stream_reset,
+    run_async,
+    scenario,
+    service_config,
+    within,
+)
+
+from smz_rover.config import ConfigError, parse_config
+from smz_rover.core.design import autopilot_terms, cap_turn_rate, design
+from smz_rover.core.params import Vehicle
+from smz_rover.mavlink.signing import load_signing_passphrase, passphrase_key
+from smz_rover.scenario.model import Scenario, parse_scenario
+from smz_rover.service.mission import MissionDownload
+from smz_rover.sim.autopilot import GUIDED, HOLD, Autopilot
+
+REPO = Path(__file__).resolve().parents[2]
+PARM = REPO / "sitl" / "ardupilot" / "smz-rover.parm"
+EPS = 1e-6
+# ArduPilot's own defaults for the limits (AR_AttitudeControl.cpp, Rover WP_SPEED).
+ARDUPILOT_LIMITS = {
+    "turn_rate_max_deg_s": 120.0,
+    "turn_accel_max_deg_s2": 120.0,
+    "accel_max_m_s2": 1.0,
+    "decel_max_m_s2": 0.0,
+    "speed_max_m_s": 2.0,
+}
+FRONT_RANGEFINDER = {"orientation": 0, "max_range_m": 7.0, "fov_deg": 10.0, "rate_hz": 10.0}
+
+
+def _driving(ap: Autopilot) -> bool:
+    return ap.mode == GUIDED and ap.armed and ap.vehicle.speed > 1.0
+
+
+def _with(sc: Scenario, **blocks: Any) -> Scenario:
+    data = sc.model_dump(exclude_unset=True)
+    for key, value in blocks.items():
+        data[key] = {**data.get(key, {}), **value}
+    return parse_scenario(data)
+
+
+async def _start(
+    sc: Scenario, tmp_path: Path, doc_extra: dict[str, Any] | None = None, **run_kwargs: Any
+) -> tuple[SimHarness, ServiceRun]:
+    sim = SimHarness(sc, lockstep_period_s=1.0 / sc.guidance.rate_hz, run_kwargs=run_kwargs)
+    await sim.start()
+    doc = service_config(sc, f"udpout:127.0.0.1:{sim.port}")
+    doc["autopilot"] = sc.autopilot.model_dump(mode="json")
+    for key, value in (doc_extra or {}).items():
+        doc[key] = {**doc.get(key, {}), **value}
+    svc = ServiceRun(config_from(doc, tmp_path), lockstep=True)
+    svc.start()
+    return sim, svc
+
+
+async def _to_the_end(sim: SimHarness, svc: ServiceRun, timeout: float = 90.0) -> Autopilot:
+    await within(sim.when(lambda ap: ap.mode == HOLD and svc.service is not None
+                          and svc.service.reached), timeout, "the end of the path")  # fmt: skip
+    ap = sim.ap
+    assert ap is not None
+    await sim.close()
+    await svc.close()
+    return ap
+
+
+# ----------------------------------------------------------------- 1: parameter file
+
+
+def test_parameter_file_is_what_rover_reads() -> None:
+    """sitl/ardupilot/smz-rover.parm: no GUID_TIMEOUT (Rover/mode_guided.cpp hard-codes
+    3 s; there is no such parameter), RNGFND1_ORIENT set (AP_RangeFinder_MAVLink drops
+    readings of another orientation), and the ATC / WP_SPEED values are the defaults of
+    the service's autopilot block, so that design and vehicle agree. (Before: the file
+    set GUID_TIMEOUT 1 and no RNGFND1_ORIENT.)"""
+    values: dict[str, float] = {}
+    for line in PARM.read_text(encoding="utf-8").splitlines():
+        words = line.split("#", 1)[0].split()
+        if words:
+            values[words[0]] = float(words[1])
+    assert "GUID_TIMEOUT" not in values
+    assert values["RNGFND1_ORIENT"] == 0.0  # forward, as the service's rangefinder config
+    assert "PRX1_TYPE" not in values  # only when the autopilot itself is fed (comment)
+    ap = parse_config({}).autopilot.parameters()
+    for name in ("ATC_STR_RAT_MAX", "ATC_STR_ACC_MAX", "ATC_ACCEL_MAX", "ATC_DECEL_MAX"):
+        assert values[name] == ap[name], name
+    assert values["WP_SPEED"] == ap["WP_SPEED"]
+
+
+# -------------------------------------------------------------- 2: DISTANCE_SENSOR
+
+
+def test_rangefinders_of_the_autopilot_are_asked_for(tmp_path: Path) -> None:
+    """The autopilot streams DISTANCE_SENSOR in EXTRA3 at 1 Hz until asked
+    (GCS_MAVLink_Parameters.cpp); with range_timeout_s 0.5 every rangefinder would be
+    stale. The service asks for message 132 at the rangefinders' rate, gets it, and
+    drives a rangefinder-only rover to the goal without a range-stale stop. (Before: no
+    request, DISTANCE_SENSOR at 1 Hz, "range stale" on every tick: never drove.)"""
+    sc = _with(
+        scenario("box"),
+        sensors={
+            "lidar": {"enabled": False},
+            "rangefinders": [
+                {"orientation": k, "max_range_m": 7.0, "fov_deg": 30.0} for k in range(8)
+            ],
+        },
+    )
+
+    async def main() -> None:
+        sim, svc = await _start(sc, tmp_path)
+        ap = await _to_the_end(sim, svc)
+        asked = [us for _t, msg_id, us in sim.intervals if msg_id == 132]
+        assert asked and asked[0] == pytest.approx(1e5), sim.intervals  # 10 Hz
+        assert ap.interval_of(132) == pytest.approx(0.1)
+        first_drive = next(k.t for k in svc.ticks if k.decision.action.value == "drive")
+        stale = [k for k in svc.ticks if k.t > first_drive and "range" in k.decision.reason]
+        assert stale == [], stale[:3]
+        at_goal(ap, sc)
+
+    run_async(main, 120.0)
+
+
+# ------------------------------------------------ 3 and 4: where range data come from
+
+
+def test_lidar_bridge_on_its_own_endpoint_over_udp(tmp_path: Path) -> None:
+    """Wiring (c): the bridge talks to the service directly, on a second endpoint used
+    for range messages only (sensors.lidar.endpoint); nothing of it crosses the
+    autopilot's link (MAVLink_routing.cpp would not forward it back down the port it
+    came in on). The rover reaches the goal of box with clearance >= B_S (truth).
+    (Before: sensors.lidar.endpoint was an unknown key.)"""
+    sc = scenario("box")
+    port = free_udp_port()
+
+    async def main() -> None:
+        sim, svc = await _start(
+            sc,
+            tmp_path,
+            {"sensors": {"lidar": {"endpoint": f"udpin:127.0.0.1:{port}"}}},
+            lidar_endpoint=f"udpout:127.0.0.1:{port}",
+        )
+        ap = await _to_the_end(sim, svc)
+        assert "OBSTACLE_DISTANCE" not in sim.sent  # not on the autopilot's link
+        service = svc.service
+        assert service is not None and service.counters.rx["OBSTACLE_DISTANCE"] > 100
+        assert at_goal(ap, sc) >= sc.guidance.safety_margin_m
+
+    run_async(main, 120.0)
+
+
+def test_bridge_frame_zero_is_body_relative(tmp_path: Path) -> None:
+    """AP_Proximity_MAV never reads OBSTACLE_DISTANCE.frame: a bridge written for
+    ArduPilot leaves it 0 and sends body-relative sectors. The default
+    sensors.lidar.frame (body) reads it so; box, heading east, reaches the goal with
+    clearance >= B_S. (Before: "auto" read frame 0 as north-aligned, the box appeared
+    90 deg off to the side and the rover drove into it: collision.)"""
+    sc = scenario("box")
+
+    async def main() -> None:
+        sim, svc = await _start(sc, tmp_path)
+        ap = await _to_the_end(sim, svc)
+        assert ap.lidar_frame == 0
+        assert at_goal(ap, sc) >= sc.guidance.safety_margin_m
+
+    run_async(main, 120.0)
+
+
+def test_arming_refused_prearm_is_logged(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """PRX1_TYPE 2 with the bridge not feeding the autopilot (wiring (c)): arming is
+    refused with FAILED and "PreArm: PRX1: No Data" (AP_Arming / AP_Proximity_MAV). The
+    service logs both and never drives. (Before: the refusal went unnoticed, only the
+    text was logged, and no counter.)"""
+    sc = scenario("box")
+    port = free_udp_port()
+
+    async def main() -> None:
+        sim, svc = await _start(
+            sc,
+            tmp_path,
+            {"sensors": {"lidar": {"endpoint": f"udpin:127.0.0.1:{port}"}}},
+            lidar_endpoint=f"udpout:127.0.0.1:{port}",
+            params={"PRX1_TYPE": 2.0},
+        )
+        await within(sim.at(8.0, lambda ap: None), 30.0, "8 s")
+        ap = sim.ap
+        assert ap is not None and not ap.armed
+        await sim.close()
+        await svc.close()
+        service = svc.service
+        assert service is not None and service.counters.ignored["arm_refused"] >= 1
+        assert not [k for k in svc.ticks if k.decision.action.value == "drive"]
+
+    with caplog.at_level(logging.INFO, logger="smz_rover.service"):
+        run_async(main, 60.0)
+    text = caplog.text
+    assert "arming refused" in text and "PRX1: No Data" in text
+
+
+# ------------------------------------------------------- 5: the autopilot's limits
+
+
+@given(
+    u=st.floats(0.0, 5.0),
+    r=st.floats(-20.0, 20.0),
+    cap=st.floats(0.1, 15.0),
+)
+def test_turn_rate_cap_keeps_the_curvature(u: float, r: float, cap: float) -> None:
+    """cap_turn_rate: |r| <= cap afterwards, the curvature r/u unchanged, never faster.
+    (Broken on purpose by clipping r alone: the curvature assertion fails.)"""
+    u2, r2, capped = cap_turn_rate(u, r, cap)
+    assert abs(r2) <= cap + 1e-12
+    assert 0.0 <= u2 <= u + 1e-12
+    assert capped == (abs(r) > cap)
+    if capped and u > 1e-9:
+        assert r2 * u == pytest.approx(r * u2, rel=1e-9, abs=1e-12)
+
+
+def test_design_with_ardupilot_defaults_grows_r_s() -> None:
+    """ATC_STR_RAT_MAX 120 deg/s and ATC_STR_ACC_MAX 120 deg/s/s (ArduPilot's defaults,
+    AR_AttitudeControl.cpp): the law's yaw rate is executed up to 120 deg/s, and a
+    reversal costs the heading of a 1 s delay, u_d x 1 s in r_S. With the parameter
+    file's values (720 deg/s = (R/L) w_max, no slew) nothing is added."""
+    parm = parse_config({})
+    defaults = parse_config({"autopilot": ARDUPILOT_LIMITS})
+    r_parm = design(parm.vehicle.core(), parm.gains()).r_s_m
+    rep = design(defaults.vehicle.core(), defaults.gains())
+    terms = autopilot_terms(Vehicle(), defaults.gains().limits)
+    assert terms.turn_rate_cap_rad_s == pytest.approx(math.radians(120.0))
+    assert rep.turn_response_s == pytest.approx(1.0)
+    assert rep.turn_response_margin_m == pytest.approx(2.0)
+    growth = rep.r_s_m - r_parm
+    assert 2.0 <= growth <= 2.05  # the lag term, plus Y_max at the larger circle
+    print(f"\nr_S: parameter file {r_parm:.3f} m, ArduPilot defaults {rep.r_s_m:.3f} m "
+          f"(+{growth:.3f} m)")  # fmt: skip
+
+
+# ------------------------------------------------------- 6: stream-rate resets
+
+
+def test_ground_station_stream_reset_is_undone_within_a_second(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """MAVProxy's REQUEST_DATA_STREAM(ALL, 4 Hz) re-applies every group's rate and undoes
+    SET_MESSAGE_INTERVAL (GCS_Param.cpp handle_request_data_stream): the pose drops to
+    4 Hz. The service asks again within 1 s, logs it once per stream and episode, counts
+    it in the status, and still reaches the goal. (Before: the rate was only logged
+    every 5 s, never asked again: "pose stale" stops to the end of the run.)"""
+    sc = scenario("box")
+
+    async def main() -> None:
+        sim, svc = await _start(sc, tmp_path)
+        t_drive = await within(sim.when(_driving), 30.0, "the rover driving")
+        t_reset = await within(sim.at(t_drive + 1.0, gcs_stream_reset), 30.0, "the reset")
+        ap = await _to_the_end(sim, svc)
+        again = [t for t, msg_id, _us in sim.intervals if msg_id == 32 and t > t_reset - EPS]
+        assert again and again[0] - t_reset <= 1.0, sim.intervals
+        assert ap.interval_of(32) == pytest.approx(0.05)  # the service's 20 Hz again
+        service = svc.service
+        assert service is not None
+        assert service.status()["counters"]["stream_reasks"] >= 2  # pose and attitude
+        at_goal(ap, sc)
+
+    with caplog.at_level(logging.WARNING, logger="smz_rover.service"):
+        run_async(main, 120.0)
+    low = [r for r in caplog.records if "LOCAL_POSITION_NED arrives at" in r.getMessage()]
+    assert len(low) == 1, [r.getMessage() for r in low]
+
+
+# ---------------------------------------------- 7: DENIED and the x4 slowdown
+
+
+def test_denied_rate_falls_back_to_one_the_autopilot_takes(tmp_path: Path) -> None:
+    """An autopilot on a 20 Hz loop (SCHED_LOOP_RATE 20) DENIES a 20 Hz stream
+    (set_message_interval: faster than 0.8 x the loop rate, with a STATUSTEXT); the
+    service halves the rate until it is accepted, and the pose arrives at that.
+    (Before: "refused" was logged and the pose stayed at Rover's 1 Hz default.)"""
+    sc = scenario("box")
+
+    async def main() -> None:
+        sim, svc = await _start(sc, tmp_path, params={"SCHED_LOOP_RATE": 20.0})
+        await within(sim.at(6.0, lambda ap: None), 30.0, "6 s")
+        ap = sim.ap
+        assert ap is not None
+        service = svc.service
+        assert service is not None
+        rates = service.measured_rates
+        await sim.close()
+        await svc.close()
+        assert any("too fast. Increase SCHED_LOOP_RATE" in t for _, t in ap.statustexts)
+        assert service.stream_monitor.denied >= 2
+        assert ap.interval_of(32) == pytest.approx(0.1)  # 10 Hz, accepted
+        assert rates["LOCAL_POSITION_NED"] >= 8.0, rates
+
+    run_async(main, 60.0)
+
+
+def test_parameter_download_does_not_trip_the_pose_failsafe(tmp_path: Path) -> None:
+    """A ground station starting up on the service's channel downloads every parameter;
+    streams go 4x slower meanwhile (GCS_Common.cpp get_reschedule_interval_ms; Rover's
+    ~1000 parameters take ~20 s). With the guidance at 10 Hz the service asks for the
+    pose at 4 / (0.8 pose_timeout) = 16.7 Hz, so that a 4x slower pose is still fresh:
+    no "pose stale" tick during the download, and the goal is reached. (Before: pose
+    asked at 10 Hz, 2.5 Hz during the download, older than pose_timeout 0.3 s: stops.)"""
+    sc = _with(scenario("box"), guidance={"rate_hz": 10.0})
+
+    async def main() -> None:
+        sim, svc = await _start(sc, tmp_path)
+        t_drive = await within(sim.when(_driving), 30.0, "the rover driving")
+        t_gcs = await within(sim.at(t_drive + 0.5, gcs_param_download), 30.0, "the GCS")
+        ap = await _to_the_end(sim, svc)
+        assert ap.param_transfer_s >= 15.0
+        stale = [k for k in svc.ticks if k.t >= t_gcs and k.decision.reason == "pose stale"]
+        assert stale == [], stale[:3]
+        at_goal(ap, sc)
+
+    run_async(main, 120.0)
+
+
+# --------------------------------------------------------------- 8: mission download
+
+
+class _Clock:
+    def now(self) -> float:
+        return 0.0
+
+    def call_at(self, t: float, fn: Any) -> Any:
+        class _T:
+            def cancel(self) -> None:
+                pass
+
+        return _T()
+
+
+def test_mission_download_takes_only_what_is_addressed_to_it() -> None:
+    """A ground station's fence download (mission_type 1) or a MISSION_COUNT for another
+    component on a shared link is not the mission (MAVLink mission protocol; ArduPilot
+    answers each requester, GCS_Common.cpp handle_mission_request_list). (Before: the
+    first MISSION_COUNT seen was taken: a fence's count became the mission's.)"""
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    sent: list[Any] = []
+    done: list[Any] = []
+    dl = MissionDownload(
+        lambda m: sent.append(m) or True,
+        mav,
+        _Clock(),  # type: ignore[arg-type]
+        (1, 1),
+        lambda pts, text: done.append((pts, text)),
+        logging.getLogger("t"),
+        (1, 191),
+    )
+    dl.start()
+    fence = mavlink.MAVLink_mission_count_message(1, 191, 5, mavlink.MAV_MISSION_TYPE_FENCE)
+    gcs = mavlink.MAVLink_mission_count_message(255, 190, 9, mavlink.MAV_MISSION_TYPE_MISSION)
+    ours = mavlink.MAVLink_mission_count_message(1, 191, 2, mavlink.MAV_MISSION_TYPE_MISSION)
+    dl.on_message(fence)
+    dl.on_message(gcs)
+    assert dl.ignored == 2 and not done
+    dl.on_message(ours)
+    for seq in (0, 1):
+        other = mavlink.MAVLink_mission_item_int_message(
+            255, 190, seq, 0, 16, 0, 1, 0, 0, 0, 0, 1, 1, 0.0, 0
+        )
+        dl.on_message(other)  # the GCS's copy: ignored
+        dl.on_message(
+            mavlink.MAVLink_mission_item_int_message(
+                1, 191, seq, 0, 16, 0, 1, 0, 0, 0, 0, 471234567 + seq, 85000000, 0.0, 0
+            )
+        )
+    assert done and done[0][0] == [(47.1234568, 8.5)]
+
+
+# --------------------------------------------------------------------- 9: signing
+
+
+def test_signing_passphrase_is_mavproxys_key(tmp_path: Path) -> None:
+    """MAVProxy's `signing setup PASSPHRASE` loads SHA-256 of the text
+    (mavproxy_signing.py passphrase_to_key); the service derives the same key."""
+    path = tmp_path / "phrase"
+    path.write_text("correct horse battery staple\n", encoding="utf-8")
+    expect = hashlib.sha256(b"correct horse battery staple").digest()
+    assert load_signing_passphrase(path) == expect == passphrase_key("correct horse battery staple")
+
+
+# ---------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize(
+    ("doc", "expected"),
+    [
+        ({"autopilot": {"turn_rate_max": 120}}, "autopilot.turn_rate_max: unknown key"),
+        ({"autopilot": {"loop_rate_hz": 5}}, "autopilot.loop_rate_hz = 5"),
+        (
+            {"mavlink": {"signing_key_file": "k", "signing_passphrase_file": "p"}},
+            "mavlink.signing_passphrase_file = 'p': give either it or mavlink.signing_key_file",
+        ),
+        (
+            {"sensors": {"lidar": {"endpoint": "udpin:127.0.0.1:14550"}}},
+            "sensors.lidar.endpoint = 'udpin:127.0.0.1:14550': must differ from mavlink.endpoint",
+        ),
+        ({"guidance": {"rate_hz": 45}}, "guidance.rate_hz = 45: the autopilot streams at most"),
+        (
+            {"guidance": {"cruise_speed_m_s": 2.5}, "autopilot": {"speed_max_m_s": 2.0}},
+            "guidance.cruise_speed_m_s = 2.5: the autopilot clamps GUIDED speeds",
+        ),
+    ],
+)
+def test_bad_autopilot_input_is_one_line(doc: dict[str, Any], expected: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        parse_config(doc, "rover.yaml")
+    text = str(info.value)
+    assert "\n" not in text and text.startswith("rover.yaml: ")
+    assert expected in text, text
+
+
+# ------------------------------------------------------------------ end to end
+
+
+@pytest.mark.parametrize("limits", ["parm", "ardupilot"])
+@pytest.mark.parametrize("name", ["box", "u-trap", "long-wall"])
+def test_end_to_end_as_on_a_real_rover(name: str, limits: str, tmp_path: Path) -> None:
+    """box, u-trap and long-wall with the autopilot's limits of the parameter file and
+    with ArduPilot's defaults (r_S then +2 m), a ground station resetting the streams
+    every 15 s (MAVProxy), a forward rangefinder of the autopilot streamed only in
+    EXTRA3 until asked, the lidar bridge leaving frame 0: the goal, clearance >= B_S
+    from the simulator's truth, no collision."""
+    blocks: dict[str, Any] = {"sensors": {"rangefinders": [FRONT_RANGEFINDER]}}
+    if limits == "ardupilot":
+        blocks["autopilot"] = ARDUPILOT_LIMITS
+    sc = _with(scenario(name), **blocks)
+
+    async def main() -> float:
+        sim, svc = await _start(sc, tmp_path)
+        for k in range(1, int(sc.timeout_s // 15) + 1):
+            sim.at(15.0 * k, gcs_stream_reset)
+        ap = await _to_the_end(sim, svc, timeout=sc.timeout_s + 60.0)
+        assert ap.interval_of(132) == pytest.approx(0.1)
+        return at_goal(ap, sc)
+
+    clearance = run_async(main, 300.0)
+    assert clearance >= sc.guidance.safety_margin_m
+    print(f"\n{name} ({limits}): clearance {clearance:.3f} m")
