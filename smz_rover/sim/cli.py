@@ -11,6 +11,7 @@ import argparse
 import asyncio
 import contextlib
 import logging
+import math
 import signal
 import sys
 from collections.abc import Sequence
@@ -19,6 +20,7 @@ from typing import Any
 from smz_rover.config import ConfigError
 from smz_rover.mavlink.signing import load_signing_key
 from smz_rover.scenario.model import load_scenario
+from smz_rover.sim.autopilot import EKF_ORIGIN_DELAY_S
 from smz_rover.sim.faults import KINDS, Fault, FaultError, parse_fault
 from smz_rover.sim.run import DEFAULT_ENDPOINT, run_sim
 
@@ -38,6 +40,17 @@ def _positive(text: str) -> float:
 def _non_negative(text: str) -> float:
     value = _positive(text) if text.strip() not in ("0", "0.0") else 0.0
     return value
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        number = float(value)
+    except ValueError:
+        number = math.nan
+    if not sep or not name or not math.isfinite(number):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=NUMBER")
+    return name.strip().upper(), number
 
 
 def _fault(text: str) -> Fault:
@@ -116,6 +129,29 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="drop received frames not signed with that key (needs --signing-key-file)",
     )
+    p.add_argument(
+        "--ekf-origin-delay",
+        type=_non_negative,
+        default=EKF_ORIGIN_DELAY_S,
+        metavar="S",
+        help="seconds after boot before the EKF has an origin (no LOCAL_POSITION_NED, "
+        f"GUIDED or arming before; default {EKF_ORIGIN_DELAY_S:g})",
+    )
+    p.add_argument(
+        "--lidar-connect",
+        metavar="ENDPOINT",
+        help="the lidar bridge sends on its own link there (the service's "
+        "sensors.lidar.endpoint) instead of through the autopilot's",
+    )
+    p.add_argument(
+        "--param",
+        type=_param,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set an autopilot parameter (e.g. ATC_STR_RAT_MAX=120, SCHED_LOOP_RATE=50, "
+        "PRX1_TYPE=2, MAV1_OPTIONS=4); repeatable",
+    )
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")  # fmt: skip
 
 
@@ -177,6 +213,9 @@ async def _main(scenario: Any, args: argparse.Namespace) -> Any:
         stop=stop,
         signing_key=_signing_key(args),
         require_signing=args.require_signing,
+        ekf_origin_delay_s=args.ekf_origin_delay,
+        lidar_endpoint=args.lidar_connect,
+        params=dict(args.param) or None,
     )
 
 
