@@ -322,16 +322,6 @@ class Config(_Strict):
         return self
 
     @model_validator(mode="after")
-    def _autopilot_limits(self) -> Config:
-        ap = self.autopilot
-        if self.guidance.rate_hz > ap.stream_rate_max_hz:
-            raise ValueError(
-                f"guidance.rate_hz = {self.guidance.rate_hz:g}: the autopilot streams at most "
-                f"0.8 x autopilot.loop_rate_hz = {ap.stream_rate_max_hz:g} Hz"
-            )
-        return self
-
-    @model_validator(mode="after")
     def _fleet_needs_telemetry(self) -> Config:
         if self.fleet.enabled and not self.telemetry.enabled:
             raise ValueError(

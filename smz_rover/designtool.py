@@ -22,6 +22,13 @@ def sensor_warnings(cfg: Config, report: DesignReport) -> list[str]:
             f"vehicle.footprint_radius_m = {cfg.vehicle.footprint_radius_m:g} m: "
             "the clearance B_S would not cover the footprint"
         )
+    ceiling = cfg.autopilot.stream_rate_max_hz
+    if cfg.guidance.rate_hz > ceiling:
+        out.append(
+            f"guidance.rate_hz = {cfg.guidance.rate_hz:g} Hz is above what the autopilot "
+            f"streams (0.8 x autopilot.loop_rate_hz = {ceiling:g} Hz): the pose is asked "
+            f"for at {ceiling:g} Hz and some ticks run without a new one"
+        )
     blind = cfg.sensors.blind_ahead(report.sensor_range_needed_m)
     if blind:
         out.append(

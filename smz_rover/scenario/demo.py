@@ -62,6 +62,9 @@ async def run_demo(scenario: Scenario, *, dashboard: bool, http_port: int, linge
             scenario,
             "udpin:127.0.0.1:0",
             stop=sim_stop,
+            # A scenario's world (moving obstacles) is timed from the start: the
+            # autopilot has its EKF origin at once, as after a warm boot.
+            ekf_origin_delay_s=0.0,
             on_ready=lambda ap, link: ready.set_result((ap, _port_of(link))),
         )
     )

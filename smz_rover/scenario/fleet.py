@@ -559,6 +559,9 @@ async def _run(
                     run.scenario,
                     "udpin:127.0.0.1:0",
                     lockstep_period_s=period,
+                    # A scenario's world (moving obstacles) is timed from the start: the
+                    # autopilot has its EKF origin at once, as after a warm boot.
+                    ekf_origin_delay_s=0.0,
                     duration_s=timeout + 2 * period,
                     stop=stop,
                     on_ready=on_ready,

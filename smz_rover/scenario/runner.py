@@ -150,6 +150,9 @@ async def run_scenario(
             scenario,
             "udpin:127.0.0.1:0",
             seed=seed,
+            # A scenario's world (moving obstacles) is timed from the start: the
+            # autopilot has its EKF origin at once, as after a warm boot.
+            ekf_origin_delay_s=0.0,
             lockstep_period_s=period,
             duration_s=scenario.timeout_s + 2 * period,
             stop=stop,

@@ -425,7 +425,6 @@ def test_signing_passphrase_is_mavproxys_key(tmp_path: Path) -> None:
             {"sensors": {"lidar": {"endpoint": "udpin:127.0.0.1:14550"}}},
             "sensors.lidar.endpoint = 'udpin:127.0.0.1:14550': must differ from mavlink.endpoint",
         ),
-        ({"guidance": {"rate_hz": 45}}, "guidance.rate_hz = 45: the autopilot streams at most"),
         (
             {"guidance": {"cruise_speed_m_s": 2.5}, "autopilot": {"speed_max_m_s": 2.0}},
             "guidance.cruise_speed_m_s = 2.5: the autopilot clamps GUIDED speeds",
