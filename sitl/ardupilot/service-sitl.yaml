@@ -1,5 +1,7 @@
 # smz-rover service config for ArduPilot SITL (see sitl/ardupilot/README.md).
-# sim_vehicle.py ... --out udp:127.0.0.1:14550  sends MAVLink here.
+# sim_vehicle.py's MAVProxy already sends MAVLink here (its --out 127.0.0.1:14550;
+# add no second --out). MAVProxy resets the streams every 15 s on this channel; the
+# service asks again within a second (or: MAVProxy `set streamrate -1`).
 vehicle_id: sitl1
 mavlink:
   endpoint: udpin:127.0.0.1:14550
