@@ -346,7 +346,7 @@ class Service:
     async def _shutdown(self) -> None:
         # From here on no tick runs: link.close() awaits, and a pose arriving or a
         # deadline firing meanwhile would otherwise send a motion setpoint after the
-        # stop, leaving the rover driving until GUID_TIMEOUT.
+        # stop, leaving the rover driving until the autopilot's 3 s GUIDED timeout.
         self._stopping = True
         if self._deadline is not None:
             self._deadline.cancel()
@@ -672,7 +672,7 @@ class Service:
         self.reached = False
         self.gstate = None
         # Idle from here on sends nothing, and the autopilot would keep the last
-        # setpoint until its GUID_TIMEOUT: one stop first. Harmless after a real reboot
+        # setpoint for its 3 s GUIDED timeout: one stop first. Harmless after a real reboot
         # (MANUAL, disarmed); what keeps a spoofed or corrupted boot time from letting
         # the rover coast on.
         self._send_setpoint(0.0, 0.0)
@@ -1042,7 +1042,7 @@ class Service:
             self._event("disengage", f"idle: {new.reason}", SEV_NOTICE)
             if not self.link_up:
                 # Heartbeats lost, but the uplink may still work: one stop is worth a
-                # try rather than waiting for the autopilot's GUID_TIMEOUT.
+                # try rather than waiting for the autopilot's 3 s GUIDED timeout.
                 self._send_setpoint(0.0, 0.0)
 
     def _watchdog(self, now: float) -> None:

@@ -218,4 +218,7 @@ def test_sitl_service_config_is_valid() -> None:
         for line in (REPO / "sitl" / "ardupilot" / "smz-rover.parm").read_text().splitlines()
         if line.strip() and not line.startswith("#")
     }
-    assert {"FRAME_CLASS", "SERVO1_FUNCTION", "SERVO3_FUNCTION", "PRX1_TYPE"} <= names
+    # PRX1_TYPE is only a comment: set it only when the autopilot itself is fed
+    # OBSTACLE_DISTANCE (else arming fails with "PRX1: No Data"; docs/service.md).
+    assert {"FRAME_CLASS", "SERVO1_FUNCTION", "SERVO3_FUNCTION", "RNGFND1_ORIENT"} <= names
+    assert "PRX1_TYPE" not in names and "GUID_TIMEOUT" not in names
