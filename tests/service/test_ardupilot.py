@@ -287,6 +287,9 @@ def test_ground_station_stream_reset_is_undone_within_a_second(
         assert service is not None
         assert service.status()["counters"]["stream_reasks"] >= 2  # pose and attitude
         at_goal(ap, sc)
+        stale = [k.t for k in svc.ticks if k.t >= t_reset and k.decision.reason == "pose stale"]
+        print(f"\nreset at {t_reset:.3f} s: asked again after {again[0] - t_reset:.3f} s, "
+              f"{len(stale)} pose-stale ticks")  # fmt: skip
 
     with caplog.at_level(logging.WARNING, logger="smz_rover.service"):
         run_async(main, 120.0)
@@ -342,6 +345,33 @@ def test_parameter_download_does_not_trip_the_pose_failsafe(tmp_path: Path) -> N
         at_goal(ap, sc)
 
     run_async(main, 120.0)
+
+
+def test_mavproxy_start_up_on_the_service_channel(tmp_path: Path) -> None:
+    """MAVProxy starting on the service's channel does both at once: a parameter
+    download (4x slower streams) and REQUEST_DATA_STREAM(ALL, 4 Hz) (mavproxy.py
+    set_stream_rates): the pose comes at 1 Hz until the service asks again. Measured:
+    how many ticks the rover is stopped for ("pose stale"), and that it then drives on
+    to the goal. (Before: stopped to the end of the download and beyond.)"""
+    sc = scenario("box")
+
+    async def main() -> int:
+        sim, svc = await _start(sc, tmp_path)
+        t_drive = await within(sim.when(_driving), 30.0, "the rover driving")
+
+        def start_up(ap: Autopilot) -> None:
+            gcs_param_download(ap)
+            gcs_stream_reset(ap)
+
+        t_gcs = await within(sim.at(t_drive + 0.5, start_up), 30.0, "MAVProxy")
+        ap = await _to_the_end(sim, svc)
+        at_goal(ap, sc)
+        stale = [k for k in svc.ticks if k.t >= t_gcs and k.decision.reason == "pose stale"]
+        return len(stale)
+
+    stale = run_async(main, 120.0)
+    print(f"\nMAVProxy start-up: {stale} pose-stale ticks")
+    assert stale <= 10  # under half a second stopped, then on to the goal
 
 
 # --------------------------------------------------------------- 8: mission download
