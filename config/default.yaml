@@ -39,6 +39,7 @@ sensors:
     min_range_m: 0.05
     max_range_m: 12.0
     rate_hz: 10
+    endpoint: null              # a second link for range messages only (wiring (c), docs/service.md)
     frame: body                 # body (as ArduPilot reads it, frame field ignored), north, auto
   rangefinders: []              # DISTANCE_SENSORs: [{orientation: 0..7, min_range_m, max_range_m, fov_deg, rate_hz}]
   rangefinder_component_id: 1
@@ -58,6 +59,7 @@ mavlink:
   autopilot_system_id: 1
   autopilot_component_id: 1
   signing_key_file: null        # 32 raw bytes or 64 hex digits: sign what we send
+  signing_passphrase_file: null # or a passphrase: key = SHA-256 of it, as MAVProxy's `signing setup`
   require_signing: false        # drop every incoming frame not signed with that key
 
 service:
@@ -86,3 +88,11 @@ fleet:                          # other rovers' telemetry states as SMZ obstacle
   enabled: false                # needs telemetry.enabled: the states come over its zenoh session
   range_m: 10.0                 # rovers farther than this (edge to edge) are ignored
   max_age_s: 1.0                # states older than this are ignored
+
+autopilot:                      # what the autopilot's parameters set (sitl/ardupilot/smz-rover.parm)
+  turn_rate_max_deg_s: 720      # ATC_STR_RAT_MAX (ArduPilot's default 120); 0 = no limit
+  turn_accel_max_deg_s2: 0      # ATC_STR_ACC_MAX (default 120); 0 = no limit
+  accel_max_m_s2: 0             # ATC_ACCEL_MAX (default 1); 0 = no limit
+  decel_max_m_s2: 0             # ATC_DECEL_MAX (default 0 = ATC_ACCEL_MAX)
+  speed_max_m_s: 2.0            # WP_SPEED: GUIDED speeds are clamped to it
+  loop_rate_hz: 50              # SCHED_LOOP_RATE: streams at most 0.8 x this
