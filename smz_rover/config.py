@@ -22,7 +22,7 @@ from pydantic import (
     model_validator,
 )
 
-from smz_rover.core.params import Gains, Vehicle
+from smz_rover.core.params import AutopilotLimits, Gains, Vehicle
 
 
 class ConfigError(ValueError):
@@ -91,8 +91,13 @@ class LidarConfig(_Strict):
     min_range_m: NonNegFloat = 0.05
     max_range_m: PosFloat = 12.0
     rate_hz: Annotated[float, Field(gt=0.0, le=100.0)] = 10.0
-    # How to read OBSTACLE_DISTANCE's frame: as sent ("auto"), always body, always north.
-    frame: Literal["auto", "body", "north"] = "auto"
+    # A second MAVLink endpoint, for range messages only, where the bridge talks to the
+    # service directly (wiring (c) of docs/service.md); null = through the autopilot link.
+    endpoint: Annotated[str, AfterValidator(_valid_endpoint)] | None = None
+    # How to read OBSTACLE_DISTANCE: body-relative (as ArduPilot's AP_Proximity_MAV does,
+    # whatever the frame field says; bridges written for ArduPilot leave it 0), always
+    # north-aligned, or as the frame field says ("auto": 12 body, anything else north).
+    frame: Literal["auto", "body", "north"] = "body"
 
 
 class RangefinderConfig(_Strict):
@@ -208,15 +213,64 @@ class MavlinkConfig(_Strict):
     # everything we send is signed; require_signing also drops every incoming frame
     # that is not signed with it.
     signing_key_file: FsPathText | None = None
+    # Or a passphrase (a text file), turned into the key as MAVProxy's `signing setup`
+    # does: SHA-256 of the text.
+    signing_passphrase_file: FsPathText | None = None
     require_signing: bool = False
 
     @model_validator(mode="after")
     def _signing(self) -> MavlinkConfig:
-        if self.require_signing and self.signing_key_file is None:
+        if self.signing_key_file is not None and self.signing_passphrase_file is not None:
             raise ValueError(
-                "mavlink.require_signing = True: needs mavlink.signing_key_file (the key)"
+                f"mavlink.signing_passphrase_file = {self.signing_passphrase_file!r}: give "
+                "either it or mavlink.signing_key_file, not both"
+            )
+        if (
+            self.require_signing
+            and self.signing_key_file is None
+            and self.signing_passphrase_file is None
+        ):
+            raise ValueError(
+                "mavlink.require_signing = True: needs mavlink.signing_key_file (the key) "
+                "or mavlink.signing_passphrase_file"
             )
         return self
+
+
+class AutopilotConfig(_Strict):
+    """The autopilot's own limits, as its parameters set them (defaults: the values
+    ``sitl/ardupilot/smz-rover.parm`` loads; ArduPilot's own are in brackets). The design
+    uses them (``core.design.autopilot_terms``): a turn rate above ATC_STR_RAT_MAX is
+    not executed, and ATC_STR_ACC_MAX makes reaching a turn rate take time."""
+
+    turn_rate_max_deg_s: NonNegFloat = 720.0  # ATC_STR_RAT_MAX [120], 0 = no limit
+    turn_accel_max_deg_s2: NonNegFloat = 0.0  # ATC_STR_ACC_MAX [120], 0 = no limit
+    accel_max_m_s2: NonNegFloat = 0.0  # ATC_ACCEL_MAX [1], 0 = no limit
+    decel_max_m_s2: NonNegFloat = 0.0  # ATC_DECEL_MAX [0 = ATC_ACCEL_MAX]
+    speed_max_m_s: PosFloat = 2.0  # WP_SPEED [2]: GUIDED speeds are clamped to it
+    loop_rate_hz: Annotated[float, Field(ge=10.0, le=400.0)] = 50.0  # SCHED_LOOP_RATE [50]
+
+    @property
+    def stream_rate_max_hz(self) -> float:
+        """The fastest rate SET_MESSAGE_INTERVAL accepts: 0.8 x SCHED_LOOP_RATE."""
+        return 0.8 * self.loop_rate_hz
+
+    def limits(self) -> AutopilotLimits:
+        return AutopilotLimits(
+            math.radians(self.turn_rate_max_deg_s),
+            math.radians(self.turn_accel_max_deg_s2),
+        )
+
+    def parameters(self) -> dict[str, float]:
+        """The same limits as ArduPilot parameter names and units."""
+        return {
+            "ATC_STR_RAT_MAX": self.turn_rate_max_deg_s,
+            "ATC_STR_ACC_MAX": self.turn_accel_max_deg_s2,
+            "ATC_ACCEL_MAX": self.accel_max_m_s2,
+            "ATC_DECEL_MAX": self.decel_max_m_s2,
+            "WP_SPEED": self.speed_max_m_s,
+            "SCHED_LOOP_RATE": self.loop_rate_hz,
+        }
 
 
 class ServiceConfig(_Strict):
@@ -333,6 +387,17 @@ class Config(_Strict):
     telemetry: TelemetryConfig = TelemetryConfig()
     fleet: FleetConfig = FleetConfig()
     record: RecordConfig = RecordConfig()
+    autopilot: AutopilotConfig = AutopilotConfig()
+
+    @model_validator(mode="after")
+    def _range_endpoint(self) -> Config:
+        ep = self.sensors.lidar.endpoint
+        if ep is not None and ep.strip() == self.mavlink.endpoint.strip():
+            raise ValueError(
+                f"sensors.lidar.endpoint = {ep!r}: must differ from mavlink.endpoint (it is "
+                "a second link, for the range messages only)"
+            )
+        return self
 
     @model_validator(mode="after")
     def _fleet_needs_telemetry(self) -> Config:
@@ -398,6 +463,7 @@ class Config(_Strict):
             goal_tolerance_m=g.goal_tolerance_m,
             clearance_guard=g.clearance_guard,
             impact_expiry_s=g.impact_expiry_s,
+            limits=self.autopilot.limits(),
         )
 
 
@@ -501,9 +567,20 @@ def parse_config(data: Any, source: str = "config") -> Config:
         raise ConfigError(f"{source}: {format_validation_error(exc)}") from None
     try:
         check_admissible(cfg.vehicle.core(), cfg.gains())
+        check_autopilot(cfg)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
     return cfg
+
+
+def check_autopilot(cfg: Config) -> None:
+    """What the autopilot would not execute, as one-line ConfigErrors (after (10)/(18))."""
+    ap = cfg.autopilot
+    if cfg.guidance.cruise_speed_m_s > ap.speed_max_m_s:
+        raise ConfigError(
+            f"guidance.cruise_speed_m_s = {cfg.guidance.cruise_speed_m_s:g}: the autopilot "
+            f"clamps GUIDED speeds to autopilot.speed_max_m_s (WP_SPEED) = {ap.speed_max_m_s:g}"
+        )
 
 
 def load_config(path: str | FsPath | None = None) -> Config:
