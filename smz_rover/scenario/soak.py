@@ -77,7 +77,9 @@ MIN_FIT_SPAN_S = 900.0
 LONG_MIN_FIT_SPAN_S = 120.0  # the long run's verdict is on counted bytes: no steps
 MEMORY_KEYS = ("rss_mb", "heap_mb", "py_mb")  # the verdict's; py_kblocks is reported only
 LONG_INDEX = 1_000_000  # scenario index of the long run (never one of the many runs)
-LONG_RATE_HZ = 50.0
+# The fastest a pose-synchronised loop runs on Rover: its streams stop at 0.8 x
+# SCHED_LOOP_RATE = 40 Hz (config.AutopilotConfig.stream_rate_max_hz).
+LONG_RATE_HZ = 40.0
 LONG_SAMPLE_EVERY_S = 20.0
 # A run gets this much wall time beyond its simulated timeout before it counts as a
 # hang (the lockstep runs at 10-50x real time; 1x would already be a stall).

@@ -185,8 +185,11 @@ def test_rotation_at_the_size_limit_loses_nothing(tmp_path: Path) -> None:
         states += [m for t, m in topics if t == "smz/rover1/telemetry/state"]
     ts = [s["t"] for s in states]
     assert ts == sorted(ts) and len(ts) == len(set(ts))
-    assert svc.service is not None
-    assert len(ts) >= svc.service.counters.ticks - 3  # every tick with a pose, across files
+    assert svc.service is not None and sim.ap is not None
+    # Every tick with a pose, across files: the autopilot sends none before its EKF
+    # origin exists (ekf_origin_delay_s after boot), so those first ticks publish nothing.
+    blind = round(sim.ap.ekf_origin_delay_s * sc.guidance.rate_hz)
+    assert len(ts) >= svc.service.counters.ticks - blind - 3
 
 
 def test_recorder_rotation_keeps_the_newest(tmp_path: Path) -> None:
