@@ -196,6 +196,9 @@ def test_rover2_cannot_publish_as_rover1(
     """rover2's credentials put on smz/rover1/**: the router denies it, and rover1's
     neighbours (rover3's service subscriber, and a dashboard) never see it, while
     rover2's own states, put after the forged ones on the same link, reach them.
+    In the last round rover1 itself is silent, so a forgery let through would be
+    rover3's latest rover1 state when rover2's marker (put after it, same links) has
+    arrived: the check cannot miss it between two genuine states.
     Break: drop ``access_control`` from router_settings -> rover3 hears the forged
     rover1 at north = -99 (observed)."""
     rover1 = TelemetryPublisher(
@@ -219,9 +222,10 @@ def test_rover2_cannot_publish_as_rover1(
         forger = member(fleet_dir, "rover2", router, sessions)
         t = [0.0]
 
-        def tick() -> None:
+        def tick(rover1_speaks: bool = True) -> None:
             t[0] += 0.02
-            rover1.offer_state(_state(t[0], "rover1", north=5.0))
+            if rover1_speaks:
+                rover1.offer_state(_state(t[0], "rover1", north=5.0))
             rover3.offer_state(_state(t[0], "rover3", north=-5.0))
             for leaf in (keys.STATE, keys.EVENTS, "anything"):
                 forger.put(
@@ -237,15 +241,23 @@ def test_rover2_cannot_publish_as_rover1(
         wait_for(
             "rover3 hears rover1 and rover2", lambda: {"rover1", "rover2"} <= set(heard()), tick
         )
+        wait_for("rover1's states reach rover3", lambda: heard()["rover1"]["t"] > 0)
         for _ in range(50):  # more forgeries, each followed by rover2's own state
             tick()
+        rover1_last = t[0]
+        wait_for(
+            "rover1's last state reaches rover3 (none left in flight)",
+            lambda: heard()["rover1"]["t"] >= rover1_last,
+        )
+        for _ in range(10):  # forgeries only, while rover1 is silent
+            tick(rover1_speaks=False)
         marker = t[0]
         wait_for(
             "rover2's last state reaches rover3",
             lambda: heard()["rover2"]["t"] >= marker,
         )
-        wait_for("rover1's states reach rover3", lambda: heard()["rover1"]["t"] > 0)
         assert heard()["rover1"]["north"] == 5.0
+        assert heard()["rover1"]["t"] == pytest.approx(rover1_last)
         assert rover3.fleet_stats["not_own"] == 0
         dash_seen = []
         while not seen.empty():
