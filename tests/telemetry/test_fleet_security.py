@@ -273,36 +273,56 @@ def test_rover2_cannot_publish_as_rover1(
 def test_a_dashboard_cannot_put_anything(
     fleet_dir: Path, router: str, endpoint: str, sessions: list[Any]
 ) -> None:
-    """The dashboard's credentials put on its own key, on a rover's and on keys outside
-    smz/: nothing reaches a subscriber on the router's other side; the same session's
-    query (sent after the puts, on the same link) is answered.
-    Break: 'put' added to the dashboard's ingress rule -> rover1's subscriber sees
-    the puts (observed)."""
-    listener = member(fleet_dir, "rover1", router, sessions)
-    got: queue.Queue[str] = queue.Queue()
-    listener.declare_subscriber(
-        f"{keys.ROOT}/*/telemetry/state", lambda s: got.put(str(s.key_expr))
-    )
-    listener.declare_queryable(
-        keys.vehicle_key("rover1", keys.STATUS),
-        lambda q: q.reply(keys.vehicle_key("rover1", keys.STATUS), "{}"),
-    )
+    """The dashboard's credentials put (and delete) on its own key, on rovers' keys and
+    on a key outside smz/: nothing of it leaves the router. The listener on the
+    router's other side holds the router's credentials, which the router forwards
+    everything to, so only the router's ingress check can stop the puts; it
+    subscribes to ``**`` (a rover2 put reaching it is the subscriber's positive
+    control) and answers the dashboard's query, which the dashboard sends after its
+    puts: on the same links, so a put let through would have been delivered first.
+    Break: 'put' added to the dashboard's ingress rule -> the listener receives the
+    smz/ puts (observed); 'delete' too -> the delete (observed)."""
+    listener = member(fleet_dir, ROUTER, router, sessions)
+    got: queue.Queue[tuple[str, str]] = queue.Queue()
+    listener.declare_subscriber("**", lambda s: got.put((str(s.key_expr), str(s.kind))))
+    status_key = keys.vehicle_key("rover1", keys.STATUS)
+    listener.declare_queryable(status_key, lambda q: q.reply(status_key, "{}"))
+    rover2 = member(fleet_dir, "rover2", router, sessions)
+    control = keys.vehicle_key("rover2", keys.STATE)
+    heard: list[tuple[str, str]] = []
+
+    def drain() -> None:
+        while not got.empty():
+            heard.append(got.get())
+
+    def rover2_puts() -> None:
+        rover2.put(control, json.dumps(_state(1.0, "rover2", north=7.0)))
+        drain()
+
+    wait_for("the listener hears rover2", lambda: any(k == control for k, _ in heard), rover2_puts)
     dash = member(fleet_dir, DASHBOARD, router, sessions)
+    forged = json.dumps(_state(1.0, "rover1", north=-99.0))
+    targets = (
+        keys.vehicle_key(DASHBOARD, keys.STATE),
+        keys.vehicle_key("rover1", keys.STATE),
+        keys.vehicle_key("rover2", keys.EVENTS),
+        status_key,
+        "elsewhere/anything",
+    )
     answered: list[str] = []
     deadline = time.monotonic() + WAIT_S
     while not answered:
         assert time.monotonic() < deadline, "the dashboard's query was never answered"
-        for key in (
-            keys.vehicle_key(DASHBOARD, keys.STATE),
-            keys.vehicle_key("rover1", keys.STATE),
-            keys.vehicle_key("rover2", keys.STATE),
-        ):
-            dash.put(key, json.dumps(_state(1.0, "rover1", north=-99.0)))
-        for reply in dash.get(keys.vehicle_key("rover1", keys.STATUS), timeout=2.0):
+        for key in targets:
+            dash.put(key, forged)
+            dash.delete(key)
+        for reply in dash.get(status_key, timeout=2.0):
             if reply.ok is not None:
                 answered.append(str(reply.ok.key_expr))
-    assert answered == [keys.vehicle_key("rover1", keys.STATUS)]
-    assert got.empty(), got.get()
+    assert answered == [status_key]
+    heard.clear()
+    drain()
+    assert [k for k, _ in heard if k != control] == []
 
 
 def test_a_state_not_the_senders_own_is_refused_and_counted(
