@@ -29,6 +29,7 @@ from smz_rover.telemetry.zconfig import config_from
 ROVERS = ("rover1", "rover2", "rover3")
 DASHBOARD = "ops"
 ROUTER = "router"
+FORMER = "rover9"  # a certificate of the fleet's CA whose id left the fleet
 WAIT_S = 20.0  # for a link or a first delivery, on a loaded two-core machine
 
 
@@ -36,6 +37,7 @@ WAIT_S = 20.0  # for a link or a first delivery, on a loaded two-core machine
 def fleet_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("fleet")
     make_fleet_certs(out, ROVERS, [DASHBOARD], router=ROUTER)
+    make_fleet_certs(out, [FORMER])  # the same CA, not in access_control
     return out
 
 
@@ -323,6 +325,71 @@ def test_a_dashboard_cannot_put_anything(
     heard.clear()
     drain()
     assert [k for k, _ in heard if k != control] == []
+
+
+def test_a_fleet_certificate_not_in_access_control_gets_nothing(
+    fleet_dir: Path, router: str, endpoint: str, sessions: list[Any]
+) -> None:
+    """A member that left the fleet (docs/fleet.md, rotation) still has a certificate
+    of the fleet's CA: TLS admits it (its link opens), and the access control, which
+    does not name it, denies all it sends: its states, as itself or as rover1, reach
+    neither rover3's service nor a listener the router forwards everything to. It is
+    also what stands between the fleet and a server certified by a public CA that
+    zenoh's connecting side trusts (docs/fleet.md): such a node matches no subject.
+    The positive control: rover2's state, put after each of its puts, heard by both;
+    the last forged put precedes the awaited marker by ten rounds.
+    Break: ``default_permission: allow`` in acl.access_control_block -> rover3 hears
+    rover9 (observed)."""
+    former = member(fleet_dir, FORMER, router, sessions)
+    assert len(list(former.info.routers_zid())) == 1  # TLS let it in
+    rover3 = TelemetryPublisher(
+        telemetry(fleet_dir, "rover3", connect=[endpoint]),
+        "rover3",
+        fleet=FleetConfig(enabled=True),
+    )
+    listener = member(fleet_dir, ROUTER, router, sessions)
+    got: queue.Queue[tuple[str, float]] = queue.Queue()
+    listener.declare_subscriber(
+        f"{keys.ROOT}/**",
+        lambda s: got.put((str(s.key_expr), json.loads(s.payload.to_bytes())["t"])),
+    )
+    rover2 = member(fleet_dir, "rover2", router, sessions)
+    control = keys.vehicle_key("rover2", keys.STATE)
+    listened: list[tuple[str, float]] = []
+    t = [0.0]
+
+    def put_rover2(at: float) -> None:
+        rover2.put(control, json.dumps(_state(at, "rover2", north=7.0)))
+
+    def tick() -> None:
+        t[0] += 0.02
+        for rid in (FORMER, "rover1"):
+            former.put(
+                keys.vehicle_key(rid, keys.STATE), json.dumps(_state(t[0], rid, north=-99.0))
+            )
+        put_rover2(t[0])
+
+    def listener_has(at: float) -> bool:
+        while not got.empty():
+            listened.append(got.get())
+        return any(k == control and when >= at for k, when in listened)
+
+    try:
+        assert rover3.start()
+        heard = lambda: {n["vehicle_id"]: n for n in rover3.neighbours()}  # noqa: E731
+        wait_for("rover3 hears rover2", lambda: "rover2" in heard(), tick)
+        for _ in range(40):
+            tick()
+        for _ in range(10):  # rover2 only: the forgeries are ten rounds behind
+            t[0] += 0.02
+            put_rover2(t[0])
+        marker = t[0]
+        wait_for("rover2's last state reaches rover3", lambda: heard()["rover2"]["t"] >= marker)
+        wait_for("rover2's last state reaches the listener", lambda: listener_has(marker))
+        assert set(heard()) == {"rover2"}, heard()
+        assert {k for k, _ in listened} == {control}
+    finally:
+        rover3.close()
 
 
 def test_a_state_not_the_senders_own_is_refused_and_counted(
@@ -645,3 +712,27 @@ def test_a_listening_rover_admits_only_the_fleet(
         assert len(list(ok.info.peers_zid()) + list(ok.info.routers_zid())) == 1
     finally:
         rover1.close()
+
+
+def test_zenoh_tls_has_no_switch_for_the_public_roots() -> None:
+    """docs/fleet.md states a condition because zenoh's connecting side adds the public
+    Web PKI roots to ``root_ca_certificate`` with no key to turn that off (zenoh's
+    io/zenoh-links/zenoh-link-tls/src/utils.rs, ``TlsClientConfig::new``). These are
+    all the TLS keys of the installed wheel; a zenoh upgrade that adds one (such a
+    switch, or a CRL) fails here, so that the doc and acl.tls_block are revisited.
+    Unknown keys are refused, so the list is the whole story."""
+    tls = json.loads(zenoh.Config().get_json("transport/link/tls"))
+    assert set(tls) == {
+        "root_ca_certificate",
+        "listen_private_key",
+        "listen_certificate",
+        "enable_mtls",
+        "connect_private_key",
+        "connect_certificate",
+        "verify_name_on_connect",
+        "close_link_on_expiration",
+        "so_sndbuf",
+        "so_rcvbuf",
+    }
+    with pytest.raises(zenoh.ZError, match="unknown key"):
+        zenoh.Config().insert_json5("transport/link/tls/use_webpki_roots", "false")
