@@ -171,6 +171,9 @@ class FleetView:
     def neighbours(self) -> list[dict[str, Any]]:
         return self.snapshot
 
+    def fleet_counters(self) -> dict[str, int]:
+        return self.inner.fleet_counters()
+
     def close(self) -> None:
         self.inner.close()
 

@@ -91,6 +91,7 @@ class Telemetry(Protocol):
     def event(self, kind: str, text: str, **fields: Any) -> None: ...
     def set_status_provider(self, fn: Callable[[], dict[str, Any]]) -> None: ...
     def neighbours(self) -> list[dict[str, Any]]: ...  # other rovers' states (fleet)
+    def fleet_counters(self) -> dict[str, int]: ...  # received, not_own, ... (fleet)
     def close(self) -> None: ...
 
 
@@ -1168,6 +1169,11 @@ class Service:
             "reached": self.reached,
             "link_latency_ms": round(self.link_latency_s * 1e3, 1),
             "fleet_in_view": self.fleet_in_view if self.fleet is not None else None,
+            # The fleet channel's counters (states refused as not their sender's own,
+            # ...) here too, so that status.json, not only zenoh's status, carries them.
+            "fleet_counters": self.telemetry.fleet_counters()
+            if self.fleet is not None and self.telemetry is not None
+            else None,
             "measured_rates_hz": dict(self.measured_rates),
             "counters": {
                 "ticks": c.ticks,

@@ -41,6 +41,10 @@ class TelemetryFanout:
         result: list[dict[str, Any]] = self.sinks[0].neighbours()
         return result
 
+    def fleet_counters(self) -> dict[str, int]:
+        result: dict[str, int] = self.sinks[0].fleet_counters()
+        return result
+
     def close(self) -> None:
         for sink in self.sinks:
             sink.close()

@@ -234,6 +234,9 @@ class FoxgloveSink:
     def neighbours(self) -> list[dict[str, Any]]:
         return []  # the fleet's states come over zenoh only
 
+    def fleet_counters(self) -> dict[str, int]:
+        return {}
+
     # -- lifecycle ---------------------------------------------------------------------------
 
     def start(self) -> bool:

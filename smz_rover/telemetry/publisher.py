@@ -37,6 +37,8 @@ _ERROR_LOG_EVERY = 1000
 _DUE_MAX = 4096  # samples held by an injected delay (10 s at 50 Hz, with room)
 _NEIGHBOUR_FIELDS = ("stamp", "north", "east", "footprint_m")
 _NEIGHBOURS_MAX = 256  # rovers remembered; a fleet is far smaller
+# What fleet_stats counts (docs/telemetry.md): every one is in fleet_counters().
+FLEET_COUNTERS = ("received", "bad", "not_own", "out_of_order", "forgotten")
 
 
 class TelemetryPublisher:
@@ -217,6 +219,11 @@ class TelemetryPublisher:
     def neighbours(self) -> list[dict[str, Any]]:
         """The latest valid state of every other rover heard from (any thread)."""
         return list(self._neighbours.values())
+
+    def fleet_counters(self) -> dict[str, int]:
+        """The fleet channel's counters, every one (0 if it never happened); safe from
+        any thread (zenoh's increment them: no iteration over the live Counter)."""
+        return {name: self.fleet_stats[name] for name in FLEET_COUNTERS}
 
     def _on_neighbour(self, sample: Any) -> None:
         """zenoh's thread: keep another rover's state if it is one we can use."""

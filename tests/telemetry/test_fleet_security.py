@@ -393,13 +393,15 @@ def test_a_fleet_certificate_not_in_access_control_gets_nothing(
 
 
 def test_a_state_not_the_senders_own_is_refused_and_counted(
-    fleet_dir: Path, router: str, endpoint: str, sessions: list[Any]
+    fleet_dir: Path, router: str, endpoint: str, sessions: list[Any], tmp_path: Path
 ) -> None:
     """Beyond the router: rover2 puts on its own key (allowed) states that say they are
-    rover1's, or say nothing: rover3's service refuses them, counts them (status),
-    and still takes rover2's genuine ones.
+    rover1's, or say nothing: rover3's service refuses them, counts them (zenoh's
+    status, and the service's: what status.json holds), and still takes rover2's
+    genuine ones.
     Break: remove the vehicle_id check in publisher._on_neighbour -> rover3 has
-    rover2 at north = -99 (observed)."""
+    rover2 at north = -99 (observed); ``fleet_counters`` left out of Service.status
+    (an empty dict) -> KeyError 'not_own' (observed)."""
     rover3 = TelemetryPublisher(
         telemetry(fleet_dir, "rover3", connect=[endpoint]),
         "rover3",
@@ -433,6 +435,21 @@ def test_a_state_not_the_senders_own_is_refused_and_counted(
         assert status["telemetry"]["tls"] is True and status["telemetry"]["access_control"]
         counters = status["fleet"]["counters"]
         assert counters["not_own"] >= 20 and counters["received"] >= 1
+        # status.json (service.state_dir) carries them too: the service's own status.
+        from smz_rover.config import Config
+        from smz_rover.service.daemon import Service
+        from smz_rover.service.statefile import StateWriter
+
+        service = Service(
+            Config.model_validate(
+                {"vehicle_id": "rover3", "telemetry": {"enabled": True}, "fleet": {"enabled": True}}
+            ),
+            telemetry=rover3,
+        )
+        doc = StateWriter(str(tmp_path), service.status).document(running=True)
+        written = doc["status"]["fleet_counters"]
+        assert written["not_own"] >= 20 and written["received"] >= 1
+        assert set(written) == {"received", "bad", "not_own", "out_of_order", "forgotten"}
     finally:
         rover3.close()
 
