@@ -74,6 +74,8 @@ def test_fleet_certs_makes_a_ca_and_one_certificate_per_member(fleet: Path) -> N
 def test_fleet_certs_never_overwrites_without_force(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    """Break: drop the fchmod in certs._write_private -> b.key stays 0644 after
+    --force (observed)."""
     out = tmp_path / "f"
     assert main(["fleet-certs", "--out", str(out), "--rovers", "a,b"]) == 0
     before = {p.name: p.read_bytes() for p in out.iterdir()}
@@ -82,7 +84,9 @@ def test_fleet_certs_never_overwrites_without_force(
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "b.pem: exists (use --force" in err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # c not made either
+    (out / "b.key").chmod(0o644)  # someone loosened it: --force must not keep that mode
     assert main(["fleet-certs", "--out", str(out), "--rovers", "b,c", "--force"]) == 0
+    assert stat.S_IMODE((out / "b.key").stat().st_mode) == 0o600
     after = {p.name: p.read_bytes() for p in out.iterdir()}
     assert after["b.pem"] != before["b.pem"] and after["a.pem"] == before["a.pem"]
     assert after["ca.pem"] == before["ca.pem"] and after["ca.key"] == before["ca.key"]
@@ -351,3 +355,33 @@ def test_zenoh_settings_make_every_endpoint_tls_and_nothing_else() -> None:
 def test_parse_config_accepts_a_secure_fleet(fleet: Path, tmp_path: Path) -> None:
     cfg = parse_config(yaml.safe_load(_config(tmp_path, fleet).read_text()))
     assert cfg.telemetry.tls is not None and cfg.telemetry.access_control is not None
+
+
+def test_the_systemd_unit_lets_only_the_service_user_read_the_credentials() -> None:
+    """docs/fleet.md: the credentials live in /etc/smz-rover/fleet/, owned by the
+    service's user (smz-rover), 0700/0600, and check-config, run before the service,
+    stops the start (exit 2, no restart) when that user cannot read them. The unit
+    must agree: that user, check-config without '+'/'!' (which would run it as root
+    and pass what the service itself cannot read), /etc readable (ProtectSystem makes
+    it read-only, which is enough), and nothing that hides /etc/smz-rover."""
+    repo = Path(__file__).resolve().parents[2]
+    unit: dict[str, list[str]] = {}
+    for line in (repo / "systemd" / "smz-rover.service").read_text().splitlines():
+        if "=" in line and not line.lstrip().startswith("#"):
+            key, _, value = line.partition("=")
+            unit.setdefault(key.strip(), []).append(value.strip())
+    doc = (repo / "docs" / "fleet.md").read_text()
+    assert unit["User"] == ["smz-rover"] and unit["Group"] == ["smz-rover"]
+    assert "install -d -o smz-rover -g smz-rover -m 0700 /etc/smz-rover/fleet" in doc
+    assert "install -o smz-rover -g smz-rover -m 0600" in doc
+    (pre,) = unit["ExecStartPre"]
+    assert pre.split()[0].endswith("/smz-rover") and pre.split()[1] == "check-config", pre
+    assert "2" in unit["RestartPreventExitStatus"][0].split()
+    assert unit["ProtectSystem"] == ["strict"]  # /etc read-only, still readable
+    for hiding in ("InaccessiblePaths", "TemporaryFileSystem", "BindPaths", "ReadOnlyPaths",
+                   "ProtectHome"):  # fmt: skip
+        for value in unit.get(hiding, []):
+            assert "/etc" not in value, (hiding, value)
+    # The same config file for the check and the service.
+    (start,) = unit["ExecStart"]
+    assert pre.split()[-1] == start.split()[-1] == "/etc/smz-rover/config.yaml"
