@@ -385,3 +385,22 @@ def test_the_systemd_unit_lets_only_the_service_user_read_the_credentials() -> N
     # The same config file for the check and the service.
     (start,) = unit["ExecStart"]
     assert pre.split()[-1] == start.split()[-1] == "/etc/smz-rover/config.yaml"
+
+
+def test_the_dashboards_bad_credentials_are_one_line_errors(
+    tmp_path: Path, fleet: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``smz-rover dashboard --tls-dir/--tls-name``: checked like a rover's, before any
+    session or server opens: a missing file, half the options, a key others can read,
+    a key that is not the certificate's."""
+    loose = tmp_path / "loose"
+    shutil.copytree(fleet, loose)
+    (loose / "ops.key").chmod(0o644)
+    (loose / "router.key").write_bytes((fleet / "rover2.key").read_bytes())
+    for argv, needle in (
+        (["--tls-dir", str(fleet), "--tls-name", "nobody"], "nobody.pem': no such file"),
+        (["--tls-dir", str(fleet)], "--tls-dir and --tls-name: give both"),
+        (["--tls-dir", str(loose), "--tls-name", "ops"], "readable by other users"),
+        (["--tls-dir", str(loose), "--tls-name", "router"], "is not the key of"),
+    ):
+        _one_line_error(capsys, ["dashboard", *argv], needle)
