@@ -142,6 +142,13 @@ def wait_for(what: str, done: Callable[[], bool], tick: Callable[[], None] | Non
 # ---- who may connect ------------------------------------------------------------------
 
 
+def assert_router_admits_a_member(fleet: Path, router: str, sessions: list[Any]) -> None:
+    """The positive control of a refusal, right after it: the same router still takes
+    a member (so the refusal was not a router that was not listening)."""
+    s = member(fleet, "rover1", router, sessions)
+    assert len(list(s.info.routers_zid())) == 1
+
+
 def test_fleet_members_connect_over_mutual_tls(
     fleet_dir: Path, router: str, sessions: list[Any]
 ) -> None:
@@ -160,6 +167,7 @@ def test_a_peer_without_a_certificate_cannot_connect(
     Break: ``enable_mtls: False`` in acl.tls_block -> the session opens (observed)."""
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         raw_client(router, fleet_dir / "ca.pem", None, None, sessions)
+    assert_router_admits_a_member(fleet_dir, router, sessions)
 
 
 def test_a_peer_with_a_certificate_from_another_ca_cannot_connect(
@@ -175,9 +183,10 @@ def test_a_peer_with_a_certificate_from_another_ca_cannot_connect(
             other_fleet_dir / "rover1.key",
             sessions,
         )
+    assert_router_admits_a_member(fleet_dir, router, sessions)
 
 
-def test_plain_tcp_cannot_connect(router: str, sessions: list[Any]) -> None:
+def test_plain_tcp_cannot_connect(fleet_dir: Path, router: str, sessions: list[Any]) -> None:
     conf = config_from(
         {
             "mode": "client",
@@ -187,6 +196,7 @@ def test_plain_tcp_cannot_connect(router: str, sessions: list[Any]) -> None:
     )
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         sessions.append(zenoh.open(conf))
+    assert_router_admits_a_member(fleet_dir, router, sessions)
 
 
 # ---- what members may do ------------------------------------------------------------
