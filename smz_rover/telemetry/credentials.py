@@ -126,7 +126,9 @@ def fleet_security_warnings(cfg: Config) -> list[str]:
     """What ``check-config`` warns about: a fleet whose zenoh network lets anyone in.
 
     With ``telemetry.config_file`` (which wins over the other telemetry settings)
-    the zenoh file is read with zenoh itself; a file zenoh refuses is a ConfigError."""
+    the zenoh file is read with zenoh itself; a file zenoh refuses is a ConfigError.
+    Its mutual TLS counts only on every link (``transport/link/protocols`` TLS/QUIC
+    only), its access control only with ``default_permission: deny``."""
     if not cfg.fleet.enabled:
         return []
     t = cfg.telemetry
@@ -166,7 +168,18 @@ def _file_security(path: str) -> tuple[bool, bool]:
         except Exception:
             return None
 
-    mtls = bool(get("transport/link/tls/enable_mtls")) and bool(
-        get("transport/link/tls/root_ca_certificate")
+    # Every link TLS: zenoh's own default listener is plain TCP (tcp/[::]:7447 for a
+    # router, tcp/[::]:0 for a peer), so only a protocol list without "tcp" shuts it.
+    protocols = get("transport/link/protocols")
+    tls_only = (
+        isinstance(protocols, list)
+        and bool(protocols)
+        and all(p in ("tls", "quic") for p in protocols)
     )
-    return mtls, bool(get("access_control/enabled"))
+    mtls = (
+        tls_only
+        and bool(get("transport/link/tls/enable_mtls"))
+        and bool(get("transport/link/tls/root_ca_certificate"))
+    )
+    acl = bool(get("access_control/enabled")) and get("access_control/default_permission") == "deny"
+    return mtls, acl

@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 from smz_rover.cli import main
 from smz_rover.config import AccessControlConfig, TelemetryConfig, parse_config
-from smz_rover.telemetry.acl import access_control_block, zenoh_settings
+from smz_rover.telemetry.acl import access_control_block, nested, zenoh_settings
 from smz_rover.telemetry.certs import make_fleet_certs
 from smz_rover.telemetry.credentials import check_credentials
 
@@ -278,6 +278,26 @@ def test_check_config_warns_when_the_fleet_has_no_tls_or_access_control(
     assert main(["check-config", str(with_file)]) == 0
     err = capsys.readouterr().err
     assert "no access control" in err and "mutual TLS" not in err
+    # TLS beside plain TCP (no protocol list: zenoh's default TCP listener too), and
+    # an access control that allows by default: an open network all the same.
+    # Break: the protocol-list or default_permission test out of
+    # credentials._file_security -> no warning (observed).
+    secure_doc = json.loads(json.dumps(doc))
+    secure_doc["access_control"] = nested(settings_)["access_control"]
+    for change, needle in (
+        (lambda d: d["transport"]["link"].pop("protocols"), "no mutual TLS"),
+        (lambda d: d["transport"]["link"].update(protocols=["tls", "tcp"]), "no mutual TLS"),
+        (lambda d: d["access_control"].update(default_permission="allow"), "no access control"),
+    ):
+        bad = json.loads(json.dumps(secure_doc))
+        change(bad)
+        zfile.write_text(json.dumps(bad))
+        assert main(["check-config", str(with_file)]) == 0
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and needle in err, (bad, err)
+    zfile.write_text(json.dumps(secure_doc))
+    assert main(["check-config", str(with_file)]) == 0
+    assert capsys.readouterr().err == ""
 
 
 # ---- the access-control block (pure) -----------------------------------------------------
