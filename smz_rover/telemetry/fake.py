@@ -75,6 +75,7 @@ class FakeServiceDriver:
             "reached": False,
             "link_latency_ms": 0.0,
             "fleet_in_view": None,
+            "fleet_counters": None,
             "measured_rates_hz": {},
             "counters": {
                 "ticks": self.ticks,
