@@ -41,8 +41,13 @@ def _fleet(name: str) -> FleetScenario:
 
 
 def _go(fleet: FleetScenario, **kwargs: Any) -> FleetResult:
-    logging.getLogger("smz_rover").setLevel(logging.ERROR)
-    return asyncio.run(run_fleet(fleet, **kwargs))
+    log = logging.getLogger("smz_rover")
+    level = log.level
+    log.setLevel(logging.ERROR)  # the services' start/stop lines
+    try:
+        return asyncio.run(run_fleet(fleet, **kwargs))
+    finally:
+        log.setLevel(level)  # later tests capture smz_rover's warnings (test_state_dir)
 
 
 @cache
