@@ -158,7 +158,8 @@ def test_status_json_is_strict_json_and_a_bad_directory_only_warns(
     # counted, and the caller carries on.
     (tmp_path / "file").write_text("")
     broken = StateWriter(str(tmp_path / "file" / "state"), lambda: status)
-    with caplog.at_level(logging.WARNING):
+    # On smz_rover's logger itself: other tests quiet it (setLevel(ERROR)) for their runs.
+    with caplog.at_level(logging.WARNING, logger="smz_rover"):
         assert not broken.write(broken.document(running=True))
         assert not broken.write(broken.document(running=True))
     assert broken.failures == 2
