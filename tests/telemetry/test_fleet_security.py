@@ -29,6 +29,7 @@ from smz_rover.telemetry.zconfig import config_from
 ROVERS = ("rover1", "rover2", "rover3")
 DASHBOARD = "ops"
 ROUTER = "router"
+FORMER = "rover9"  # a certificate of the fleet's CA whose id left the fleet
 WAIT_S = 20.0  # for a link or a first delivery, on a loaded two-core machine
 
 
@@ -36,6 +37,7 @@ WAIT_S = 20.0  # for a link or a first delivery, on a loaded two-core machine
 def fleet_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("fleet")
     make_fleet_certs(out, ROVERS, [DASHBOARD], router=ROUTER)
+    make_fleet_certs(out, [FORMER])  # the same CA, not in access_control
     return out
 
 
@@ -140,6 +142,13 @@ def wait_for(what: str, done: Callable[[], bool], tick: Callable[[], None] | Non
 # ---- who may connect ------------------------------------------------------------------
 
 
+def assert_router_admits_a_member(fleet: Path, router: str, sessions: list[Any]) -> None:
+    """The positive control of a refusal, right after it: the same router still takes
+    a member (so the refusal was not a router that was not listening)."""
+    s = member(fleet, "rover1", router, sessions)
+    assert len(list(s.info.routers_zid())) == 1
+
+
 def test_fleet_members_connect_over_mutual_tls(
     fleet_dir: Path, router: str, sessions: list[Any]
 ) -> None:
@@ -158,6 +167,7 @@ def test_a_peer_without_a_certificate_cannot_connect(
     Break: ``enable_mtls: False`` in acl.tls_block -> the session opens (observed)."""
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         raw_client(router, fleet_dir / "ca.pem", None, None, sessions)
+    assert_router_admits_a_member(fleet_dir, router, sessions)
 
 
 def test_a_peer_with_a_certificate_from_another_ca_cannot_connect(
@@ -173,9 +183,10 @@ def test_a_peer_with_a_certificate_from_another_ca_cannot_connect(
             other_fleet_dir / "rover1.key",
             sessions,
         )
+    assert_router_admits_a_member(fleet_dir, router, sessions)
 
 
-def test_plain_tcp_cannot_connect(router: str, sessions: list[Any]) -> None:
+def test_plain_tcp_cannot_connect(fleet_dir: Path, router: str, sessions: list[Any]) -> None:
     conf = config_from(
         {
             "mode": "client",
@@ -185,6 +196,7 @@ def test_plain_tcp_cannot_connect(router: str, sessions: list[Any]) -> None:
     )
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         sessions.append(zenoh.open(conf))
+    assert_router_admits_a_member(fleet_dir, router, sessions)
 
 
 # ---- what members may do ------------------------------------------------------------
@@ -196,6 +208,9 @@ def test_rover2_cannot_publish_as_rover1(
     """rover2's credentials put on smz/rover1/**: the router denies it, and rover1's
     neighbours (rover3's service subscriber, and a dashboard) never see it, while
     rover2's own states, put after the forged ones on the same link, reach them.
+    In the last round rover1 itself is silent, so a forgery let through would be
+    rover3's latest rover1 state when rover2's marker (put after it, same links) has
+    arrived: the check cannot miss it between two genuine states.
     Break: drop ``access_control`` from router_settings -> rover3 hears the forged
     rover1 at north = -99 (observed)."""
     rover1 = TelemetryPublisher(
@@ -219,9 +234,10 @@ def test_rover2_cannot_publish_as_rover1(
         forger = member(fleet_dir, "rover2", router, sessions)
         t = [0.0]
 
-        def tick() -> None:
+        def tick(rover1_speaks: bool = True) -> None:
             t[0] += 0.02
-            rover1.offer_state(_state(t[0], "rover1", north=5.0))
+            if rover1_speaks:
+                rover1.offer_state(_state(t[0], "rover1", north=5.0))
             rover3.offer_state(_state(t[0], "rover3", north=-5.0))
             for leaf in (keys.STATE, keys.EVENTS, "anything"):
                 forger.put(
@@ -237,15 +253,23 @@ def test_rover2_cannot_publish_as_rover1(
         wait_for(
             "rover3 hears rover1 and rover2", lambda: {"rover1", "rover2"} <= set(heard()), tick
         )
+        wait_for("rover1's states reach rover3", lambda: heard()["rover1"]["t"] > 0)
         for _ in range(50):  # more forgeries, each followed by rover2's own state
             tick()
+        rover1_last = t[0]
+        wait_for(
+            "rover1's last state reaches rover3 (none left in flight)",
+            lambda: heard()["rover1"]["t"] >= rover1_last,
+        )
+        for _ in range(10):  # forgeries only, while rover1 is silent
+            tick(rover1_speaks=False)
         marker = t[0]
         wait_for(
             "rover2's last state reaches rover3",
             lambda: heard()["rover2"]["t"] >= marker,
         )
-        wait_for("rover1's states reach rover3", lambda: heard()["rover1"]["t"] > 0)
         assert heard()["rover1"]["north"] == 5.0
+        assert heard()["rover1"]["t"] == pytest.approx(rover1_last)
         assert rover3.fleet_stats["not_own"] == 0
         dash_seen = []
         while not seen.empty():
@@ -261,46 +285,133 @@ def test_rover2_cannot_publish_as_rover1(
 def test_a_dashboard_cannot_put_anything(
     fleet_dir: Path, router: str, endpoint: str, sessions: list[Any]
 ) -> None:
-    """The dashboard's credentials put on its own key, on a rover's and on keys outside
-    smz/: nothing reaches a subscriber on the router's other side; the same session's
-    query (sent after the puts, on the same link) is answered.
-    Break: 'put' added to the dashboard's ingress rule -> rover1's subscriber sees
-    the puts (observed)."""
-    listener = member(fleet_dir, "rover1", router, sessions)
-    got: queue.Queue[str] = queue.Queue()
-    listener.declare_subscriber(
-        f"{keys.ROOT}/*/telemetry/state", lambda s: got.put(str(s.key_expr))
-    )
-    listener.declare_queryable(
-        keys.vehicle_key("rover1", keys.STATUS),
-        lambda q: q.reply(keys.vehicle_key("rover1", keys.STATUS), "{}"),
-    )
+    """The dashboard's credentials put (and delete) on its own key, on rovers' keys and
+    on a key outside smz/: nothing of it leaves the router. The listener on the
+    router's other side holds the router's credentials, which the router forwards
+    everything to, so only the router's ingress check can stop the puts; it
+    subscribes to ``**`` (a rover2 put reaching it is the subscriber's positive
+    control) and answers the dashboard's query, which the dashboard sends after its
+    puts: on the same links, so a put let through would have been delivered first.
+    Break: 'put' added to the dashboard's ingress rule -> the listener receives the
+    smz/ puts (observed); 'delete' too -> the delete (observed)."""
+    listener = member(fleet_dir, ROUTER, router, sessions)
+    got: queue.Queue[tuple[str, str]] = queue.Queue()
+    listener.declare_subscriber("**", lambda s: got.put((str(s.key_expr), str(s.kind))))
+    status_key = keys.vehicle_key("rover1", keys.STATUS)
+    listener.declare_queryable(status_key, lambda q: q.reply(status_key, "{}"))
+    rover2 = member(fleet_dir, "rover2", router, sessions)
+    control = keys.vehicle_key("rover2", keys.STATE)
+    heard: list[tuple[str, str]] = []
+
+    def drain() -> None:
+        while not got.empty():
+            heard.append(got.get())
+
+    def rover2_puts() -> None:
+        rover2.put(control, json.dumps(_state(1.0, "rover2", north=7.0)))
+        drain()
+
+    wait_for("the listener hears rover2", lambda: any(k == control for k, _ in heard), rover2_puts)
     dash = member(fleet_dir, DASHBOARD, router, sessions)
+    forged = json.dumps(_state(1.0, "rover1", north=-99.0))
+    targets = (
+        keys.vehicle_key(DASHBOARD, keys.STATE),
+        keys.vehicle_key("rover1", keys.STATE),
+        keys.vehicle_key("rover2", keys.EVENTS),
+        status_key,
+        "elsewhere/anything",
+    )
     answered: list[str] = []
     deadline = time.monotonic() + WAIT_S
     while not answered:
         assert time.monotonic() < deadline, "the dashboard's query was never answered"
-        for key in (
-            keys.vehicle_key(DASHBOARD, keys.STATE),
-            keys.vehicle_key("rover1", keys.STATE),
-            keys.vehicle_key("rover2", keys.STATE),
-        ):
-            dash.put(key, json.dumps(_state(1.0, "rover1", north=-99.0)))
-        for reply in dash.get(keys.vehicle_key("rover1", keys.STATUS), timeout=2.0):
+        for key in targets:
+            dash.put(key, forged)
+            dash.delete(key)
+        for reply in dash.get(status_key, timeout=2.0):
             if reply.ok is not None:
                 answered.append(str(reply.ok.key_expr))
-    assert answered == [keys.vehicle_key("rover1", keys.STATUS)]
-    assert got.empty(), got.get()
+    assert answered == [status_key]
+    heard.clear()
+    drain()
+    assert [k for k, _ in heard if k != control] == []
+
+
+def test_a_fleet_certificate_not_in_access_control_gets_nothing(
+    fleet_dir: Path, router: str, endpoint: str, sessions: list[Any]
+) -> None:
+    """A member that left the fleet (docs/fleet.md, rotation) still has a certificate
+    of the fleet's CA: TLS admits it (its link opens), and the access control, which
+    does not name it, denies all it sends: its states, as itself or as rover1, reach
+    neither rover3's service nor a listener the router forwards everything to. It is
+    also what stands between the fleet and a server certified by a public CA that
+    zenoh's connecting side trusts (docs/fleet.md): such a node matches no subject.
+    The positive control: rover2's state, put after each of its puts, heard by both;
+    the last forged put precedes the awaited marker by ten rounds.
+    Break: ``default_permission: allow`` in acl.access_control_block -> rover3 hears
+    rover9 (observed)."""
+    former = member(fleet_dir, FORMER, router, sessions)
+    assert len(list(former.info.routers_zid())) == 1  # TLS let it in
+    rover3 = TelemetryPublisher(
+        telemetry(fleet_dir, "rover3", connect=[endpoint]),
+        "rover3",
+        fleet=FleetConfig(enabled=True),
+    )
+    listener = member(fleet_dir, ROUTER, router, sessions)
+    got: queue.Queue[tuple[str, float]] = queue.Queue()
+    listener.declare_subscriber(
+        f"{keys.ROOT}/**",
+        lambda s: got.put((str(s.key_expr), json.loads(s.payload.to_bytes())["t"])),
+    )
+    rover2 = member(fleet_dir, "rover2", router, sessions)
+    control = keys.vehicle_key("rover2", keys.STATE)
+    listened: list[tuple[str, float]] = []
+    t = [0.0]
+
+    def put_rover2(at: float) -> None:
+        rover2.put(control, json.dumps(_state(at, "rover2", north=7.0)))
+
+    def tick() -> None:
+        t[0] += 0.02
+        for rid in (FORMER, "rover1"):
+            former.put(
+                keys.vehicle_key(rid, keys.STATE), json.dumps(_state(t[0], rid, north=-99.0))
+            )
+        put_rover2(t[0])
+
+    def listener_has(at: float) -> bool:
+        while not got.empty():
+            listened.append(got.get())
+        return any(k == control and when >= at for k, when in listened)
+
+    try:
+        assert rover3.start()
+        heard = lambda: {n["vehicle_id"]: n for n in rover3.neighbours()}  # noqa: E731
+        wait_for("rover3 hears rover2", lambda: "rover2" in heard(), tick)
+        for _ in range(40):
+            tick()
+        for _ in range(10):  # rover2 only: the forgeries are ten rounds behind
+            t[0] += 0.02
+            put_rover2(t[0])
+        marker = t[0]
+        wait_for("rover2's last state reaches rover3", lambda: heard()["rover2"]["t"] >= marker)
+        wait_for("rover2's last state reaches the listener", lambda: listener_has(marker))
+        assert set(heard()) == {"rover2"}, heard()
+        assert {k for k, _ in listened} == {control}
+    finally:
+        rover3.close()
 
 
 def test_a_state_not_the_senders_own_is_refused_and_counted(
-    fleet_dir: Path, router: str, endpoint: str, sessions: list[Any]
+    fleet_dir: Path, router: str, endpoint: str, sessions: list[Any], tmp_path: Path
 ) -> None:
     """Beyond the router: rover2 puts on its own key (allowed) states that say they are
-    rover1's, or say nothing: rover3's service refuses them, counts them (status),
-    and still takes rover2's genuine ones.
+    rover1's, or say nothing: rover3's service refuses them, counts them (zenoh's
+    status, and the service's: what status.json holds), and still takes rover2's
+    genuine ones.
     Break: remove the vehicle_id check in publisher._on_neighbour -> rover3 has
-    rover2 at north = -99 (observed)."""
+    rover2 at north = -99 (observed); ``fleet_counters`` left out of Service.status
+    (an empty dict) -> KeyError 'not_own' (observed)."""
     rover3 = TelemetryPublisher(
         telemetry(fleet_dir, "rover3", connect=[endpoint]),
         "rover3",
@@ -334,6 +445,21 @@ def test_a_state_not_the_senders_own_is_refused_and_counted(
         assert status["telemetry"]["tls"] is True and status["telemetry"]["access_control"]
         counters = status["fleet"]["counters"]
         assert counters["not_own"] >= 20 and counters["received"] >= 1
+        # status.json (service.state_dir) carries them too: the service's own status.
+        from smz_rover.config import Config
+        from smz_rover.service.daemon import Service
+        from smz_rover.service.statefile import StateWriter
+
+        service = Service(
+            Config.model_validate(
+                {"vehicle_id": "rover3", "telemetry": {"enabled": True}, "fleet": {"enabled": True}}
+            ),
+            telemetry=rover3,
+        )
+        doc = StateWriter(str(tmp_path), service.status).document(running=True)
+        written = doc["status"]["fleet_counters"]
+        assert written["not_own"] >= 20 and written["received"] >= 1
+        assert set(written) == {"received", "bad", "not_own", "out_of_order", "forgotten"}
     finally:
         rover3.close()
 
@@ -613,3 +739,27 @@ def test_a_listening_rover_admits_only_the_fleet(
         assert len(list(ok.info.peers_zid()) + list(ok.info.routers_zid())) == 1
     finally:
         rover1.close()
+
+
+def test_zenoh_tls_has_no_switch_for_the_public_roots() -> None:
+    """docs/fleet.md states a condition because zenoh's connecting side adds the public
+    Web PKI roots to ``root_ca_certificate`` with no key to turn that off (zenoh's
+    io/zenoh-links/zenoh-link-tls/src/utils.rs, ``TlsClientConfig::new``). These are
+    all the TLS keys of the installed wheel; a zenoh upgrade that adds one (such a
+    switch, or a CRL) fails here, so that the doc and acl.tls_block are revisited.
+    Unknown keys are refused, so the list is the whole story."""
+    tls = json.loads(zenoh.Config().get_json("transport/link/tls"))
+    assert set(tls) == {
+        "root_ca_certificate",
+        "listen_private_key",
+        "listen_certificate",
+        "enable_mtls",
+        "connect_private_key",
+        "connect_certificate",
+        "verify_name_on_connect",
+        "close_link_on_expiration",
+        "so_sndbuf",
+        "so_rcvbuf",
+    }
+    with pytest.raises(zenoh.ZError, match="unknown key"):
+        zenoh.Config().insert_json5("transport/link/tls/use_webpki_roots", "false")
