@@ -171,9 +171,15 @@ class TelemetryPublisher:
         if not isinstance(t, int | float) or not math.isfinite(t):
             return
         period = 1.0 / self.cfg.rate_hz
-        if t >= self._next_sample_t:
-            # A tick's jitter must not skip a sample: allow a quarter period early.
-            self._next_sample_t = max(self._next_sample_t + period, t + 0.75 * period)
+        if t >= self._next_sample_t - 0.25 * period:
+            # Samples keep to a grid of ``period`` in service time, so the rate is
+            # rate_hz even when it does not divide the tick rate (7 Hz on 20 Hz ticks:
+            # gaps of 3 and 2 ticks, not always 3); a tick's jitter must not skip a
+            # sample, so a quarter period early counts. Behind the grid by more than a
+            # period (the first state, a stall): start it again from this state.
+            self._next_sample_t += period
+            if self._next_sample_t < t:
+                self._next_sample_t = t + period
             release_t = t + self.cfg.inject_delay_s
             self._due.append((release_t, state, self._ranges))
             self._releases.append((release_t, float(state.get("stamp", t))))

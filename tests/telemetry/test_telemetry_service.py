@@ -1,12 +1,18 @@
 """The REAL service's telemetry, received by a separate process with its own zenoh session.
 
-The simulator and the service run together in this process in real time (the
-service on the monotonic clock, as on a rover), so the publisher's wall-clock
-sampling at ``telemetry.rate_hz`` sees the guidance ticks at their real pace: in
-lockstep the simulated time would run ~30x faster than the sampling and the
-states would be 30 ticks apart. The scenario is ``sitl/scenarios/box.yaml`` with
-the start moved 5 m down the path and the path cut to 15 m (the box and the
-avoidance are the same, the run takes ~8 s instead of ~18 s).
+The simulator and the service run together in this process in lockstep (the
+scenario runner's way: the service's clock is the simulator's time, carried by
+TIMESYNC), and the publisher samples at ``telemetry.rate_hz`` of the state's own
+service time, so nothing here depends on how loaded the machine is: every
+tolerance is the physics' or the encoding's. The telemetry rate (7 Hz) does not
+divide the tick rate (20 Hz), so a wrong rate cannot hide behind a coincidence.
+The scenario is ``sitl/scenarios/box.yaml`` with the start moved 5 m down the
+path and the path cut to 15 m (the box and the avoidance are the same).
+
+The simulator's truth is recorded at every physics step under its ``time_boot_ms``
+(the stamp every pose message carries); every tick records which pose (which
+``time_boot_ms``) the service held. Each published state is then compared with
+the truth at its own pose stamp, and that stamp with the state's time.
 
 The subscriber is this file run as a script: it connects to the publisher's
 ``tcp/127.0.0.1`` listener (multicast scouting off), prints every sample as a
@@ -15,6 +21,22 @@ the path, and exits when the liveliness token goes away. Every synchronisation
 is on a message: the run starts once the publisher sees the subscriber
 (matching listeners), the service stops once the subscriber has the status
 reply, the subscriber stops on the token's DELETE.
+
+Break and fail, observed (the first two are injected into whole runs by the
+``north_mutant`` / ``stale_mutant`` fixtures, and ``test_the_checks_reject_*`` assert
+that the checks catch them, on every run of the suite):
+- every published state 5 cm north (``offer_state`` shifted): "position 0.0500 m off
+  the truth" on every state, against 1e-3 m (the real error is < 1e-6 m);
+- every state built from the pose of 0.2 s before: up to 0.40 m off;
+- a pose tracker keeping a LOCAL_POSITION_NED only every 200 ms (positions honest,
+  pose old; throw-away patch of ``PoseTracker.on_local_position``): "position stamp
+  200 ms is 150 ms old" (the real stamps are the tick's own instant);
+- the publisher's sampling period read as 1/10 s: mean gap 0.100 s against 1/7 s; the
+  old sampling rule (``next = max(next + T, t + 0.75 T)``) drifts to 0.150 s, 6.67 Hz:
+  both fail ``test_states_at_the_telemetry_rate``;
+- OBSTACLE_DISTANCE placed with the pose 0.1 m (one tick at 2 m/s) behind (throw-away
+  patch of ``Service._on_range``): "range point 0.100 m off the obstacles" and "C_OA
+  0.100 m off the box", against 1 cm (the real worst is 0.005 m, the cm rounding).
 
 Run as ``python test_telemetry_service.py subscribe ENDPOINT VEHICLE_ID``.
 """
@@ -34,6 +56,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,7 +67,7 @@ ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "telemetry.md"
 BOX = ROOT / "sitl" / "scenarios" / "box.yaml"
 VEHICLE_ID = "r7"
-TELEMETRY_HZ = 20.0
+TELEMETRY_HZ = 7.0  # not a divisor of the 20 Hz tick rate: gaps of 2 or 3 ticks
 STEP_S = 30.0  # the longest any one stage may take
 CHILD_IDLE_S = 60.0  # the subscriber gives up after this long without a sample
 
@@ -120,20 +143,28 @@ def free_port() -> int:
 
 @dataclass
 class Tick:
-    sim_t: float
+    north: float  # the simulator's truth at the tick
+    east: float
+    clearance: float
+    position_ms: int | None  # time_boot_ms of the LOCAL_POSITION_NED the service held
+    attitude_ms: int | None  # time_boot_ms of the ATTITUDE it held
+
+
+@dataclass(frozen=True)
+class Truth:
     north: float
     east: float
     heading_deg: float
-    clearance: float
-    pose_age_s: float  # how old the service's pose was at the tick
 
 
 @dataclass
 class Capture:
     samples: list[dict[str, Any]] = field(default_factory=list)
     replies: dict[str, dict[str, Any]] = field(default_factory=dict)
-    ticks: dict[float, Tick] = field(default_factory=dict)  # service time -> sim truth
+    ticks: dict[float, Tick] = field(default_factory=dict)  # service time -> what it held
+    truth: dict[int, Truth] = field(default_factory=dict)  # time_boot_ms -> sim truth
     world: Any = None
+    scenario: Any = None
     cfg: Any = None
     r_s_m: float = 0.0
     path_ne: list[tuple[float, float]] = field(default_factory=list)
@@ -220,25 +251,81 @@ def _scenario() -> Any:
     )
 
 
-async def _drive(cap: Capture, pub: Any, child: Child) -> None:
+Mutation = Callable[[dict[str, Any]], dict[str, Any]]
+
+
+def north_5cm() -> Mutation:
+    """The issue's defect: every state published 5 cm north of the pose."""
+    return lambda state: {**state, "north": state["north"] + 0.05}
+
+
+def pose_200ms_old() -> Mutation:
+    """Every state built from the pose the service held 0.2 s (4 ticks) earlier."""
+    history: dict[float, dict[str, Any]] = {}
+
+    def mutate(state: dict[str, Any]) -> dict[str, Any]:
+        history[state["t"]] = state
+        old = min(history, key=lambda t: abs(t - (state["t"] - 0.2)))
+        pose = {k: history[old][k] for k in ("north", "east", "heading_deg")}
+        return {**state, **pose}
+
+    return mutate
+
+
+async def _drive(cap: Capture, pub: Any, child: Child, mutation: Mutation | None) -> None:
     from smz_rover.scenario.runner import run_config
     from smz_rover.service.daemon import Service
+    from smz_rover.service.supervisor import REASON_END
     from smz_rover.sim.run import run_sim
 
-    scenario = _scenario()
+    scenario = cap.scenario = _scenario()
     loop = asyncio.get_running_loop()
     sim_stop = asyncio.Event()
     ready: asyncio.Future[tuple[Any, int]] = loop.create_future()
+    cfg = run_config(scenario, None, None)
+    period = 1.0 / cfg.guidance.rate_hz
+
+    def record_truth(ap: Any) -> None:
+        v = ap.vehicle
+        truth = Truth(v.north, v.east, math.degrees(v.heading) % 360.0)
+        cap.truth[ap.time_boot_ms] = truth
+
+    def on_ready(ap: Any, link: Any) -> None:
+        # The truth of every physics step, under the time_boot_ms its messages carry.
+        assert ap.boot_t == 0.0  # no reboot fault here: time_boot_ms is simulation time
+        step = ap.step
+
+        def recording_step() -> None:
+            step()
+            record_truth(ap)
+
+        ap.step = recording_step
+        record_truth(ap)
+        ready.set_result((ap, link.local_address[1]))
+
+    queried = asyncio.Event()  # the subscriber has its status and path replies
+    end_t: list[float] = []  # service time of the end-of-path decision
+
+    async def barrier(_t: float) -> None:
+        # Simulated time stands still at the end of the path until the subscriber has
+        # its status and path replies (in lockstep it would otherwise race on).
+        # At the end-of-path decision (its event is out), until the subscriber has
+        # queried status and path: the status must show that decision, not the HOLD
+        # that follows.
+        if end_t:
+            await queried.wait()
+
     sim_task = asyncio.create_task(
         run_sim(
             scenario,
             "udpin:127.0.0.1:0",
+            lockstep_period_s=period,
             stop=sim_stop,
-            on_ready=lambda ap, link: ready.set_result((ap, link.local_address[1])),
+            on_ready=on_ready,
+            lockstep_barrier=barrier,
         )
     )
     ap, port = await ready
-    cfg = run_config(scenario, None, None)
     cfg = cfg.model_copy(
         update={
             "vehicle_id": VEHICLE_ID,
@@ -247,32 +334,45 @@ async def _drive(cap: Capture, pub: Any, child: Child) -> None:
         }
     )
     cap.world, cap.cfg = ap.world, cfg
+    if mutation is not None:
+        offer = pub.offer_state
+        pub.offer_state = lambda state: offer(mutation(state))
 
     def on_tick(now: float, decision: Any, cmd: Any) -> None:
         v = ap.vehicle
-        heading = math.degrees(v.heading) % 360.0
         clearance = ap.world.clearance(v.north, v.east)
-        age = service.pose.age(now)
-        cap.ticks[now] = Tick(ap.now, v.north, v.east, heading, clearance, age)
+        pose = service.pose
+        cap.ticks[now] = Tick(v.north, v.east, clearance, pose._local_ms, pose._attitude_ms)
+        if decision.reason == REASON_END and not end_t:
+            end_t.append(now)
         if ap.now > scenario.timeout_s or ap.collision is not None:
             service.request_stop()  # a failed run must not hang: the tests then say why
 
-    service = Service(cfg, telemetry=pub, on_tick=on_tick)
+    service = Service(cfg, lockstep=True, telemetry=pub, on_tick=on_tick)
     cap.r_s_m = service.design.r_s_m
     svc_task = asyncio.create_task(service.run())
 
     async def watch() -> None:
-        # Stop the service once the subscriber has queried status and path at the end.
-        while True:
-            line = await asyncio.to_thread(child.next)
-            assert line is not None, "the subscriber exited early"
-            if "reply" in line:
-                cap.replies[line["reply"]] = line
-            elif "key" in line:
-                cap.samples.append(line)
-            if line.get("queried"):
-                service.request_stop()
-                return
+        # Stop the service once the subscriber has queried status and path at the end,
+        # and has a state from after the end.
+        done = {"queried": False, "stopped state": False}
+        try:
+            while not all(done.values()):
+                line = await asyncio.to_thread(child.next)
+                assert line is not None, "the subscriber exited early"
+                if "reply" in line:
+                    cap.replies[line["reply"]] = line
+                elif "key" in line:
+                    cap.samples.append(line)
+                    value = line["value"]
+                    if line["key"].endswith("/state") and end_t and value["t"] > end_t[0]:
+                        done["stopped state"] = True
+                if line.get("queried"):
+                    done["queried"] = True
+                    queried.set()
+            service.request_stop()
+        finally:
+            queried.set()  # never leave the simulator waiting
 
     watch_task = asyncio.create_task(watch())
     try:
@@ -289,7 +389,7 @@ async def _drive(cap: Capture, pub: Any, child: Child) -> None:
     cap.path_ne = service.path.polyline_ne()
 
 
-def run_capture() -> Capture:
+def run_capture(mutation: Mutation | None = None) -> Capture:
     from smz_rover.config import TelemetryConfig
     from smz_rover.telemetry.publisher import TelemetryPublisher
 
@@ -307,7 +407,7 @@ def run_capture() -> Capture:
         child = Child(cap.endpoint)
         assert child.next() == {"subscribed": True}
         _wait_matched(pub)
-        asyncio.run(_drive(cap, pub, child))
+        asyncio.run(_drive(cap, pub, child, mutation))
         cap.stats = dict(pub.stats)
         # The service closed the publisher: the token's DELETE ends the subscriber.
         while (line := child.next()) is not None:
@@ -346,80 +446,178 @@ def test_run_completes_and_every_kind_arrives(capture: Capture) -> None:
     assert capture.stats["errors"] == 0 and capture.stats["dropped"] == 0
 
 
-def test_states_follow_the_simulator(capture: Capture) -> None:
-    states = capture.messages("telemetry/state")
-    assert [s["seq"] for s in states] == list(range(states[0]["seq"], states[-1]["seq"] + 1))
-    speed = capture.cfg.guidance.cruise_speed_m_s
-    period = 1.0 / capture.cfg.guidance.rate_hz
-    w_max = capture.cfg.vehicle.wheel_speed_max_rad_s
-    driving = [s for s in states if s["engaged"]]
-    assert len(driving) > 0.5 * TELEMETRY_HZ * 5  # the drive lasts more than 5 s
+POSITION_TOL_M = 1e-3  # LOCAL_POSITION_NED is float32: ~2e-6 m at 20 m from the origin
+HEADING_TOL_DEG = 1e-2  # ATTITUDE.yaw is float32: ~1e-5 deg
+RANGE_TOL_M = 0.01  # OBSTACLE_DISTANCE's whole centimetres (see test_ranges_lie_...)
+C_OA_TOL_M = 0.01  # C_OA is an impact point: a range point, on the box
+STAMP_TOL_MS = 0.5  # time_boot_ms is whole milliseconds
+
+
+def pose_violations(capture: Capture, states: list[dict[str, Any]]) -> list[str]:
+    """Each state against the simulator's truth at its own pose stamp, and that stamp
+    against the state's time: what is wrong, one line per defect (empty: all good)."""
+    bad: list[str] = []
     for s in states:
         tick = capture.ticks.get(s["t"])
-        assert tick is not None, f"state t = {s['t']} is no tick of the service"
-        # The pose the tick used is the last LOCAL_POSITION_NED: normally at most a tick
-        # old; on a loaded machine the shared loop can stall and a deadline tick use an
-        # older one (the service allows pose_timeout_s): never more than that age's worth.
-        old = max(period, tick.pose_age_s)
-        err = math.hypot(s["north"] - tick.north, s["east"] - tick.east)
-        assert err <= speed * old + 0.01, (s["t"], err, tick.pose_age_s)
-        # Heading likewise: at most that age's turn old. The state's r is the new
-        # command; the vehicle turned at the previous ones, never faster than the law's
-        # bound k3 + k_k/2 (eq 10).
-        gains = capture.cfg.guidance
-        yaw_rate_bound = max(abs(s["r"]), gains.k3 + gains.k_k / 2.0)
-        dh = (s["heading_deg"] - tick.heading_deg + 180.0) % 360.0 - 180.0
-        assert abs(dh) <= math.degrees(yaw_rate_bound * old) + 1.0, (s["t"], dh, s["r"])
+        if tick is None:
+            bad.append(f"t={s['t']}: no tick of the service")
+            continue
+        if tick.position_ms is None or tick.attitude_ms is None:
+            bad.append(f"t={s['t']}: a state before any pose")
+            continue
+        now_ms = s["t"] * 1e3  # lockstep: service time is simulation time
+        for what, stamp in (("position", tick.position_ms), ("attitude", tick.attitude_ms)):
+            # Lockstep: the pose streams at the tick rate, so each tick holds the pose
+            # of its own instant (a pose one tick old is a defect here).
+            if abs(now_ms - stamp) > STAMP_TOL_MS:
+                bad.append(f"t={s['t']}: {what} stamp {stamp} ms is {now_ms - stamp:.0f} ms old")
+        at_pos, at_att = capture.truth.get(tick.position_ms), capture.truth.get(tick.attitude_ms)
+        if at_pos is None or at_att is None:
+            bad.append(f"t={s['t']}: no truth at the pose stamps")
+            continue
+        err = math.hypot(s["north"] - at_pos.north, s["east"] - at_pos.east)
+        if err > POSITION_TOL_M:
+            bad.append(f"t={s['t']}: position {err:.4f} m off the truth")
+        dh = (s["heading_deg"] - at_att.heading_deg + 180.0) % 360.0 - 180.0
+        if abs(dh) > HEADING_TOL_DEG:
+            bad.append(f"t={s['t']}: heading {dh:.4f} deg off the truth")
+    return bad
+
+
+def test_states_follow_the_simulator(capture: Capture) -> None:
+    """Every state is the truth at its pose stamp (1e-3 m, 1e-2 deg), and that stamp is
+    the tick's own instant (the module docstring lists the breaks this fails on)."""
+    states = capture.messages("telemetry/state")
+    assert [s["seq"] for s in states] == list(range(states[0]["seq"], states[-1]["seq"] + 1))
+    w_max = capture.cfg.vehicle.wheel_speed_max_rad_s
+    driving = [s for s in states if s["engaged"]]
+    assert len(driving) > TELEMETRY_HZ * 5  # the drive lasts more than 5 s
+    bad = pose_violations(capture, states)
+    assert not bad, bad[:5]
+    for s in states:
         assert abs(s["w_left"]) <= w_max + 1e-9 and abs(s["w_right"]) <= w_max + 1e-9
         assert s["w_max"] == w_max and s["r_s"] == pytest.approx(capture.r_s_m)
-        if s["failsafe"] is not None:
-            # Only a stale input, and only when the shared loop really stalled that long.
-            assert s["failsafe"].startswith(("pose stale", "range stale")), s["failsafe"]
-            assert _stall_s(capture) >= 0.2, (s["failsafe"], _stall_s(capture))
-    # Sampled at rate_hz on the wall clock: consecutive states ~1/rate_hz apart.
-    gaps = sorted(b["t"] - a["t"] for a, b in itertools.pairwise(driving))
-    assert gaps[len(gaps) // 2] == pytest.approx(1.0 / TELEMETRY_HZ, abs=period)
+        # Lockstep: no input ever goes stale, so no state may report a failsafe.
+        assert s["failsafe"] is None, (s["t"], s["failsafe"])
     # It drives in GUIDED down the path, with the avoidance engaged near the box only.
     assert all(s["mode"] == "GUIDED" and s["armed"] and s["link"] == "up" for s in driving)
     assert driving[-1]["east"] > driving[0]["east"] + 10.0
+    # The end of the path: the states after the drive have no target and no failsafe
+    # (the last driving tick, whose target is already "none", is sampled only when it
+    # falls on the 7 Hz grid).
+    after = states[states.index(driving[-1]) + 1 :]
+    assert after and all(not s["engaged"] and s["target"] == "none" for s in after)
+    assert driving[-1]["target"] in ("path", "none") and capture.reached
+
+
+def test_states_at_the_telemetry_rate(capture: Capture) -> None:
+    """Sampled at 7 Hz of service time on 20 Hz ticks: gaps of 3 ticks (0.15 s) and,
+    to keep the rate, 2 ticks (0.10 s); the median within one tick of 1/7 s, and the
+    mean gap 1/7 s to within 2 ticks over the whole span (the first and last samples
+    are each within a tick of their grid points). Break: the period read as 1/10 s ->
+    mean 0.100 s; the old drifting rule -> every gap 0.150 s (6.67 Hz)."""
+    states = [s for s in capture.messages("telemetry/state") if s["engaged"]]
+    period = 1.0 / capture.cfg.guidance.rate_hz
+    gaps = sorted(b["t"] - a["t"] for a, b in itertools.pairwise(states))
+    assert abs(gaps[len(gaps) // 2] - 1.0 / TELEMETRY_HZ) < period, gaps[len(gaps) // 2]
+    span = states[-1]["t"] - states[0]["t"]
+    assert abs(span / len(gaps) - 1.0 / TELEMETRY_HZ) <= period / len(gaps) * 2, span
+    ticks = 1.0 / TELEMETRY_HZ / period  # 2.86 ticks a sample
+    for gap in gaps:  # each gap a whole number of ticks: the two around 1/7 s
+        assert gap == pytest.approx(round(gap / period) * period, abs=1e-6), gap
+        assert round(gap / period) in (math.floor(ticks), math.ceil(ticks)), gap
+
+
+def c_oa_violations(capture: Capture, states: list[dict[str, Any]]) -> list[str]:
+    bad = []
+    for s in states:
+        if s["avoiding"]:
+            n, e = s["c_oa_ne"]
+            gap = capture.world.clearance(n, e)
+            if gap > C_OA_TOL_M:
+                bad.append(f"t={s['t']}: C_OA {gap:.3f} m off the box")
+    return bad
+
+
+def test_avoidance_engages_near_the_box_only(capture: Capture) -> None:
+    """The SMZ engages only with the box within the sensors' reach, and its C_OA lies on
+    the box (1 cm, fixed). Break: scans placed 0.1 m behind -> "C_OA 0.100 m off"."""
+    states = capture.messages("telemetry/state")
+    driving = [s for s in states if s["engaged"]]
+    speed = capture.cfg.guidance.cruise_speed_m_s
+    period = 1.0 / capture.cfg.guidance.rate_hz
     avoiding = [s for s in driving if s["avoiding"]]
     assert avoiding, "the avoidance never engaged"
-    box_w, box_e = 10.5, 13.5  # box.yaml: east 10.5 .. 13.5, north -1.2 .. 1.8
+    box = capture.scenario.world.obstacles[0]
+    box_w = min(e for _, e in box.polygon)
+    box_e = max(e for _, e in box.polygon)
+    # Engaged only with the box within 2 r_S, seen at most one tick's travel late.
+    reach = 2 * capture.r_s_m + speed * period
     for s in avoiding:
-        assert capture.ticks[s["t"]].clearance < 2 * capture.r_s_m + speed
-        assert box_w - 2 * capture.r_s_m - speed < s["east"] < box_e + 2 * capture.r_s_m
+        assert capture.ticks[s["t"]].clearance < reach, (s["t"], reach)
+        assert box_w - reach < s["east"] < box_e + 2 * capture.r_s_m
         assert s["target"] == "avoid" and s["side"] in (1, -1)
-        n, e = s["c_oa_ne"]
-        on_box = 0.05 + speed * _stall_s(capture)  # C_OA is on the box
-        assert capture.world.clearance(n, e) <= on_box, (s["c_oa_ne"], on_box)
+    bad = c_oa_violations(capture, avoiding)
+    assert not bad, bad[:5]
     for s in driving:
-        if s["east"] < box_w - 2 * capture.r_s_m - speed:
+        if s["east"] < box_w - reach:
             assert not s["avoiding"] and s["side"] == 0
-    assert driving[-1]["target"] == "none"  # the end of the path
 
 
-def _stall_s(capture: Capture) -> float:
-    """The longest the shared loop stalled beyond one tick (real time, loaded machine):
-    a scan or pose waiting in a socket that long is placed with a pose dead-reckoned
-    over the stall, so geometric tolerances grow by the cruise speed times it."""
-    times = sorted(capture.ticks)
-    period = 1.0 / capture.cfg.guidance.rate_hz
-    worst = max((b - a for a, b in itertools.pairwise(times)), default=period)
-    return max(worst - period, 0.0)
+def range_violations(capture: Capture, ranges: list[dict[str, Any]]) -> list[str]:
+    bad = []
+    for r in ranges:
+        for n, e in r["points_ne"]:
+            gap = capture.world.clearance(n, e)
+            if gap > RANGE_TOL_M:
+                bad.append(f"t={r['t']}: range point {gap:.3f} m off the obstacles")
+    return bad
 
 
 def test_ranges_lie_on_the_obstacles(capture: Capture) -> None:
+    """No sensor noise in box.yaml, and in lockstep the scan and the pose are of the
+    same instant: each point is off the geometry only by OBSTACLE_DISTANCE's whole
+    centimetres (1 cm, fixed; measured worst 0.005 m). Break: scans placed 0.1 m
+    behind -> "range point 0.100 m off the obstacles"."""
     ranges = capture.messages("telemetry/ranges")
     points = [p for r in ranges for p in r["points_ne"]]
     assert len(points) > 100
     for r in ranges:
         assert r["t"] in capture.ticks
-    # No sensor noise in box.yaml: off the geometry by OBSTACLE_DISTANCE's cm steps,
-    # plus what dead-reckoning the pose to the scan's arrival leaves (real time here).
-    worst = max(capture.world.clearance(n, e) for n, e in points)
-    stall = _stall_s(capture)
-    assert worst <= 0.06 + capture.cfg.guidance.cruise_speed_m_s * stall, (worst, stall)
+    bad = range_violations(capture, ranges)
+    assert not bad, bad[:5]
     assert any(len(r["points_ne"]) > 5 for r in ranges)
+
+
+@pytest.fixture(scope="module")
+def north_mutant() -> Capture:
+    return run_capture(north_5cm())
+
+
+@pytest.fixture(scope="module")
+def stale_mutant() -> Capture:
+    return run_capture(pose_200ms_old())
+
+
+def test_the_checks_reject_states_5cm_north(north_mutant: Capture) -> None:
+    """The issue's mutation, injected into a whole run: every state 5 cm north of the
+    pose it was built from. The pose check must flag every state, by 5 cm."""
+    states = north_mutant.messages("telemetry/state")
+    bad = pose_violations(north_mutant, states)
+    assert len(bad) == len(states), (len(bad), len(states))
+    assert all("position 0.050" in b for b in bad), bad[:5]
+
+
+def test_the_checks_reject_states_from_a_pose_200ms_old(stale_mutant: Capture) -> None:
+    """Each state built from the pose the service held 0.2 s before: the pose check must
+    flag every state driven at speed (0.2 s x 2 m/s = 0.4 m)."""
+    driving = [s for s in stale_mutant.messages("telemetry/state") if s["engaged"]]
+    speed = stale_mutant.cfg.guidance.cruise_speed_m_s
+    moving = driving[2:-5]  # the first ticks start from rest, the last stop at the goal
+    bad = pose_violations(stale_mutant, moving)
+    assert len(bad) >= len(moving), (len(bad), len(moving))
+    worst = max(float(b.split("position ")[1].split()[0]) for b in bad if "position" in b)
+    assert worst > 0.9 * speed * 0.2, worst
 
 
 def test_path_and_events(capture: Capture) -> None:
