@@ -174,6 +174,7 @@ class Capture:
     stats: dict[str, int] = field(default_factory=dict)
     endpoint: str = ""
     wall_s: float = 0.0
+    end_t: float = math.nan  # service time of the end-of-path decision
 
     def messages(self, leaf: str) -> list[dict[str, Any]]:
         key = f"smz/{VEHICLE_ID}/{leaf}"
@@ -345,6 +346,7 @@ async def _drive(cap: Capture, pub: Any, child: Child, mutation: Mutation | None
         cap.ticks[now] = Tick(v.north, v.east, clearance, pose._local_ms, pose._attitude_ms)
         if decision.reason == REASON_END and not end_t:
             end_t.append(now)
+            cap.end_t = now
         if ap.now > scenario.timeout_s or ap.collision is not None:
             service.request_stop()  # a failed run must not hang: the tests then say why
 
@@ -653,7 +655,9 @@ def test_status_reply(capture: Capture) -> None:
     service = status["service"]
     assert service["vehicle_id"] == VEHICLE_ID and service["link_up"] is True
     assert service["reached"] is True and service["decision"] == "stop"
-    assert service["counters"]["ticks"] >= len(capture.ticks) - 5
+    # Asked while simulated time stood still at the end-of-path decision: exactly the
+    # ticks up to it.
+    assert service["counters"]["ticks"] == len([t for t in capture.ticks if t <= capture.end_t])
     assert service["counters"]["guidance_faults"] == 0
 
 
