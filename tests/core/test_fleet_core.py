@@ -250,14 +250,22 @@ def test_rule_of_the_road_stops_crossing_rovers_running_side_by_side() -> None:
     assert not any(run_fleet(legs, rule_of_the_road=False).reached)
 
 
-def test_a_delayed_state_degrades_the_separation_gracefully() -> None:
+def test_a_delayed_state_costs_nothing_head_on() -> None:
+    """Straight head-on: the states are stamped, and each rover drives straight at a
+    constant speed until the other's SMZ is in reach, so extrapolating a state over
+    its known age (core.fleet) puts the other rover exactly where it is; the rovers
+    keep the full footprints + B_S, delayed or not.
+
+    Observed: 1.364 m without delay, 1.404 m at 0.3 s, 1.345 m at 0.6 s (needed 1.1 m).
+    Break and fail: ``predicted_centre`` ignoring the age (lead = 0): 0.949 m at 0.6 s,
+    below 1.1 m (the old bound, needed - 0.3 x delay = 0.92 m, let it pass)."""
     legs = [((0.0, 0.0), (0.0, 20.0)), ((0.0, 20.0), (0.0, 0.0))]
     base = run_fleet(legs, u_d=1.0)
+    assert base.min_distance_m >= base.needed_m, base
     for delay in (0.3, 0.6):
         late = run_fleet(legs, u_d=1.0, delay_s=delay)
         assert all(late.reached)
-        # The age is known (stamps), so extrapolation absorbs most of the delay.
-        assert late.min_distance_m >= base.needed_m - 0.3 * delay, (delay, late, base)
+        assert late.min_distance_m >= base.needed_m, (delay, late, base)
 
 
 def test_a_convoy_follows_a_slower_leader_then_goes_round_it_when_it_stops() -> None:

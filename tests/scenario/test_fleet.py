@@ -262,9 +262,14 @@ def test_a_delayed_rover_degrades_the_separation_gracefully(tmp_path: Path) -> N
 
     The others extrapolate its reported position over the message's age with its
     reported velocity, so the delay only costs what that extrapolation misses (the
-    turns and speed changes during the delay). A bound that needs no model of the
-    avoidance: the error is at most what the rover can cover in the delay, u_d x delay
-    (the error if the extrapolation were worthless); the gap must not lose more.
+    turns and speed changes during the delay): every pair must still keep its
+    footprints + B_S, the fleet's certificate, at 0.3 and 0.6 s of delay. (The gap
+    degrades, but stays above B_S; the degradation is printed.)
+
+    Observed: min gap 0.662 m at 0.3 s, 0.549 m at 0.6 s, 0.659 m without; B_S 0.5 m.
+    Break and fail: ``core.fleet.predicted_centre`` ignoring the age (lead = 0) -> min
+    gap 0.435 m at 0.3 s, below B_S (the old bound, degradation <= u_d x delay = 0.6
+    m, let its 0.224 m pass).
     """
     fleet = _fleet("four-corners")
     base = _run("four-corners", True)
@@ -283,6 +288,9 @@ def test_a_delayed_rover_degrades_the_separation_gracefully(tmp_path: Path) -> N
         assert d["baseline_min_gap_m"] == base.min_gap_m
         assert d["degradation_m"] == pytest.approx(base.min_gap_m - result.min_gap_m)
         assert d["degradation_m"] <= u_d * delay, d
+        # The certificate: every pair kept footprints + B_S despite the delay.
+        assert result.min_gap_m >= result.required_gap_m, (delay, result.min_gap_m)
+        assert result.respected
         lines.append(
             f"delay {delay} s: min gap {result.min_gap_m:.3f} m "
             f"(without {base.min_gap_m:.3f} m, degraded {d['degradation_m']:.3f} m)"
