@@ -162,6 +162,7 @@ class Service:
             else None
         )
         self.fleet_in_view = 0  # other rovers in the last step's readings
+        self._fleet_channel_up = False  # the telemetry session carrying their states
         self.blind_ahead = cfg.sensors.blind_ahead(self.design.sensor_range_needed_m)
         self.sensors_reach = not self.blind_ahead
         self.clock: Clock = LockstepClock()
@@ -282,10 +283,15 @@ class Service:
             # zenoh.open can take a while: not on the loop. The path set before is
             # already held by the publisher.
             started = await asyncio.to_thread(self.telemetry.start)
+            self._fleet_channel_up = started
             if self.fleet is not None and not started:
-                self.log.error("fleet: telemetry did not start; other rovers are NOT avoided")
+                self.log.error(
+                    "fleet: telemetry did not start; will not drive (fleet channel down)"
+                )
         elif self.fleet is not None:
-            self.log.error("fleet: no telemetry (zenoh missing?): other rovers are NOT avoided")
+            self.log.error(
+                "fleet: no telemetry (zenoh missing?); will not drive (fleet channel down)"
+            )
         self.log.info(
             "smz-rover %s: %s, r_S = %.3f m, %.0f Hz, link %s",
             __version__,
@@ -891,6 +897,10 @@ class Service:
             path_ready=self.path is not None,
             reached=self.reached,
             guidance_fault=self._guidance_fault if now < self._fault_until else None,
+            fleet_enabled=self.fleet is not None,
+            fleet_channel_up=self._fleet_channel_up,
+            fleet_silent_s=self._fleet_silent_s(now),
+            fleet_max_age_s=self.cfg.fleet.max_age_s,
         )
         decision = decide(inputs)
         if decision != self._decision:
@@ -910,6 +920,16 @@ class Service:
         self._watchdog(now)
         if self._on_tick is not None:
             self._on_tick(now, decision, cmd)
+
+    def _fleet_silent_s(self, now: float) -> float | None:
+        """Age of the freshest state of any other rover (fleet on and one heard), on the
+        fleet's clock: what the supervisor's fleet-silence failsafe reads."""
+        if self.fleet is None or self.telemetry is None:
+            return None
+        stamps = [float(st["stamp"]) for st in self.telemetry.neighbours()]
+        if not stamps:
+            return None
+        return max(fleet_stamp(now, self.lockstep) - max(stamps), 0.0)
 
     def _drive(self, now: float, range_timeout: float) -> Command | None:
         assert self.path is not None

@@ -606,6 +606,7 @@ class ServiceRun:
 
     cfg: Config
     lockstep: bool = False
+    telemetry: Any = None  # a Telemetry for the Service (daemon.Telemetry), if any
     ticks: list[Tick] = field(default_factory=list)
     # Every setpoint the service handed to its link, (service time, u, r, delivered?):
     # what it *sent*, whether or not the link could carry it.
@@ -617,6 +618,7 @@ class ServiceRun:
         service = self.service = Service(
             self.cfg,
             lockstep=self.lockstep,
+            telemetry=self.telemetry,
             on_tick=lambda t, d, c: self.ticks.append(Tick(t, d, c, service.ap_heartbeat_t)),
         )
         send = service._send_setpoint
