@@ -103,7 +103,7 @@ def run_kinematic(
             break
         h = dt / substeps
         collided = False
-        for _ in range(substeps):  # exact unicycle arc under zero-order hold
+        for sub in range(1, substeps + 1):  # exact unicycle arc under zero-order hold
             if abs(cmd.r) > 1e-9:
                 x += cmd.u / cmd.r * (math.sin(psi + cmd.r * h) - math.sin(psi))
                 y -= cmd.u / cmd.r * (math.cos(psi + cmd.r * h) - math.cos(psi))
@@ -111,7 +111,7 @@ def run_kinematic(
                 x += cmd.u * h * math.cos(psi)
                 y += cmd.u * h * math.sin(psi)
             psi += cmd.r * h
-            clear = world.clearance(y, x, t + h)
+            clear = world.clearance(y, x, t + sub * h)  # moving obstacles: at this substep
             min_clear = min(min_clear, clear)
             if clear < vehicle.footprint_radius_m:
                 collided = True

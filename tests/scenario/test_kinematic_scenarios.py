@@ -66,3 +66,30 @@ def test_dropping_into_a_wall_is_a_collision() -> None:
     )
     result = run_kinematic(scenario, rays=LIDAR72, rate_hz=20.0)
     assert result.outcome == "collision"
+
+
+def test_each_substep_is_checked_at_its_own_time(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Moving obstacles are where they are at each substep: tick k's substeps ask the
+    world's clearance at k T + h, k T + 2h, ..., (k + 1) T, never all at k T + h.
+
+    Break and fail (observed): ``world.clearance(y, x, t + h)`` for every substep (the
+    old harness) -> 945 of the 1260 substep times wrong, up to 0.0375 s early."""
+    import smz_rover.scenario.kinematic as kinematic
+    from smz_rover.sim.world import World
+
+    asked: list[float] = []
+
+    class Recording(World):
+        def clearance(self, north: float, east: float, t: float = 0.0) -> float:
+            asked.append(t)
+            return super().clearance(north, east, t)
+
+    monkeypatch.setattr(kinematic, "World", Recording)
+    scenario = load_scenario(SCENARIOS / "box.yaml")
+    rate_hz, substeps = 20.0, 4
+    result = run_kinematic(scenario, rate_hz=rate_hz, substeps=substeps)
+    assert result.outcome == "reached"
+    dt = 1.0 / rate_hz
+    per_tick = asked[1 : 1 + substeps * (result.ticks - 1)]  # [0] is the start's
+    expected = [k * dt + j * dt / substeps for k in range(result.ticks - 1) for j in (1, 2, 3, 4)]
+    assert per_tick == pytest.approx(expected, abs=1e-12)
