@@ -10,9 +10,13 @@ flags, unsigned and forged frames (with signing), intruders (other systems, a se
 increment 0, time going backwards, a position 10 km away). Rarely, the genuine
 autopilot resets its EKF (the position jumps) or reboots.
 
-Checked for every frame: nothing raises. For every bad frame fed on a clean parser:
-it is dropped and counted once by reason (link ``rx_bad``, service ``ignored``,
-pose/range ``dropped``), and the pose and readings are unchanged. For every setpoint
+Checked for every frame: nothing raises, and the codec counts exactly the drops and
+delivers exactly the messages that its parser makes of the bytes (a twin parser from
+the same state, ``Fuzzer._oracle``). Every bad frame is generated with the reason it
+must be dropped for; fed on a clean parser, it is dropped and counted once for that
+reason (link ``rx_bad``, service ``ignored``, pose/range ``dropped``), and the pose
+and readings are unchanged; fed while a partial frame is buffered, it is swallowed,
+and nothing but the codec's counted drops follows from it. For every setpoint
 the service sends: finite, u >= 0, within the wheel limits (``within_wheel_limits``
 leaves it unchanged), and zero while a position jump is being re-acquired.
 """
@@ -20,6 +24,7 @@ leaves it unchanged), and zero while a position jump is being re-acquired.
 from __future__ import annotations
 
 import argparse
+import copy
 import logging
 import math
 import random
@@ -64,10 +69,24 @@ CONFIG_DOC: dict[str, Any] = {
     "service": {"engage": "wait"},
 }
 
-# Which check applies to a fed frame.
-NO_CHECK = ""  # anything may happen but an exception (garbage, truncation, odd but valid)
-LINK = "link"  # the codec drops it: rx_bad += 1 or more, nothing delivered
-SERVICE = "service"  # delivered, then dropped by the service: one counter += 1 exactly
+# Which check applies to a fed frame, with the reason it must be dropped for:
+# "link:<rx_bad reason>" (the codec drops it: that counter += 1 at least, nothing
+# delivered) or "service:<counter>:<reason>" (delivered, then dropped by the service:
+# that one counter += 1, and no other). NO_CHECK: anything may happen but an
+# exception (garbage, truncation, odd but valid values).
+NO_CHECK = ""
+LINK = "link"
+SERVICE = "service"
+
+
+def link_drop(reason: str) -> str:
+    return f"{LINK}:rx_bad:{reason}"
+
+
+def service_drop(counter: str, reason: str) -> str:
+    """counter: ignored | pose | range (Service.counters.ignored, pose.dropped,
+    ranges.decode.dropped)."""
+    return f"{SERVICE}:{counter}:{reason}"
 
 
 def fuzz_config() -> Config:
@@ -136,7 +155,8 @@ class FuzzReport:
     frames: int = 0
     ticks: int = 0
     by_kind: Counter[str] = field(default_factory=Counter)
-    checked: int = 0  # bad frames fed on a clean parser, whose drop was verified
+    checked: int = 0  # bad frames fed on a clean parser: dropped for their own reason
+    checked_behind_partial: int = 0  # bad frames swallowed by a partial frame, checked
     crc_collisions: int = 0  # corrupted frames that the CRC let through as valid
     unaccounted: Counter[str] = field(default_factory=Counter)  # kinds that failed it
     examples: list[str] = field(default_factory=list)
@@ -360,14 +380,44 @@ class Fuzzer:
 
             setattr(pose, name, traced)
 
-    def _dropped_total(self) -> int:
+    def _counts(self) -> Counter[str]:
+        """Every drop counter, as "counter:reason" (rx_bad, ignored, pose, range)."""
         s = self.service
-        return (
-            sum(self.link.stats.rx_bad.values())
-            + sum(s.counters.ignored.values())
-            + sum(s.pose.dropped.values())
-            + sum(s.ranges.decode.dropped.values())
-        )
+        out: Counter[str] = Counter()
+        for counter, counts in (
+            ("rx_bad", self.link.stats.rx_bad),
+            ("ignored", s.counters.ignored),
+            ("pose", s.pose.dropped),
+            ("range", s.ranges.decode.dropped),
+        ):
+            for reason, n in counts.items():
+                out[f"{counter}:{reason}"] += n
+        return out
+
+    def _oracle(self, data: bytes) -> tuple[Counter[str], int] | None:
+        """What the codec's parser makes of ``data`` from its present state (a partial
+        frame included), on a twin: (rx_bad reasons it must count, good messages it
+        must deliver). None if the twin's parser raised (the link counts that itself)."""
+        mav = self.link.mav
+        twin = copy.copy(mav)
+        twin.buf = bytearray(mav.buf)
+        twin.signing = copy.copy(mav.signing)
+        twin.signing.stream_timestamps = dict(mav.signing.stream_timestamps)
+        drops: Counter[str] = Counter()
+        good = 0
+        try:
+            msg = twin.parse_char(data)
+            while msg is not None:
+                if isinstance(msg, M.MAVLink_bad_data):
+                    drops[f"rx_bad:{MavLink._classify(msg)}"] += 1
+                elif isinstance(msg, M.MAVLink_unknown):
+                    drops["rx_bad:unknown_id"] += 1
+                else:
+                    good += 1
+                msg = twin.parse_char(b"")
+        except Exception:
+            return None
+        return drops, good
 
     def _snapshot(self) -> tuple[Any, ...]:
         p, r = self.service.pose, self.service.ranges
@@ -379,15 +429,26 @@ class Fuzzer:
         )  # fmt: skip
 
     def feed(self, kind: str, data: bytes, check: str) -> None:
+        """Feed one frame and check what became of it.
+
+        Every frame: the codec counts exactly the drops, by reason, and delivers
+        exactly the messages its parser makes of these bytes from its present state
+        (``_oracle``). A bad frame (``check``) fed on a clean parser: dropped for its
+        own reason (``link_drop`` / ``service_drop``), counted once, and the pose,
+        readings and autopilot state unchanged. A bad frame fed while a partial frame
+        is buffered is swallowed by it: the drops its bytes cause are the oracle's,
+        and unless its parser delivered a message, no service counter moves and the
+        state is unchanged.
+        """
         rep = self.report
         rep.frames += 1
         rep.by_kind[kind] += 1
         self._feeding = kind
         clean = self.link.mav.buf_len() == 0  # no partial frame left to swallow this one
-        if check and clean:
-            before = self._dropped_total()
-            msgs = self.link.stats.rx_msgs
-            snap = self._snapshot()
+        predicted = self._oracle(data)
+        before = self._counts()
+        msgs = self.link.stats.rx_msgs
+        snap = self._snapshot() if check else None
         try:
             self.link._feed(data)
         except Exception:  # what the test is for: must never happen
@@ -395,25 +456,43 @@ class Fuzzer:
             if not rep.first_traceback:
                 rep.first_traceback = traceback.format_exc()
             return
-        if not (check and clean):
+        after = self._counts()
+        delta = Counter({k: n - before[k] for k, n in after.items() if n != before[k]})
+        link_delta = Counter({k: n for k, n in delta.items() if k.startswith("rx_bad:")})
+        service_delta = delta - link_delta
+        delivered = self.link.stats.rx_msgs - msgs
+        if predicted is not None and (link_delta, delivered) != predicted:
+            self._unaccounted(f"codec:{kind}", data, f"{dict(link_delta)} vs {predicted}")
+            return
+        if not check:
+            return
+        unchanged = self._snapshot() == snap
+        if not clean:
+            rep.checked_behind_partial += 1
+            if delivered == 0 and (service_delta or not unchanged):
+                self._unaccounted(kind, data, f"swallowed, yet {dict(service_delta)}")
             return
         rep.checked += 1
-        delta = self._dropped_total() - before
-        if check == LINK and self.link.stats.rx_msgs != msgs:
+        where, counter, reason = check.split(":", 2)
+        expected = f"{counter}:{reason}"
+        if where == LINK and delivered:
             # A corrupted frame whose 16-bit CRC still matches (1 in 65536): it is a
             # valid frame now, and the service's own checks apply to it.
             rep.crc_collisions += 1
             return
-        # Link drops count one or more (a bad frame can leave bytes that are garbage
-        # too); a service drop is one message delivered and counted exactly once.
-        counted = (
-            delta >= 1 if check == LINK else delta == 1 and self.link.stats.rx_msgs == msgs + 1
-        )
-        good = counted and self._snapshot() == snap
-        if not good:
-            rep.unaccounted[kind] += 1
-            if len(rep.examples) < 10:
-                rep.examples.append(f"{kind}: {data.hex()} (dropped +{delta})")
+        if where == LINK:
+            # Its own reason at least once (a frame cut short leaves garbage, counted
+            # too, as the oracle said); nothing reached the service.
+            good = link_delta[expected] >= 1 and not service_delta and delivered == 0
+        else:
+            good = delta == Counter({expected: 1}) and delivered == 1
+        if not (good and unchanged):
+            self._unaccounted(kind, data, f"expected {expected}, got {dict(delta)}")
+
+    def _unaccounted(self, kind: str, data: bytes, why: str) -> None:
+        self.report.unaccounted[kind] += 1
+        if len(self.report.examples) < 10:
+            self.report.examples.append(f"{kind}: {why}: {data.hex()}")
 
     # -- the genuine vehicle ----------------------------------------------------------
 
@@ -573,13 +652,21 @@ class Fuzzer:
         """A hostile float that float32 can carry."""
         return self.rng.choice([math.nan, math.inf, -math.inf, -math.nan])
 
-    def _from_ap(self, msg: Any) -> tuple[bytes, str]:
+    def _from_ap(self, msg: Any, check: str) -> tuple[bytes, str]:
         """A valid frame from the autopilot's ids (a buggy or compromised autopilot)."""
-        return _pack(self.ap, msg, v1=not self.signing and self.rng.random() < 0.1), SERVICE
+        return _pack(self.ap, msg, v1=not self.signing and self.rng.random() < 0.1), check
 
-    def _intruder(self, enc: Any, msg: Any) -> tuple[bytes, str]:
+    def _intruder(self, enc: Any, msg: Any, check: str) -> tuple[bytes, str]:
         # With signing required, the codec drops an intruder's unsigned frame first.
-        return _pack(enc, msg), LINK if self.signing else SERVICE
+        return _pack(enc, msg), link_drop("unsigned") if self.signing else check
+
+    def _range_drop(self, reason: str) -> str:
+        """A range message the service decodes only with a fresh pose: without one it
+        is ignored as "range_without_pose" before it is decoded (Service._on_range)."""
+        s = self.service
+        if s.pose.age(self.clock.now()) > s.cfg.service.pose_timeout_s:
+            return service_drop("ignored", "range_without_pose")
+        return service_drop("range", reason)
 
     def _h_garbage(self) -> tuple[bytes, str]:
         data = self.rng.randbytes(self.rng.randint(1, 280))
@@ -606,14 +693,16 @@ class Fuzzer:
         end = len(data) - (13 if signed else 0)  # payload and CRC, not the signature
         i = self.rng.randint(10, end - 1)
         data[i] ^= self.rng.randint(1, 255)
-        return bytes(data), LINK
+        return bytes(data), link_drop("crc")
 
     def _h_wrong_length(self) -> tuple[bytes, str]:
         data = bytearray(self._good_sample())
         shorter = self.rng.random() < 0.5 and data[1] > 1
         lo, hi = (0, data[1] - 1) if shorter else (data[1] + 1, 255)
         data[1] = self.rng.randint(lo, hi)
-        return bytes(data), LINK if shorter else NO_CHECK
+        # Shorter: the frame ends early, its CRC is read from the payload; the rest of
+        # it is garbage, counted on its own (the oracle in ``feed`` checks that part).
+        return bytes(data), link_drop("crc") if shorter else NO_CHECK
 
     def _h_unknown_id(self) -> tuple[bytes, str]:
         payload = self.rng.randbytes(self.rng.randint(1, 40))
@@ -621,22 +710,22 @@ class Fuzzer:
         header = struct.pack(
             "<BBBBBBBHB", 0xFD, len(payload), 0, 0, 0, 1, 1, msgid & 0xFFFF, msgid >> 16
         )
-        return header + payload + self.rng.randbytes(2), LINK
+        return header + payload + self.rng.randbytes(2), link_drop("unknown_id")
 
     def _h_bad_flags(self) -> tuple[bytes, str]:
         data = bytearray(self._good_sample())
         data[2] |= self.rng.choice([0x02, 0x04, 0x80])
-        return bytes(data), LINK
+        return bytes(data), link_drop("bad_flags")
 
     def _h_unsigned(self) -> tuple[bytes, str]:
         n, e = self.local()
         msg = M.MAVLink_local_position_ned_message(self.boot_ms, n + 3, e, 0, 0, 0, 0)
-        return _pack(self.unsigned_ap, msg, v1=self.rng.random() < 0.3), LINK
+        return _pack(self.unsigned_ap, msg, v1=self.rng.random() < 0.3), link_drop("unsigned")
 
     def _h_bad_signature(self) -> tuple[bytes, str]:
         n, e = self.local()
         msg = M.MAVLink_local_position_ned_message(self.boot_ms, n + 3, e, 0, 0, 0, 0)
-        return _pack(self.forger, msg), LINK
+        return _pack(self.forger, msg), link_drop("bad_signature")
 
     def _h_position_nan(self) -> tuple[bytes, str]:
         n, e = self.local()
@@ -645,7 +734,7 @@ class Fuzzer:
         msg = M.MAVLink_local_position_ned_message(
             self.boot_ms, fields[0], fields[1], 0, fields[2], fields[3], 0
         )
-        return self._from_ap(msg)
+        return self._from_ap(msg, service_drop("pose", "non_finite"))
 
     def _h_position_10km(self) -> tuple[bytes, str]:
         n, e = self.local()
@@ -653,13 +742,13 @@ class Fuzzer:
         far = M.MAVLink_local_position_ned_message(
             self.boot_ms, n + 1e4 * math.cos(a), e + 1e4 * math.sin(a), 0, 0, 0, 0
         )
-        check = SERVICE if self.service.pose._local_gate.ref is not None else NO_CHECK
-        return self._from_ap(far)[0], check
+        gated = self.service.pose._local_gate.ref is not None
+        return self._from_ap(far, service_drop("pose", "implausible_jump") if gated else NO_CHECK)
 
     def _h_position_fast(self) -> tuple[bytes, str]:
         n, e = self.local()
         msg = M.MAVLink_local_position_ned_message(self.boot_ms, n, e, 0, 1e3, -1e3, 0)
-        return self._from_ap(msg)
+        return self._from_ap(msg, service_drop("pose", "implausible_velocity"))
 
     def _h_time_backwards(self) -> tuple[bytes, str]:
         """time_boot_ms back by less than 1 s: reordering, not a reboot (a step of
@@ -675,19 +764,20 @@ class Fuzzer:
         usable = last is not None and 0 <= lo <= hi and last - 1000 <= lo
         t_ms = self.rng.randint(lo, hi) if usable else 0
         msg = M.MAVLink_local_position_ned_message(t_ms, n, e, 0, 0, 0, 0)
-        data = self._from_ap(msg)[0]
-        return data, SERVICE if t_ms else NO_CHECK
+        return self._from_ap(msg, service_drop("pose", "time_backwards") if t_ms else NO_CHECK)
 
     def _h_attitude_nan(self) -> tuple[bytes, str]:
         yaw, rate = (self._wf(), 0.0) if self.rng.random() < 0.5 else (self.yaw, self._wf())
-        return self._from_ap(M.MAVLink_attitude_message(self.boot_ms, 0, 0, yaw, 0, 0, rate))
+        msg = M.MAVLink_attitude_message(self.boot_ms, 0, 0, yaw, 0, 0, rate)
+        return self._from_ap(msg, service_drop("pose", "non_finite"))
 
     def _h_attitude_range(self) -> tuple[bytes, str]:
         yaw = self.rng.choice([100.0, -7.0, 3.4e38])
         rate = 0.0 if self.rng.random() < 0.5 else self.rng.choice([1e3, -60.0])
         if rate:
             yaw = self.yaw
-        return self._from_ap(M.MAVLink_attitude_message(self.boot_ms, 0, 0, yaw, 0, 0, rate))
+        msg = M.MAVLink_attitude_message(self.boot_ms, 0, 0, yaw, 0, 0, rate)
+        return self._from_ap(msg, service_drop("pose", "out_of_range"))
 
     def _h_odd_but_valid(self) -> tuple[bytes, str]:
         """Values that are legal and must be taken (or ignored) without harm: a NaN
@@ -715,38 +805,40 @@ class Fuzzer:
         )
 
     def _h_scan_increment_0(self) -> tuple[bytes, str]:
-        return _pack(self.lidar, self._lidar_scan(0, 0.0, 0.0)), SERVICE
+        return _pack(self.lidar, self._lidar_scan(0, 0.0, 0.0)), self._range_drop("increment_zero")
 
     def _h_scan_nan(self) -> tuple[bytes, str]:
         if self.rng.random() < 0.5:
             msg = self._lidar_scan(5, self._wf(), 0.0)
         else:
             msg = self._lidar_scan(5, 0.0, self._wf())
-        return _pack(self.lidar, msg), SERVICE
+        return _pack(self.lidar, msg), self._range_drop("non_finite")
 
     def _h_scan_no_data(self) -> tuple[bytes, str]:
         msg = M.MAVLink_obstacle_distance_message(0, 0, [UINT16_MAX] * 72, 5, 5, 1200, 0.0, 0.0, 12)
-        return _pack(self.lidar, msg), SERVICE
+        return _pack(self.lidar, msg), self._range_drop("no_data")
 
     def _h_range_orientation(self) -> tuple[bytes, str]:
         orientation = self.rng.choice([1, 2, 4, 7, 8, 24, 25, 100, 255])
         msg = M.MAVLink_distance_sensor_message(self.boot_ms, 20, 700, 100, 0, 0, orientation, 0)
-        return self._from_ap(msg)
+        return self._from_ap(msg, self._range_drop("unconfigured_orientation"))
 
     def _h_range_out_of_range(self) -> tuple[bytes, str]:
         cm, lo, hi = self.rng.choice([(0, 20, 700), (10, 20, 700), (300, 500, 100)])
         msg = M.MAVLink_distance_sensor_message(self.boot_ms, lo, hi, cm, 0, 0, 0, 0)
-        return self._from_ap(msg)
+        return self._from_ap(msg, self._range_drop("out_of_range"))
 
     def _h_range_invalid_signal(self) -> tuple[bytes, str]:
         msg = M.MAVLink_distance_sensor_message(
             self.boot_ms, 20, 700, 100, 0, 0, 0, 0, signal_quality=1
         )
-        return self._from_ap(msg)
+        return self._from_ap(msg, self._range_drop("invalid_signal"))
 
     def _h_other_system(self) -> tuple[bytes, str]:
         enc = self.rng.choice([self.other_vehicle, self.gcs])
-        return self._intruder(enc, self._intruder_message())
+        return self._intruder(
+            enc, self._intruder_message(), service_drop("ignored", "other_system")
+        )
 
     def _intruder_message(self) -> Any:
         ms, (n, e) = self.boot_ms, self.local()
@@ -761,15 +853,26 @@ class Fuzzer:
         return M.MAVLink_distance_sensor_message(ms, 20, 700, 30, 0, 0, 0, 0)
 
     def _h_second_autopilot(self) -> tuple[bytes, str]:
-        if self.rng.random() < 0.5:
-            return self._intruder(self.second_ap, self._intruder_message())
-        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        hb = M.MAVLink_heartbeat_message(10, 3, base, 4, M.MAV_STATE_ACTIVE, 3)
-        return self._intruder(self.second_ap, hb)
+        """Our system id, another component: its heartbeat claims to be an autopilot
+        ("other_autopilot"); its pose is another component's ("other_component"); its
+        ranges come from a component no sensor is configured for ("range_component")."""
+        msg = self._intruder_message() if self.rng.random() < 0.5 else None
+        if msg is None or msg.get_type() == "HEARTBEAT":
+            base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            hb = M.MAVLink_heartbeat_message(10, 3, base, 4, M.MAV_STATE_ACTIVE, 3)
+            return self._intruder(
+                self.second_ap, msg or hb, service_drop("ignored", "other_autopilot")
+            )
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            return self._intruder(self.second_ap, msg, service_drop("ignored", "other_component"))
+        check = self._range_drop("")
+        if check.endswith("range:"):
+            check = service_drop("ignored", "range_component")
+        return self._intruder(self.second_ap, msg, check)
 
     def _h_ack_for_another(self) -> tuple[bytes, str]:
         ack = M.MAVLink_command_ack_message(511, 0, 0, 0, 255, 190)
-        return self._from_ap(ack)
+        return self._from_ap(ack, service_drop("ignored", "ack_for_another"))
 
 
 # Relative frequencies of the hostile kinds. Link-level damage dominates, as on a
@@ -819,7 +922,8 @@ def format_report(rep: FuzzReport) -> str:
         *table("service ignored, by reason", rep.ignored),
         *table("pose dropped, by reason", rep.pose_dropped),
         *table("range dropped, by reason", rep.range_dropped),
-        f"bad frames whose drop was verified one by one: {rep.checked}; "
+        f"bad frames whose drop was verified one by one: {rep.checked} by their reason, "
+        f"{rep.checked_behind_partial} swallowed by a partial frame; "
         f"unaccounted: {sum(rep.unaccounted.values())} {dict(rep.unaccounted) or ''}; "
         f"corrupted frames passing the 16-bit CRC: {rep.crc_collisions}",
         f"setpoints checked: {rep.setpoints} ({rep.moving_setpoints} moving), "
