@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 from hypothesis import given, settings
@@ -42,6 +43,35 @@ def test_closed_path_winds_unbounded() -> None:
     assert b.psi_f == pytest.approx(a.psi_f + 2 * math.pi)
 
 
+def _refused_for_a_reason(pts: list[tuple[float, float]], closed: bool, why: str) -> None:
+    """A refusal names a defect the waypoints really have: too few distinct points for
+    the kind of path, or a corner where the path turns back on itself (no fillet fits).
+
+    Break and fail (observed): ``_build_segments`` refusing any turn over 90 deg as a
+    reversal -> "waypoints[1] turns 2.4 rad, not back" (the old test just returned)."""
+    kept: list[tuple[float, float]] = []
+    for q in pts:  # points closer than 1e-9 are one waypoint (Path's own tolerance)
+        if all(math.dist(q, k) > 1e-9 for k in kept):
+            kept.append(q)
+    distinct = len(kept)
+    if "two distinct" in why:
+        assert distinct < 2, why
+    elif "three distinct" in why:
+        assert closed and distinct < 3, why
+    else:
+        found = re.fullmatch(r"path\.waypoints\[(\d+)\]: the path reverses direction there.*", why)
+        assert found is not None, why
+        if distinct < len(pts):
+            return  # a waypoint merged: the index is of the merged list
+        i, n = int(found.group(1)), len(pts)
+        (ax, ay), (bx, by), (cx, cy) = pts[i - 1], pts[i], pts[(i + 1) % n]
+        turn = math.atan2(
+            (bx - ax) * (cy - by) - (by - ay) * (cx - bx),
+            (bx - ax) * (cx - bx) + (by - ay) * (cy - by),
+        )
+        assert abs(turn) > math.pi - 1e-5, f"waypoints[{i}] turns {abs(turn):.1f} rad, not back"
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     pts=st.lists(
@@ -55,8 +85,9 @@ def test_frame_is_continuous_and_curvature_is_dpsi_ds(
 ) -> None:
     try:
         path = Path(pts, fillet_radius_m=radius, closed=closed)
-    except ValueError:
-        return  # reversals and degenerate loops are refused with a message
+    except ValueError as exc:
+        _refused_for_a_reason(pts, closed, str(exc))
+        return
     n = 400
     h = path.length / n
     prev = path.point(0.0)

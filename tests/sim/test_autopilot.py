@@ -171,7 +171,13 @@ def test_yaw_rate_sign_and_frames() -> None:
     ap.start()
     guided_armed(ap)
     run(ap, 1.0, setpoint(0.0, 0.5))  # +0.5 rad/s clockwise (NED)
-    assert math.degrees(ap.vehicle.heading) == pytest.approx(28.6 - 1.4, abs=1.0)
+    # The wheels follow with the motor lag tau: the yaw rate is r (1 - e^(-t/tau)), so
+    # the heading after T is r (T - tau (1 - e^(-T/tau))) = 27.22 deg (tau = 0.05 s),
+    # not r T = 28.65 deg; 0.01 deg is what the 5 ms steps leave (measured 0.001 deg).
+    # Break and fail (observed): a lag of 1.5 tau -> 26.50 deg (the old 27.2 +- 1 passed).
+    tau, r, t_s = ap.vehicle.tau, 0.5, 1.0
+    lagged = math.degrees(r * (t_s - tau * (1.0 - math.exp(-t_s / tau))))
+    assert math.degrees(ap.vehicle.heading) == pytest.approx(lagged, abs=0.01)
     assert ap.vehicle.cmd_r == -0.5  # planar: counter-clockwise positive
     # LOCAL_NED velocity: forward speed is the projection on the heading.
     ap2 = Autopilot(scenario())
