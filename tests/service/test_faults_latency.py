@@ -12,9 +12,11 @@ up to one tick short (150..200 ms here).
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
+import pytest
 from svc_harness import (
     EPS,
     ServiceRun,
@@ -27,6 +29,7 @@ from svc_harness import (
     within,
 )
 
+from smz_rover.service.daemon import Service
 from smz_rover.service.supervisor import Action
 from smz_rover.sim.autopilot import HOLD
 from smz_rover.sim.faults import parse_fault
@@ -138,3 +141,56 @@ def test_freshness_timeouts_shorter_than_the_latency_stop_the_rover(tmp_path: Pa
         )
 
     run_async(main, 60.0)
+
+
+DOC = Path(__file__).resolve().parents[2] / "docs" / "service.md"
+DOC_FIGURES = re.compile(
+    r"u-trap with 200 ms injected: clearance ([0-9.]+) m with the growth, ([0-9.]+) m "
+    r"\(< B_S\)\s+without"
+)
+
+
+def test_the_growth_is_what_keeps_b_s_as_docs_service_md_says(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """docs/service.md: "u-trap with 200 ms injected: clearance 0.836 m with the growth,
+    0.341 m (< B_S) without". Both runs, both figures (to 5 mm: lockstep runs are
+    repeatable), and the one without the growth below B_S: the growth is needed.
+    (Written first, this test found the page's figures stale: 0.725 / 0.392 m.)
+
+    Without the growth = the service measuring the latency (its freshness checks still
+    add it) but keeping r_S: ``_on_round_trip`` patched for this test only. Break and
+    fail (observed): the growth removed from the daemon (r_S + 0 x excess) -> the first
+    run's clearance is 0.341 m, not 0.836 m."""
+    found = DOC_FIGURES.search(" ".join(DOC.read_text(encoding="utf-8").split()))
+    assert found is not None, "docs/service.md no longer states the u-trap figures"
+    with_growth, without_growth = float(found.group(1)), float(found.group(2))
+
+    def min_clearance(sim: SimHarness) -> float:
+        assert sim.ap is not None
+        return min(r.clearance for r in sim.ap.truth)
+
+    async def grown() -> float:
+        sim, _ = await _run(tmp_path, "u-trap", {}, {}, 90.0)
+        return min_clearance(sim)
+
+    def measure_only(self: Service, rtt: float) -> None:
+        self._rtts.append(rtt)
+        self.link_latency_s = min(self._rtts)
+
+    async def kept() -> float:
+        monkeypatch.setattr(Service, "_on_round_trip", measure_only)
+        sim, svc = await _run(tmp_path, "u-trap", {}, {}, 90.0)
+        assert svc.service is not None
+        assert svc.service.params.r_s_m == svc.service.design.r_s_m  # not grown
+        _measured_latency(svc)
+        return min_clearance(sim)
+
+    b_s = scenario("u-trap").guidance.safety_margin_m
+    measured = run_async(grown, 120.0)
+    assert measured == pytest.approx(with_growth, abs=0.005)
+    assert measured >= b_s
+    measured_kept = run_async(kept, 120.0)
+    assert measured_kept == pytest.approx(without_growth, abs=0.005)
+    assert measured_kept < b_s
+    print(f"\nu-trap, 200 ms: clearance {measured:.3f} m grown, {measured_kept:.3f} m kept")
