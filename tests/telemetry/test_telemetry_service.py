@@ -26,9 +26,9 @@ Break and fail, observed (the first two are injected into whole runs by the
 ``north_mutant`` / ``stale_mutant`` fixtures, and ``test_the_checks_reject_*`` assert
 that the checks catch them, on every run of the suite):
 - every published state 5 cm north (``offer_state`` shifted; also as a throw-away
-  patch of ``Service._publish_state``, which fails ``test_states_follow_the_simulator``
-  of all 23 tests under tests/telemetry): "position 0.0500 m off the truth" on every
-  state, against 1e-3 m (the real error is < 1e-6 m);
+  patch of ``Service._publish_state``: under tests/telemetry it fails
+  ``test_states_follow_the_simulator``, and the mutant test, now 10 cm off): "position
+  0.0500 m off the truth" on every state, against 1e-3 m (the real error < 1e-6 m);
 - every state built from the pose of 0.2 s before (also as a throw-away patch of
   ``_publish_state``): "position 0.4000 m off the truth" at speed;
 - a pose tracker keeping a LOCAL_POSITION_NED only every 200 ms (positions honest,
