@@ -380,18 +380,31 @@ class Fuzzer:
 
             setattr(pose, name, traced)
 
-    def _counts(self) -> Counter[str]:
-        """Every drop counter, as "counter:reason" (rx_bad, ignored, pose, range)."""
+    def _counts(self) -> tuple[dict[str, int], ...]:
+        """Every drop counter (rx_bad, ignored, pose, range), copied (cheap: compared
+        as they are, merged by ``_delta`` only when they differ)."""
         s = self.service
+        return (
+            dict(self.link.stats.rx_bad),
+            dict(s.counters.ignored),
+            dict(s.pose.dropped),
+            dict(s.ranges.decode.dropped),
+        )
+
+    @staticmethod
+    def _delta(
+        before: tuple[dict[str, int], ...], after: tuple[dict[str, int], ...]
+    ) -> Counter[str]:
+        """What changed between two ``_counts``, as "counter:reason" -> by how much."""
         out: Counter[str] = Counter()
-        for counter, counts in (
-            ("rx_bad", self.link.stats.rx_bad),
-            ("ignored", s.counters.ignored),
-            ("pose", s.pose.dropped),
-            ("range", s.ranges.decode.dropped),
-        ):
-            for reason, n in counts.items():
-                out[f"{counter}:{reason}"] += n
+        if before == after:
+            return out
+        names = ("rx_bad", "ignored", "pose", "range")
+        for name, old, new in zip(names, before, after, strict=True):
+            for reason in old.keys() | new.keys():
+                change = new.get(reason, 0) - old.get(reason, 0)
+                if change:
+                    out[f"{name}:{reason}"] = change
         return out
 
     def _oracle(self, data: bytes) -> tuple[Counter[str], int] | None:
@@ -445,7 +458,10 @@ class Fuzzer:
         rep.by_kind[kind] += 1
         self._feeding = kind
         clean = self.link.mav.buf_len() == 0  # no partial frame left to swallow this one
-        predicted = self._oracle(data)
+        # A genuine frame on a clean parser is one message, delivered, nothing dropped;
+        # any other frame is what the twin parser makes of it.
+        genuine = kind == "genuine" and clean
+        predicted = (Counter(), 1) if genuine else self._oracle(data)
         before = self._counts()
         msgs = self.link.stats.rx_msgs
         snap = self._snapshot() if check else None
@@ -457,7 +473,7 @@ class Fuzzer:
                 rep.first_traceback = traceback.format_exc()
             return
         after = self._counts()
-        delta = Counter({k: n - before[k] for k, n in after.items() if n != before[k]})
+        delta = self._delta(before, after)
         link_delta = Counter({k: n for k, n in delta.items() if k.startswith("rx_bad:")})
         service_delta = delta - link_delta
         delivered = self.link.stats.rx_msgs - msgs
