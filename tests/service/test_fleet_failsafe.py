@@ -13,7 +13,9 @@ Break and fail (throw-away patches of ``supervisor.decide``, observed):
 - the channel-down rule removed: the ticks' reasons are {''}, the rover drives with a
   telemetry that never started;
 - "no neighbour heard yet" counted as silence: the fleet of one never drives (timed
-  out waiting for the end of the path).
+  out waiting for the end of the path);
+- "fleet silent" not a failsafe (``is_failsafe`` as for the end of path): with
+  ``failsafe_hold`` no HOLD ("timed out after 30.0 s waiting for HOLD").
 """
 
 from __future__ import annotations
@@ -189,5 +191,41 @@ def test_a_fleet_channel_that_never_opens_never_drives(tmp_path: Path) -> None:
         assert {k.decision.reason for k in ours} == {REASON_FLEET_DOWN}
         assert sim.setpoints and not any(sp.motion for sp in sim.setpoints)
         assert all(math.isclose(r.u, 0.0, abs_tol=1e-9) for r in sim.ap.truth if sim.ap)
+
+    run_async(main, timeout=120.0)
+
+
+def test_a_silent_fleet_channel_holds_with_failsafe_hold(tmp_path: Path) -> None:
+    """``service.failsafe_hold: true``: the fleet-silence stop also puts the vehicle in
+    HOLD (the operator's decision to resume), and nothing moves it afterwards."""
+    sc = scenario("box")
+    period = 1.0 / sc.guidance.rate_hz
+
+    async def main() -> None:
+        sim = SimHarness(sc, lockstep_period_s=period)
+        await sim.start()
+        fake = FakeFleetTelemetry()
+        cfg = _config(sc, sim.port, tmp_path)
+        cfg = cfg.model_copy(
+            update={"service": cfg.service.model_copy(update={"failsafe_hold": True})}
+        )
+        svc = ServiceRun(cfg, lockstep=True, telemetry=fake)
+        svc.start()
+
+        def mute(_ap: Autopilot) -> None:
+            fake.silent = True
+
+        t_off = await within(sim.when(_driving, mute), 30.0, "the rover driving")
+        t_hold = await within(sim.when(lambda ap: ap.mode == HOLD), 30.0, "HOLD")
+        await within(sim.at(t_hold + 2.0, lambda _ap: None), 30.0, "2 s in HOLD")
+        ap = sim.ap
+        assert ap is not None
+        await sim.close()
+        await svc.close()
+        first_stop = next(k for k in svc.ticks if k.decision.reason == REASON_FLEET_SILENT)
+        assert t_off + MAX_AGE_S < first_stop.t <= t_off + MAX_AGE_S + 2 * period + EPS
+        assert first_stop.t <= t_hold <= first_stop.t + 2 * period + EPS
+        assert not any(sp.motion for sp in sim.setpoints if sp.t > first_stop.t + EPS)
+        assert ap.mode == HOLD and abs(ap.vehicle.speed) < 1e-3
 
     run_async(main, timeout=120.0)
