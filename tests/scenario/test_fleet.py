@@ -41,8 +41,15 @@ def _fleet(name: str) -> FleetScenario:
 
 
 def _go(fleet: FleetScenario, **kwargs: Any) -> FleetResult:
-    logging.getLogger("smz_rover").setLevel(logging.ERROR)
-    return asyncio.run(run_fleet(fleet, **kwargs))
+    # Quiet for the run only: a level left at ERROR hides the warnings that later
+    # tests' caplog checks wait for (test_state_dir, when run after this file).
+    log = logging.getLogger("smz_rover")
+    level = log.level
+    log.setLevel(logging.ERROR)
+    try:
+        return asyncio.run(run_fleet(fleet, **kwargs))
+    finally:
+        log.setLevel(level)
 
 
 @cache

@@ -30,8 +30,13 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def _run(scenario: Scenario, **kwargs: Any) -> RunResult:
-    logging.getLogger("smz_rover").setLevel(logging.WARNING)
-    return asyncio.run(run_scenario(scenario, **kwargs))
+    log = logging.getLogger("smz_rover")
+    level = log.level
+    log.setLevel(logging.WARNING)  # for the run only (later tests' caplog)
+    try:
+        return asyncio.run(run_scenario(scenario, **kwargs))
+    finally:
+        log.setLevel(level)
 
 
 @cache

@@ -62,9 +62,14 @@ async def _states_during_run(url: str, endpoint: str) -> tuple[dict[str, list[An
 
 
 def test_dashboard_stream_shows_every_rover_of_a_fleet(dashboard: Any) -> None:
-    logging.getLogger("smz_rover").setLevel(logging.ERROR)
+    log = logging.getLogger("smz_rover")
+    level = log.level
+    log.setLevel(logging.ERROR)  # for the run only (later tests' caplog)
     dash, endpoint = dashboard
-    states, paths = asyncio.run(_states_during_run(dash.url, endpoint))
+    try:
+        states, paths = asyncio.run(_states_during_run(dash.url, endpoint))
+    finally:
+        log.setLevel(level)
     ids = {"sw", "se", "ne", "nw"}
     assert set(states) == ids and paths == ids
     for rid, seen in states.items():
