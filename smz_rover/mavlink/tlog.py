@@ -3,9 +3,12 @@
 The format is the one MAVProxy writes and pymavlink's ``mavutil.mavlogfile`` reads
 (``mavlogdump.py``, MAVExplorer): per frame, an 8-byte big-endian uint64 of
 microseconds since the Unix epoch, then the frame's bytes as they were on the wire.
-MAVProxy puts the link number in the bottom 2 bits of the stamp, 3 for what it sent
+MAVProxy puts the number of the link a frame came in on in the bottom 2 bits of the
+stamp (``master.linknum``: 0 for its first link), and 3 for every frame it sent
 (``master_callback`` and ``master_send_callback`` in MAVProxy/modules/mavproxy_link.py);
-so does this recorder: 0 for received frames, 3 for sent ones.
+pymavlink's reader exposes them as ``msg._link`` (``tusec & 0x3`` in
+``mavlogfile.pre_message``). So does this recorder: 0 for frames received from the
+autopilot's link, 1 for those of a second link (the lidar bridge's), 3 for sent ones.
 
 ``record`` is called on the event loop for every frame: it stamps the frame and
 appends it to a bounded deque, nothing else. A writer thread drains the deque into a
@@ -29,8 +32,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import BinaryIO
 
-LINK_RECEIVED = 0
-LINK_SENT = 3  # as MAVProxy marks what it sent
+LINK_RECEIVED = 0  # received on the autopilot's link (MAVProxy's first link)
+LINK_SECOND = 1  # received on a second link (sensors.lidar.endpoint)
+LINK_SENT = 3  # as MAVProxy marks what it sent, on any link
 _STAMP = struct.Struct(">Q")
 QUEUE_FRAMES = 8192  # about 2 s of a busy 921600 baud link
 _WRITE_BUFFER = 64 * 1024
@@ -94,11 +98,18 @@ class TlogRecorder:
     # -- the caller's side (the event loop) -------------------------------------------
 
     def record(self, frame: bytes, sent: bool) -> None:
-        """One frame as it went out (``sent``) or came in. Never blocks, never raises."""
+        """One frame as it went out (``sent``) or came in on the autopilot's link.
+        Never blocks, never raises."""
+        self._record(frame, LINK_SENT if sent else LINK_RECEIVED)
+
+    def record_second(self, frame: bytes, sent: bool) -> None:
+        """The same for a second link: what it received is marked link 1."""
+        self._record(frame, LINK_SENT if sent else LINK_SECOND)
+
+    def _record(self, frame: bytes, link: int) -> None:
         if len(self._queue) >= self._limit:
             self.stats.dropped += 1
             return
-        link = LINK_SENT if sent else LINK_RECEIVED
         base = max(self._clock_us() & ~3, self._last_stamp & ~3)
         stamp = base | link
         if stamp < self._last_stamp:  # a received frame after a sent one in the same 4 us

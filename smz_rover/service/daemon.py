@@ -331,7 +331,8 @@ class Service:
                 require_signing=self.cfg.mavlink.require_signing,
                 logger=self.log.getChild("range_link"),
             )
-            self.range_link.on_frame = self.link.on_frame  # its frames are in the .tlog too
+            if self.link.on_frame is not None and self.tlog is not None:
+                self.range_link.on_frame = self.tlog.record_second  # in the .tlog as link 1
             await self.range_link.start()
         self._heartbeat()  # udpout/tcp: let the autopilot (or a lockstep simulator) hear us
         self._every(1.0, self._heartbeat)

@@ -33,6 +33,7 @@ from svc_harness import (
     ServiceRun,
     SimHarness,
     config_from,
+    free_udp_port,
     process,
     run_async,
     scenario,
@@ -132,6 +133,50 @@ def test_the_tlog_has_every_frame_both_ways(tmp_path: Path) -> None:
     assert sim.ap is not None
     span = stamps[-1] - stamps[0]
     assert abs(span - sim.ap.now) <= 0.5, (span, sim.ap.now)
+
+
+def test_the_lidar_bridges_frames_are_link_1_in_the_tlog(tmp_path: Path) -> None:
+    """With a second MAVLink link (sensors.lidar.endpoint, the bridge talking to the
+    service directly), MAVProxy's convention numbers the links: what the autopilot's
+    link received is link 0, the second link's link 1, all that was sent 3
+    (mavproxy_link.py: ``(usec & ~3) | master.linknum``, ``| 3 # linknum 3``). Every
+    OBSTACLE_DISTANCE the service counted is in the log, on link 1 only.
+    Broken on purpose: the second link recording through the first link's hook (the
+    merged code) marks the bridge's frames 0 and fails this."""
+    sc = scenario("box")
+    port = free_udp_port()
+
+    async def main() -> ServiceRun:
+        sim = SimHarness(
+            sc,
+            lockstep_period_s=1.0 / sc.guidance.rate_hz,
+            run_kwargs={"lidar_endpoint": f"udpout:127.0.0.1:{port}"},
+        )
+        await sim.start()
+        doc = service_config(
+            sc, f"udpout:127.0.0.1:{sim.port}", service={"state_dir": str(tmp_path)}
+        )
+        doc["autopilot"] = sc.autopilot.model_dump(mode="json")
+        lidar = {"endpoint": f"udpin:127.0.0.1:{port}"}
+        doc["sensors"] = {**doc.get("sensors", {}), "lidar": lidar}
+        doc["record"] = {"tlog": "flight.tlog"}
+        svc = ServiceRun(config_from(doc, tmp_path), lockstep=True)
+        svc.start()
+        await within(sim.when(lambda ap: ap.mode == HOLD), 90.0, "the end of the path")
+        await sim.close()
+        assert await svc.close() == 0
+        return svc
+
+    svc = run_async(main, 120.0)
+    assert svc.service is not None
+    frames = _read_tlog(tmp_path / "flight.tlog")
+    links: dict[int, Counter[str]] = {}
+    for m in frames:
+        links.setdefault(m._link, Counter())[m.get_type()] += 1
+    assert set(links) == {0, 1, 3}
+    assert "OBSTACLE_DISTANCE" not in links[0]  # not on the autopilot's link
+    assert links[1]["OBSTACLE_DISTANCE"] == svc.service.counters.rx["OBSTACLE_DISTANCE"] > 100
+    assert links[0]["LOCAL_POSITION_NED"] > 100  # the autopilot's stream stays link 0
 
 
 def test_rotation_at_the_size_limit_loses_nothing(tmp_path: Path) -> None:
