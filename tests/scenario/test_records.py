@@ -9,9 +9,11 @@ pymavlink's ``mavutil.mavlink_connection`` and its ``mavlogdump.py``.
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 import shutil
+import struct
 import subprocess
 import sys
 from collections import Counter
@@ -268,3 +270,86 @@ def _tlog_types(path: Path) -> Counter[str]:
     while (msg := log.recv_match()) is not None:
         out[msg.get_type()] += 1
     return out
+
+
+def test_the_mcap_plots_every_number_the_issue_names(outputs: Path) -> None:
+    """smz.Plot, one per state: u, r, both wheel speeds and their limit, r_S, the
+    cross-track error, and the failsafe/engaged/link flags as 0/1, each the state's;
+    the clearance is the nearest range point of the readings logged just before it
+    (file order: a state's ranges come first) minus the footprint, recomputed here
+    from the PointCloud's float32 bytes. Broken on purpose: a clearance that forgets
+    the footprint fails this (and the next test); a failsafe flag always 0 fails only
+    the next one, this run never being in failsafe once it has a pose."""
+    _, messages = _mcap(outputs)
+    footprint = None
+    cloud: Any = None
+    pairs = []
+    pending: dict[str, Any] = {}
+    for topic, _, m in messages:
+        if topic == f"smz/{VID}/telemetry/ranges":
+            cloud = m
+        elif topic == f"smz/{VID}/telemetry/state":
+            pending = {"state": m, "cloud": cloud}
+        elif topic == f"smz/{VID}/telemetry/plot":
+            pairs.append((pending["state"], m, pending["cloud"]))
+    assert len(pairs) > 100
+    measured = 0
+    for state, plot, cloud in pairs:
+        assert plot["t"] == state["t"]
+        for key in ("u", "r", "w_left", "w_right", "w_max", "r_s", "cross_track_m"):
+            assert plot[key] == state[key], key
+        assert plot["failsafe"] == int(state["failsafe"] is not None)
+        assert plot["engaged"] == int(state["engaged"])
+        assert plot["link_up"] == int(state["link"] == "up")
+        footprint = state["footprint_m"]
+        if cloud is None or not cloud.data:
+            continue
+        xyz = struct.iter_unpack("<3f", cloud.data)
+        nearest = min(math.hypot(x - state["east"], y - state["north"]) for x, y, _ in xyz)
+        # float32 of points within ~50 m of the origin: a few micrometres
+        assert plot["clearance_m"] == pytest.approx(nearest - footprint, abs=1e-5)
+        measured += 1
+    assert measured > len(pairs) / 2
+    assert footprint is not None and footprint > 0  # the subtraction is not vacuous
+
+
+def test_the_mcap_failsafe_flag_is_set_while_the_state_says_failsafe() -> None:
+    """A state in failsafe is plotted 1, a driving one 0 (the run above may never be in
+    failsafe after its first pose, so the mapping is checked on its own too)."""
+    from smz_rover.telemetry.foxglove_map import plot_numbers
+
+    base = {"t": 1.0, "north": 0.0, "east": 0.0, "heading_deg": 0.0, "footprint_m": 0.2}
+    assert plot_numbers({**base, "failsafe": "range data stale"}, None)["failsafe"] == 1
+    assert plot_numbers({**base, "failsafe": None}, None)["failsafe"] == 0
+    ranges = {"points_ne": [[3.0, 4.0], [10.0, 0.0]]}
+    assert plot_numbers(base, ranges)["clearance_m"] == pytest.approx(5.0 - 0.2)
+
+
+def test_the_mcap_trail_and_path_are_the_runs(outputs: Path) -> None:
+    """The PosesInFrame trail: the rover's own poses (those of its states, in order,
+    at least 0.2 m apart, the last 500), each trail ending at the pose of its time. The
+    path's SceneUpdate: the scenario's path as the service samples it (fillets in)."""
+    _, messages = _mcap(outputs)
+    poses: list[tuple[float, float]] = []
+    trails = 0
+    for topic, _, m in messages:
+        if topic == f"smz/{VID}/telemetry/pose":
+            poses.append((m.pose.position.x, m.pose.position.y))
+        elif topic == f"smz/{VID}/telemetry/trail":
+            trail = [(p.position.x, p.position.y) for p in m.poses]
+            assert 0 < len(trail) <= 500
+            it = iter(poses)
+            assert all(p in it for p in trail)  # a subsequence of the poses so far
+            gaps = [math.dist(a, b) for a, b in itertools.pairwise(trail)]
+            assert all(g >= 0.2 - 1e-6 for g in gaps)
+            assert math.dist(trail[-1], poses[-1]) < 0.2 + 1e-6  # up to date
+            trails += 1
+    assert trails >= 10  # one a second over the run
+    scenario = load_scenario(SCENARIOS / f"{NAME}.yaml")
+    expected = scenario.build_path().polyline_ne()
+    paths = [m for topic, _, m in messages if topic == f"smz/{VID}/path"]
+    assert paths
+    for update in paths:
+        (line,) = update.entities[0].lines
+        got = [c for p in line.points for c in (p.y, p.x)]
+        assert got == pytest.approx([c for point in expected for c in point], abs=1e-9)
