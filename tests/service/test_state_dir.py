@@ -8,6 +8,7 @@ every path must be inside ``service.state_dir`` (serial ttys under /dev excepted
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import math
@@ -69,10 +70,50 @@ def audit_lines(log: Path) -> list[list[str]]:
     raise AssertionError(f"no AUDIT line in the service's output:\n{tail(log)}")
 
 
+def open_for_writing(pid: int) -> list[str]:
+    """The regular files process ``pid`` has open for writing (/proc/PID/fd, fdinfo's
+    flags): what it writes now, whoever's code opened them."""
+    out = []
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+            with open(f"/proc/{pid}/fdinfo/{fd}", encoding="ascii") as fh:
+                flags = next(int(ln.split()[1], 8) for ln in fh if ln.startswith("flags:"))
+        except (OSError, StopIteration):
+            continue  # closed meanwhile (fdinfo's flags are octal)
+        if target.startswith("/") and flags & os.O_ACCMODE != os.O_RDONLY:
+            out.append(target)
+    return out
+
+
+_NOT_THE_SERVICES = {".git", ".venv", "__pycache__", ".pytest_cache", ".mypy_cache", ".ruff_cache"}
+
+
+def tree(root: Path) -> set[tuple[str, int, int]]:
+    """(path, size, mtime) of every file below ``root`` (caches of the test run and
+    the repository's git and venv aside)."""
+    found = set()
+    for folder, dirs, files in os.walk(root):
+        dirs[:] = [d for d in dirs if d not in _NOT_THE_SERVICES]
+        for name in files:
+            path = os.path.join(folder, name)
+            with contextlib.suppress(OSError):
+                st = os.stat(path)
+                found.add((path, st.st_size, st.st_mtime_ns))
+    return found
+
+
 def test_the_service_writes_only_its_state_directory(tmp_path: Path) -> None:
+    """The audit hook sees Python's writes; the files the process holds open for
+    writing and the file trees around it (home, temporary directory, the repository)
+    catch what native code writes. Broken on purpose: the service's MCAP sink given a
+    path in $HOME (service/cli.py) fails the open-files check, which the audit hook
+    alone passes (the SDK's writer opens its file in Rust)."""
     sc = scenario("box")
     state = tmp_path / "state"  # not created: the service makes it (systemd would)
     log = tmp_path / "service.log"
+    elsewhere = tmp_path / "env"
+    writing: list[str] = []
 
     async def main() -> None:
         sim = SimHarness(sc)
@@ -86,7 +127,12 @@ def test_the_service_writes_only_its_state_directory(tmp_path: Path) -> None:
         doc["record"] = {"tlog": "logs/flight.tlog", "mcap": "logs/flight.mcap"}
         cfg = write_config(doc, tmp_path / "service.yaml")
         # No .pyc writes: under systemd the venv is read-only (ProtectSystem=strict).
+        # Home and temporary directories inside tmp_path, so that the tree below shows
+        # anything written there by code the audit hook does not see.
         env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}
+        for var in ("HOME", "TMPDIR", "XDG_CACHE_HOME", "XDG_DATA_HOME", "XDG_STATE_HOME"):
+            env[var] = str(elsewhere / var.lower())
+            os.makedirs(env[var])
         args = [PY, "-c", AUDITED_CLI, "run", "--config", str(cfg)]
         with process(args, log, env=env) as proc:
             try:
@@ -109,13 +155,28 @@ def test_the_service_writes_only_its_state_directory(tmp_path: Path) -> None:
                     "the service driving and a periodic status.json",
                 )
                 assert proc.poll() is None, tail(log)
+                writing.extend(open_for_writing(proc.pid))
                 proc.send_signal(signal.SIGTERM)
                 code = await asyncio.to_thread(proc.wait, 10)
             finally:
                 await sim.close()
         assert code == 0, tail(log)
 
+    before = tree(tmp_path) | tree(REPO)
     run_async(main, 90.0)
+    # What native code wrote (the Foxglove SDK's MCAP writer is Rust: no audit event):
+    # the files the process held open for writing while driving, and every file that
+    # appeared or changed under tmp_path (its home and temporary directories too) and
+    # the repository it ran in, are in the state directory.
+    state_prefix = str(state) + os.sep
+    # stdout and stderr are the journal (here the log file the harness gave them)
+    held = [p for p in writing if not (p.startswith((state_prefix, "/dev/")) or p == str(log))]
+    assert held == [], held
+    assert f"{state}/logs/flight.mcap" in writing, writing  # the check sees native writes
+    after = tree(tmp_path) | tree(REPO)
+    changed = {p for p in after - before if not p[0].startswith(state_prefix)}
+    ours = {str(log), str(tmp_path / "service.yaml")}  # the test's own files
+    assert {p[0] for p in changed} <= ours, sorted(changed)
 
     records = audit_lines(log)
     inside = str(state)
