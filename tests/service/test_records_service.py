@@ -14,6 +14,7 @@ import asyncio
 import base64
 import json
 import math
+import os
 import socket
 import struct
 import subprocess
@@ -283,22 +284,66 @@ def _cli(
     )  # fmt: skip
 
 
+_HIDE_FOXGLOVE = """
+import sys
+
+
+class _WithoutFoxglove:
+    # The path finder that finds installed packages, blind to one of them: for
+    # importlib (import, find_spec) foxglove is then simply not installed.
+    def __init__(self, finder):
+        self._finder = finder
+
+    def find_spec(self, name, path=None, target=None):
+        if name == "foxglove" or name.startswith("foxglove."):
+            return None
+        return self._finder.find_spec(name, path, target)
+
+    def __getattr__(self, attr):
+        return getattr(self._finder, attr)
+
+
+sys.meta_path[:] = [
+    _WithoutFoxglove(f) if getattr(f, "__name__", "") == "PathFinder" else f
+    for f in sys.meta_path
+]
+"""
+
+
+def _without_foxglove(folder: Path) -> dict[str, str]:
+    """An environment in which ``import foxglove`` fails as if it were not installed."""
+    folder.mkdir()
+    (folder / "sitecustomize.py").write_text(_HIDE_FOXGLOVE)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(folder), str(REPO)])
+    return env
+
+
 def test_record_mcap_without_the_foxglove_sdk_is_one_config_error(tmp_path: Path) -> None:
+    """Broken on purpose: a foxglove_available() that does not try the import lets
+    `run` reach the sink and die in a traceback (ModuleNotFoundError) instead."""
     sc = scenario("box")
     doc = service_config(sc, "udpin:127.0.0.1:14550", service={"state_dir": str(tmp_path)})
     doc["record"] = {"mcap": "flight.mcap"}
     cfg = write_config(doc, tmp_path / "service.yaml")
-    # As if foxglove-sdk were not installed: its import fails.
-    missing = "sys.modules['foxglove'] = None"
+    # As if foxglove-sdk were not installed: a sitecustomize on PYTHONPATH puts a finder
+    # first on sys.meta_path that says there is no such module, as for a package never
+    # installed (ModuleNotFoundError), for this interpreter and any it starts.
+    hidden = _without_foxglove(tmp_path / "no-foxglove")
+    probe = "import importlib.util as u; print(u.find_spec('foxglove')); import foxglove"
+    proc = subprocess.run(
+        [PY, "-c", probe], capture_output=True, text=True, timeout=60, check=False, env=hidden
+    )
+    assert proc.stdout.strip() == "None" and "ModuleNotFoundError" in proc.stderr, proc.stderr
     for command in (["run", "--config", str(cfg)], ["check-config", str(cfg)]):
-        proc = _cli(command, pre=missing)
+        proc = _cli(command, env=hidden)
         assert proc.returncode == 2, proc.stderr
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1, proc.stderr
         assert "record.mcap = 'flight.mcap'" in lines[0] and "foxglove-sdk" in lines[0]
     doc["record"] = {}
     doc["telemetry"] = {"foxglove": "127.0.0.1:8766"}
-    proc = _cli(["run", "--config", str(write_config(doc, tmp_path / "live.yaml"))], pre=missing)
+    proc = _cli(["run", "--config", str(write_config(doc, tmp_path / "live.yaml"))], env=hidden)
     assert proc.returncode == 2 and "telemetry.foxglove" in proc.stderr, proc.stderr
     # With the SDK the same file is fine (the error was the SDK, not the file).
     assert _cli(["check-config", str(cfg)]).returncode == 0
@@ -306,11 +351,13 @@ def test_record_mcap_without_the_foxglove_sdk_is_one_config_error(tmp_path: Path
     doc["telemetry"] = {}
     doc["record"] = {"tlog": "flight.tlog"}
     tlog_only = write_config(doc, tmp_path / "tlog.yaml")
-    proc = _cli(["check-config", str(tlog_only)], pre=missing)
+    proc = _cli(["check-config", str(tlog_only)], env=hidden)
     assert proc.returncode == 0, proc.stderr
     imports = "import smz_rover.service.cli, smz_rover.service.daemon"
-    code = f"import sys\n{missing}\n{imports}\nprint('ok')"
-    proc = subprocess.run([PY, "-c", code], capture_output=True, text=True, timeout=60, check=False)
+    code = f"{imports}\nprint('ok')"
+    proc = subprocess.run(
+        [PY, "-c", code], capture_output=True, text=True, timeout=60, check=False, env=hidden
+    )
     assert proc.stdout.strip() == "ok", proc.stderr
 
 
