@@ -131,3 +131,45 @@ def test_the_demo_prints_its_zenoh_endpoint_and_a_subscriber(tmp_path: Path) -> 
     assert any(ln.startswith("dashboard: http://127.0.0.1:") for ln in lines)
     assert f"recording MAVLink to {out.resolve() / TLOG_FILE}" in lines
     assert (out / TLOG_FILE).stat().st_size > 0
+
+
+def test_trajectory_png_draws_a_moving_obstacle_where_it_was() -> None:
+    """The patches drawn (not only the instants chosen): a moving circle at its centre
+    plus velocity x t for each instant, from its start to the end of the run, the
+    last one solid; a static one once, where it stands. Broken on purpose: drawing
+    every snapshot at the start position (the old code) fails this."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    from smz_rover.scenario.plots import _draw_obstacles
+
+    sc = parse_scenario(
+        {
+            "name": "t",
+            "path": {"waypoints": [[0, 0], [0, 10]]},
+            "world": {
+                "obstacles": [
+                    {"circle": {"center": [-5, 5], "radius": 0.5}, "velocity": [1.0, 0.5]},
+                    {"circle": {"center": [3, 3], "radius": 0.4}},
+                ]
+            },
+        }
+    )
+    fig, ax = plt.subplots()
+    try:
+        _draw_obstacles(ax, sc.world.obstacles, 12.0)
+        circles = [p for p in ax.patches if isinstance(p, Circle)]
+    finally:
+        plt.close(fig)
+    moving = [c for c in circles if c.get_radius() == 0.5]
+    still = [c for c in circles if c.get_radius() == 0.4]
+    times = obstacle_track(sc.world.obstacles[0], 12.0)
+    # (x, y) = (east, north): the start (5, -5) moved by (0.5, 1.0) m/s
+    drawn = [v for c in moving for v in c.center]
+    assert drawn == pytest.approx([v for t in times for v in (5 + 0.5 * t, -5 + 1.0 * t)])
+    assert moving[-1].center == pytest.approx((11.0, 7.0))  # at the end of the run
+    assert moving[-1].get_alpha() == 1.0 and moving[0].get_alpha() < 1.0
+    assert [tuple(c.center) for c in still] == [(3, 3)]
