@@ -173,3 +173,45 @@ def test_trajectory_png_draws_a_moving_obstacle_where_it_was() -> None:
     assert moving[-1].center == pytest.approx((11.0, 7.0))  # at the end of the run
     assert moving[-1].get_alpha() == 1.0 and moving[0].get_alpha() < 1.0
     assert [tuple(c.center) for c in still] == [(3, 3)]
+
+
+def test_the_subscriber_command_the_demo_prints_receives_its_telemetry(tmp_path: Path) -> None:
+    """Run the command the demo prints, as printed, while the demo drives: it prints
+    the rover's telemetry (``KEY JSON`` lines under smz/rover1/). Broken on purpose: an
+    endpoint printed with another port than the session listens on gets nothing."""
+    import json
+    import os
+    import shlex
+
+    long = tmp_path / "long.yaml"
+    long.write_text(
+        yaml.safe_dump({"name": "long", "path": {"waypoints": [[0, 0], [0, 60]]}, "timeout_s": 90})
+    )
+    cmd = [sys.executable, "-m", "smz_rover", "demo", "--scenario", str(long), "--no-record",
+           "--http-port", str(_free_port())]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    demo = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            cwd=REPO, env=env, start_new_session=True)  # fmt: skip
+    try:
+        assert demo.stdout is not None
+        command = None
+        printed = []
+        for line in demo.stdout:
+            printed.append(line)
+            if line.startswith("  python -m smz_rover.telemetry.echo "):
+                command = shlex.split(line)
+                break
+        assert command is not None, "".join(printed)
+        command[0] = sys.executable  # the printed "python" is this interpreter
+        echo = subprocess.run([*command, "--count", "5"], capture_output=True, text=True,
+                              timeout=30, check=False, cwd=REPO)  # fmt: skip
+        assert echo.returncode == 0, echo.stderr
+        samples = [ln.split(" ", 1) for ln in echo.stdout.splitlines()]
+        assert len(samples) == 5
+        assert all(key.startswith("smz/rover1/") for key, _ in samples), samples
+        for _, text in samples:
+            json.loads(text)
+    finally:
+        if demo.poll() is None:
+            demo.terminate()
+        demo.wait(timeout=30)
