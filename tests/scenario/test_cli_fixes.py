@@ -215,3 +215,47 @@ def test_the_subscriber_command_the_demo_prints_receives_its_telemetry(tmp_path:
         if demo.poll() is None:
             demo.terminate()
         demo.wait(timeout=30)
+
+
+class _Stream:
+    """A stand-in for stderr: a terminal or not."""
+
+    def __init__(self, tty: bool) -> None:
+        self.tty, self.text = tty, ""
+
+    def isatty(self) -> bool:
+        return self.tty
+
+    def write(self, text: str) -> int:
+        self.text += text
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
+def test_the_batch_progress_goes_by_what_stderr_is(monkeypatch: pytest.MonkeyPatch) -> None:
+    """What run_batch's progress writes: on a 50-column terminal, rewrites of one line
+    (carriage returns, 49 columns each, one newline at the end); into a log, one plain
+    line per finished run. Broken on purpose: ignoring isatty() (always the bar) fails
+    the log half."""
+    import os
+    import shutil
+
+    from smz_rover.scenario import batch
+
+    monkeypatch.setattr(shutil, "get_terminal_size", lambda *a, **k: os.terminal_size((50, 24)))
+    res = {"name": "box-" * 20, "outcome": "reached"}
+    for tty in (True, False):
+        stream = _Stream(tty)
+        monkeypatch.setattr(sys, "stderr", stream)
+        for done in (1, 2, 3):
+            batch._progress(done, 3, res, 1.0 * done)
+        if tty:
+            assert stream.text.count("\r") == 3 and stream.text.endswith("\n")
+            assert stream.text.count("\n") == 1
+            assert all(len(part.rstrip("\n")) == 49 for part in stream.text.split("\r")[1:])
+        else:
+            assert "\r" not in stream.text
+            lines = stream.text.splitlines()
+            assert len(lines) == 3 and all(res["name"] in ln for ln in lines)
