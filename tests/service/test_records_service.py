@@ -397,9 +397,10 @@ def _free_tcp_port() -> int:
 
 async def _foxglove_client(
     port: int, topic: str, count: int
-) -> tuple[dict[str, Any], list[tuple[int, Any]]]:
+) -> tuple[dict[str, Any], list[tuple[int, Any]], dict[str, str]]:
     """serverInfo, then the advertisement of ``topic``, subscribe, ``count`` messages
-    decoded with the advertised protobuf schema: (serverInfo, [(log time ns, msg)])."""
+    decoded with the advertised protobuf schema: (serverInfo, [(log time ns, msg)],
+    {every topic advertised meanwhile: its schema name})."""
     uri = f"ws://127.0.0.1:{port}"
     for _ in range(500):  # the service process may not be listening yet
         try:
@@ -414,9 +415,11 @@ async def _foxglove_client(
         info = json.loads(await ws.recv())
         assert info["op"] == "serverInfo"
         channel = None
+        advertised: dict[str, str] = {}
         while channel is None:
             msg = json.loads(await ws.recv())
             if msg["op"] == "advertise":
+                advertised |= {c["topic"]: c["schemaName"] for c in msg["channels"]}
                 channel = next((c for c in msg["channels"] if c["topic"] == topic), None)
         assert channel["encoding"] == "protobuf" and channel["schemaName"] == "foxglove.PoseInFrame"
         schema = Schema(
@@ -436,11 +439,14 @@ async def _foxglove_client(
         while len(got) < count:
             data = await ws.recv()
             if isinstance(data, str):
-                continue  # more advertisements, status
+                msg = json.loads(data)  # more advertisements, status
+                if msg["op"] == "advertise":
+                    advertised |= {c["topic"]: c["schemaName"] for c in msg["channels"]}
+                continue
             opcode, sub_id, log_time = struct.unpack_from("<BIQ", data)
             assert opcode == 1 and sub_id == 7
             got.append((log_time, decode(data[13:])))
-    return info, got
+    return info, got, advertised
 
 
 def test_the_live_server_speaks_foxglove_and_follows_the_truth(tmp_path: Path) -> None:
@@ -448,7 +454,7 @@ def test_the_live_server_speaks_foxglove_and_follows_the_truth(tmp_path: Path) -
     port = _free_tcp_port()
     log = tmp_path / "service.log"
 
-    async def main() -> tuple[dict[str, Any], list[tuple[int, Any]], Any]:
+    async def main() -> tuple[dict[str, Any], list[tuple[int, Any]], dict[str, str], Any]:
         sim = SimHarness(sc, lockstep_period_s=1.0 / sc.guidance.rate_hz)
         await sim.start()
         doc = service_config(
@@ -458,7 +464,7 @@ def test_the_live_server_speaks_foxglove_and_follows_the_truth(tmp_path: Path) -
         cfg = write_config(doc, tmp_path / "service.yaml")
         with process(smz_rover_cmd("run", "--config", str(cfg), "--lockstep"), log) as proc:
             try:
-                info, got = await asyncio.wait_for(
+                info, got, advertised = await asyncio.wait_for(
                     _foxglove_client(port, "smz/rover1/telemetry/pose", 200), 60.0
                 )
                 assert proc.poll() is None, tail(log)
@@ -466,10 +472,23 @@ def test_the_live_server_speaks_foxglove_and_follows_the_truth(tmp_path: Path) -
                 proc.terminate()
                 await asyncio.to_thread(proc.wait, 10)
                 await sim.close()
-        return info, got, sim.ap
+        return info, got, advertised, sim.ap
 
-    info, got, ap = run_async(main, 120.0)
+    info, got, advertised, ap = run_async(main, 120.0)
     assert info["name"] == "smz-rover rover1"
+    # The same channels as the MCAP's (tests/scenario/test_records.py), the simulated
+    # world aside: a rover has none.
+    assert advertised == {
+        "smz/rover1/telemetry/state": "smz.State",
+        "smz/rover1/telemetry/plot": "smz.Plot",
+        "smz/rover1/telemetry/tf": "foxglove.FrameTransform",
+        "smz/rover1/telemetry/pose": "foxglove.PoseInFrame",
+        "smz/rover1/telemetry/smz": "foxglove.SceneUpdate",
+        "smz/rover1/telemetry/trail": "foxglove.PosesInFrame",
+        "smz/rover1/telemetry/ranges": "foxglove.PointCloud",
+        "smz/rover1/path": "foxglove.SceneUpdate",
+        "smz/rover1/events": "foxglove.Log",
+    }
     top_speed = sc.vehicle.wheel_radius_m * sc.vehicle.wheel_speed_max_rad_s
     truth = ap.truth
     moving = 0
