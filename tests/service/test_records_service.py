@@ -232,7 +232,11 @@ def test_rotation_at_the_size_limit_loses_nothing(tmp_path: Path) -> None:
     ts = [s["t"] for s in states]
     assert ts == sorted(ts) and len(ts) == len(set(ts))
     assert svc.service is not None
-    assert len(ts) >= svc.service.counters.ticks - 3  # every tick with a pose, across files
+    # every tick from the first pose on (the simulated EKF has none for its first
+    # seconds), across the files, none lost at a rotation
+    assert ts == [k.t for k in svc.ticks if k.t >= ts[0]]
+    first_drive = next(k.t for k in svc.ticks if k.decision.action.value == "drive")
+    assert ts[0] <= first_drive  # the oldest file is the run's start (none deleted)
 
 
 def test_recorder_rotation_keeps_the_newest(tmp_path: Path) -> None:
