@@ -812,6 +812,12 @@ def long_warmup_s(rate_hz: float, duration_s: float) -> float:
     return max(WARMUP_FRACTION * duration_s, 1.1 * maxlen / rate_hz)
 
 
+def bounds_full(service: Any) -> bool:
+    """The Service's bounded per-tick deques (LoopStats) have reached their maxlen."""
+    stats = service.loop_stats
+    return all(len(d) == d.maxlen for d in (stats.intervals_s, stats.latency_s))
+
+
 def run_long(
     seed: int, minutes: float, out_dir: FsPath, *, trace: bool = False,
     margin_m: float = DEFAULT_MARGIN_M, record: bool = False,
@@ -842,6 +848,7 @@ def run_long(
         if service[0] is not None:
             # Not the observer: that is the runner's, holding its rows and the simulator.
             s["service_mb"] = reachable_bytes(service[0], [service[0]._on_tick]) / 2**20
+            s["bounds_full"] = bounds_full(service[0])
         if trace:
             owners: Counter[str] = Counter()
             for stat in tracemalloc.take_snapshot().statistics("filename"):
@@ -858,7 +865,10 @@ def run_long(
     )  # fmt: skip
     if trace:
         tracemalloc.stop()
-    warmup = long_warmup_s(LONG_RATE_HZ, duration)
+    # The fit starts once the service's bounded deques are full (a bound reached is no
+    # leak), measured, not foreseen: latency_s fills only on ticks with a new pose.
+    full_at = next((s["t"] for s in samples if s.get("bounds_full")), duration)
+    warmup = max(long_warmup_s(LONG_RATE_HZ, duration), full_at)
     keys = ["service_mb", *MEMORY_KEYS, "py_kblocks"]
     if trace:
         keys += ["alloc_service_mb", "alloc_shared_mb", "alloc_harness_mb"]
@@ -1369,8 +1379,9 @@ def add_soak_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     p.add_argument(
         "--long-minutes",
-        default="10",
-        help="simulated minutes of the long single run (0: none; default 10)",
+        default="13",
+        help="simulated minutes of the long single run (0: none; default 13: its bounded "
+        "deques fill in about 500 s, and the verdict needs 120 s after that)",
     )
     p.add_argument(
         "--long-tracemalloc",

@@ -214,12 +214,14 @@ def test_mavlogdump_opens_the_tlog(outputs: Path) -> None:
 
 def test_recording_keeps_the_service_memory_flat(tmp_path: Path) -> None:
     """The soak's rule (scenario/soak.py: under 1 MB/h of simulated driving after the
-    warm-up, bytes reachable from the Service instance) over a 10-minute 50 Hz loop with
+    warm-up, bytes reachable from the Service instance) over a 13-minute 50 Hz loop with
     the .tlog and the .mcap on, rotating at 4 MB. Broken on purpose: a sink that keeps
-    every state it was offered (a list in offer_state) fails it."""
+    every state it was offered (a list in offer_state) fails it. 13 minutes: the fit
+    starts when the service's bounded deques are full, about 500 s in (latency_s fills
+    at the rate of new poses, about 40 a second), and needs 120 s after that."""
     from smz_rover.scenario import soak
 
-    long = soak.run_long(0, 10.0, tmp_path, record=True)
+    long = soak.run_long(0, 13.0, tmp_path, record=True)
     assert long["run"]["outcome"] in ("timeout", "stopped"), long["run"]  # a loop never ends
     assert long["flat"] is True, long["fit"]
     records = tmp_path / "long-records"
