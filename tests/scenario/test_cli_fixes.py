@@ -131,3 +131,131 @@ def test_the_demo_prints_its_zenoh_endpoint_and_a_subscriber(tmp_path: Path) -> 
     assert any(ln.startswith("dashboard: http://127.0.0.1:") for ln in lines)
     assert f"recording MAVLink to {out.resolve() / TLOG_FILE}" in lines
     assert (out / TLOG_FILE).stat().st_size > 0
+
+
+def test_trajectory_png_draws_a_moving_obstacle_where_it_was() -> None:
+    """The patches drawn (not only the instants chosen): a moving circle at its centre
+    plus velocity x t for each instant, from its start to the end of the run, the
+    last one solid; a static one once, where it stands. Broken on purpose: drawing
+    every snapshot at the start position (the old code) fails this."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    from smz_rover.scenario.plots import _draw_obstacles
+
+    sc = parse_scenario(
+        {
+            "name": "t",
+            "path": {"waypoints": [[0, 0], [0, 10]]},
+            "world": {
+                "obstacles": [
+                    {"circle": {"center": [-5, 5], "radius": 0.5}, "velocity": [1.0, 0.5]},
+                    {"circle": {"center": [3, 3], "radius": 0.4}},
+                ]
+            },
+        }
+    )
+    fig, ax = plt.subplots()
+    try:
+        _draw_obstacles(ax, sc.world.obstacles, 12.0)
+        circles = [p for p in ax.patches if isinstance(p, Circle)]
+    finally:
+        plt.close(fig)
+    moving = [c for c in circles if c.get_radius() == 0.5]
+    still = [c for c in circles if c.get_radius() == 0.4]
+    times = obstacle_track(sc.world.obstacles[0], 12.0)
+    # (x, y) = (east, north): the start (5, -5) moved by (0.5, 1.0) m/s
+    drawn = [v for c in moving for v in c.center]
+    assert drawn == pytest.approx([v for t in times for v in (5 + 0.5 * t, -5 + 1.0 * t)])
+    assert moving[-1].center == pytest.approx((11.0, 7.0))  # at the end of the run
+    assert moving[-1].get_alpha() == 1.0 and moving[0].get_alpha() < 1.0
+    assert [tuple(c.center) for c in still] == [(3, 3)]
+
+
+def test_the_subscriber_command_the_demo_prints_receives_its_telemetry(tmp_path: Path) -> None:
+    """Run the command the demo prints, as printed, while the demo drives: it prints
+    the rover's telemetry (``KEY JSON`` lines under smz/rover1/). Broken on purpose: an
+    endpoint printed with another port than the session listens on gets nothing."""
+    import json
+    import os
+    import shlex
+
+    long = tmp_path / "long.yaml"
+    long.write_text(
+        yaml.safe_dump({"name": "long", "path": {"waypoints": [[0, 0], [0, 60]]}, "timeout_s": 90})
+    )
+    cmd = [sys.executable, "-m", "smz_rover", "demo", "--scenario", str(long), "--no-record",
+           "--http-port", str(_free_port())]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    demo = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            cwd=REPO, env=env, start_new_session=True)  # fmt: skip
+    try:
+        assert demo.stdout is not None
+        command = None
+        printed = []
+        for line in demo.stdout:
+            printed.append(line)
+            if line.startswith("  python -m smz_rover.telemetry.echo "):
+                command = shlex.split(line)
+                break
+        assert command is not None, "".join(printed)
+        command[0] = sys.executable  # the printed "python" is this interpreter
+        echo = subprocess.run([*command, "--count", "5"], capture_output=True, text=True,
+                              timeout=30, check=False, cwd=REPO)  # fmt: skip
+        assert echo.returncode == 0, echo.stderr
+        samples = [ln.split(" ", 1) for ln in echo.stdout.splitlines()]
+        assert len(samples) == 5
+        assert all(key.startswith("smz/rover1/") for key, _ in samples), samples
+        for _, text in samples:
+            json.loads(text)
+    finally:
+        if demo.poll() is None:
+            demo.terminate()
+        demo.wait(timeout=30)
+
+
+class _Stream:
+    """A stand-in for stderr: a terminal or not."""
+
+    def __init__(self, tty: bool) -> None:
+        self.tty, self.text = tty, ""
+
+    def isatty(self) -> bool:
+        return self.tty
+
+    def write(self, text: str) -> int:
+        self.text += text
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
+def test_the_batch_progress_goes_by_what_stderr_is(monkeypatch: pytest.MonkeyPatch) -> None:
+    """What run_batch's progress writes: on a 50-column terminal, rewrites of one line
+    (carriage returns, 49 columns each, one newline at the end); into a log, one plain
+    line per finished run. Broken on purpose: ignoring isatty() (always the bar) fails
+    the log half."""
+    import os
+    import shutil
+
+    from smz_rover.scenario import batch
+
+    monkeypatch.setattr(shutil, "get_terminal_size", lambda *a, **k: os.terminal_size((50, 24)))
+    res = {"name": "box-" * 20, "outcome": "reached"}
+    for tty in (True, False):
+        stream = _Stream(tty)
+        monkeypatch.setattr(sys, "stderr", stream)
+        for done in (1, 2, 3):
+            batch._progress(done, 3, res, 1.0 * done)
+        if tty:
+            assert stream.text.count("\r") == 3 and stream.text.endswith("\n")
+            assert stream.text.count("\n") == 1
+            assert all(len(part.rstrip("\n")) == 49 for part in stream.text.split("\r")[1:])
+        else:
+            assert "\r" not in stream.text
+            lines = stream.text.splitlines()
+            assert len(lines) == 3 and all(res["name"] in ln for ln in lines)

@@ -14,6 +14,7 @@ import asyncio
 import base64
 import json
 import math
+import os
 import socket
 import struct
 import subprocess
@@ -33,6 +34,7 @@ from svc_harness import (
     ServiceRun,
     SimHarness,
     config_from,
+    free_udp_port,
     process,
     run_async,
     scenario,
@@ -134,6 +136,50 @@ def test_the_tlog_has_every_frame_both_ways(tmp_path: Path) -> None:
     assert abs(span - sim.ap.now) <= 0.5, (span, sim.ap.now)
 
 
+def test_the_lidar_bridges_frames_are_link_1_in_the_tlog(tmp_path: Path) -> None:
+    """With a second MAVLink link (sensors.lidar.endpoint, the bridge talking to the
+    service directly), MAVProxy's convention numbers the links: what the autopilot's
+    link received is link 0, the second link's link 1, all that was sent 3
+    (mavproxy_link.py: ``(usec & ~3) | master.linknum``, ``| 3 # linknum 3``). Every
+    OBSTACLE_DISTANCE the service counted is in the log, on link 1 only.
+    Broken on purpose: the second link recording through the first link's hook (the
+    merged code) marks the bridge's frames 0 and fails this."""
+    sc = scenario("box")
+    port = free_udp_port()
+
+    async def main() -> ServiceRun:
+        sim = SimHarness(
+            sc,
+            lockstep_period_s=1.0 / sc.guidance.rate_hz,
+            run_kwargs={"lidar_endpoint": f"udpout:127.0.0.1:{port}"},
+        )
+        await sim.start()
+        doc = service_config(
+            sc, f"udpout:127.0.0.1:{sim.port}", service={"state_dir": str(tmp_path)}
+        )
+        doc["autopilot"] = sc.autopilot.model_dump(mode="json")
+        lidar = {"endpoint": f"udpin:127.0.0.1:{port}"}
+        doc["sensors"] = {**doc.get("sensors", {}), "lidar": lidar}
+        doc["record"] = {"tlog": "flight.tlog"}
+        svc = ServiceRun(config_from(doc, tmp_path), lockstep=True)
+        svc.start()
+        await within(sim.when(lambda ap: ap.mode == HOLD), 90.0, "the end of the path")
+        await sim.close()
+        assert await svc.close() == 0
+        return svc
+
+    svc = run_async(main, 120.0)
+    assert svc.service is not None
+    frames = _read_tlog(tmp_path / "flight.tlog")
+    links: dict[int, Counter[str]] = {}
+    for m in frames:
+        links.setdefault(m._link, Counter())[m.get_type()] += 1
+    assert set(links) == {0, 1, 3}
+    assert "OBSTACLE_DISTANCE" not in links[0]  # not on the autopilot's link
+    assert links[1]["OBSTACLE_DISTANCE"] == svc.service.counters.rx["OBSTACLE_DISTANCE"] > 100
+    assert links[0]["LOCAL_POSITION_NED"] > 100  # the autopilot's stream stays link 0
+
+
 def test_rotation_at_the_size_limit_loses_nothing(tmp_path: Path) -> None:
     """A whole run rotating every 64 KiB: each file stays under the limit (plus one
     frame), opens on its own, and the files in order are the run, frame for frame.
@@ -185,11 +231,12 @@ def test_rotation_at_the_size_limit_loses_nothing(tmp_path: Path) -> None:
         states += [m for t, m in topics if t == "smz/rover1/telemetry/state"]
     ts = [s["t"] for s in states]
     assert ts == sorted(ts) and len(ts) == len(set(ts))
-    assert svc.service is not None and sim.ap is not None
-    # Every tick with a pose, across files: the autopilot sends none before its EKF
-    # origin exists (ekf_origin_delay_s after boot), so those first ticks publish nothing.
-    blind = round(sim.ap.ekf_origin_delay_s * sc.guidance.rate_hz)
-    assert len(ts) >= svc.service.counters.ticks - blind - 3
+    assert svc.service is not None
+    # every tick from the first pose on (the simulated EKF has none for its first
+    # seconds), across the files, none lost at a rotation
+    assert ts == [k.t for k in svc.ticks if k.t >= ts[0]]
+    first_drive = next(k.t for k in svc.ticks if k.decision.action.value == "drive")
+    assert ts[0] <= first_drive  # the oldest file is the run's start (none deleted)
 
 
 def test_recorder_rotation_keeps_the_newest(tmp_path: Path) -> None:
@@ -241,22 +288,66 @@ def _cli(
     )  # fmt: skip
 
 
+_HIDE_FOXGLOVE = """
+import sys
+
+
+class _WithoutFoxglove:
+    # The path finder that finds installed packages, blind to one of them: for
+    # importlib (import, find_spec) foxglove is then simply not installed.
+    def __init__(self, finder):
+        self._finder = finder
+
+    def find_spec(self, name, path=None, target=None):
+        if name == "foxglove" or name.startswith("foxglove."):
+            return None
+        return self._finder.find_spec(name, path, target)
+
+    def __getattr__(self, attr):
+        return getattr(self._finder, attr)
+
+
+sys.meta_path[:] = [
+    _WithoutFoxglove(f) if getattr(f, "__name__", "") == "PathFinder" else f
+    for f in sys.meta_path
+]
+"""
+
+
+def _without_foxglove(folder: Path) -> dict[str, str]:
+    """An environment in which ``import foxglove`` fails as if it were not installed."""
+    folder.mkdir()
+    (folder / "sitecustomize.py").write_text(_HIDE_FOXGLOVE)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(folder), str(REPO)])
+    return env
+
+
 def test_record_mcap_without_the_foxglove_sdk_is_one_config_error(tmp_path: Path) -> None:
+    """Broken on purpose: a foxglove_available() that does not try the import lets
+    `run` reach the sink and die in a traceback (ModuleNotFoundError) instead."""
     sc = scenario("box")
     doc = service_config(sc, "udpin:127.0.0.1:14550", service={"state_dir": str(tmp_path)})
     doc["record"] = {"mcap": "flight.mcap"}
     cfg = write_config(doc, tmp_path / "service.yaml")
-    # As if foxglove-sdk were not installed: its import fails.
-    missing = "sys.modules['foxglove'] = None"
+    # As if foxglove-sdk were not installed: a sitecustomize on PYTHONPATH puts a finder
+    # first on sys.meta_path that says there is no such module, as for a package never
+    # installed (ModuleNotFoundError), for this interpreter and any it starts.
+    hidden = _without_foxglove(tmp_path / "no-foxglove")
+    probe = "import importlib.util as u; print(u.find_spec('foxglove')); import foxglove"
+    proc = subprocess.run(
+        [PY, "-c", probe], capture_output=True, text=True, timeout=60, check=False, env=hidden
+    )
+    assert proc.stdout.strip() == "None" and "ModuleNotFoundError" in proc.stderr, proc.stderr
     for command in (["run", "--config", str(cfg)], ["check-config", str(cfg)]):
-        proc = _cli(command, pre=missing)
+        proc = _cli(command, env=hidden)
         assert proc.returncode == 2, proc.stderr
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1, proc.stderr
         assert "record.mcap = 'flight.mcap'" in lines[0] and "foxglove-sdk" in lines[0]
     doc["record"] = {}
     doc["telemetry"] = {"foxglove": "127.0.0.1:8766"}
-    proc = _cli(["run", "--config", str(write_config(doc, tmp_path / "live.yaml"))], pre=missing)
+    proc = _cli(["run", "--config", str(write_config(doc, tmp_path / "live.yaml"))], env=hidden)
     assert proc.returncode == 2 and "telemetry.foxglove" in proc.stderr, proc.stderr
     # With the SDK the same file is fine (the error was the SDK, not the file).
     assert _cli(["check-config", str(cfg)]).returncode == 0
@@ -264,11 +355,13 @@ def test_record_mcap_without_the_foxglove_sdk_is_one_config_error(tmp_path: Path
     doc["telemetry"] = {}
     doc["record"] = {"tlog": "flight.tlog"}
     tlog_only = write_config(doc, tmp_path / "tlog.yaml")
-    proc = _cli(["check-config", str(tlog_only)], pre=missing)
+    proc = _cli(["check-config", str(tlog_only)], env=hidden)
     assert proc.returncode == 0, proc.stderr
     imports = "import smz_rover.service.cli, smz_rover.service.daemon"
-    code = f"import sys\n{missing}\n{imports}\nprint('ok')"
-    proc = subprocess.run([PY, "-c", code], capture_output=True, text=True, timeout=60, check=False)
+    code = f"{imports}\nprint('ok')"
+    proc = subprocess.run(
+        [PY, "-c", code], capture_output=True, text=True, timeout=60, check=False, env=hidden
+    )
     assert proc.stdout.strip() == "ok", proc.stderr
 
 
@@ -308,9 +401,10 @@ def _free_tcp_port() -> int:
 
 async def _foxglove_client(
     port: int, topic: str, count: int
-) -> tuple[dict[str, Any], list[tuple[int, Any]]]:
+) -> tuple[dict[str, Any], list[tuple[int, Any]], dict[str, str]]:
     """serverInfo, then the advertisement of ``topic``, subscribe, ``count`` messages
-    decoded with the advertised protobuf schema: (serverInfo, [(log time ns, msg)])."""
+    decoded with the advertised protobuf schema: (serverInfo, [(log time ns, msg)],
+    {every topic advertised meanwhile: its schema name})."""
     uri = f"ws://127.0.0.1:{port}"
     for _ in range(500):  # the service process may not be listening yet
         try:
@@ -325,9 +419,11 @@ async def _foxglove_client(
         info = json.loads(await ws.recv())
         assert info["op"] == "serverInfo"
         channel = None
+        advertised: dict[str, str] = {}
         while channel is None:
             msg = json.loads(await ws.recv())
             if msg["op"] == "advertise":
+                advertised |= {c["topic"]: c["schemaName"] for c in msg["channels"]}
                 channel = next((c for c in msg["channels"] if c["topic"] == topic), None)
         assert channel["encoding"] == "protobuf" and channel["schemaName"] == "foxglove.PoseInFrame"
         schema = Schema(
@@ -347,11 +443,14 @@ async def _foxglove_client(
         while len(got) < count:
             data = await ws.recv()
             if isinstance(data, str):
-                continue  # more advertisements, status
+                msg = json.loads(data)  # more advertisements, status
+                if msg["op"] == "advertise":
+                    advertised |= {c["topic"]: c["schemaName"] for c in msg["channels"]}
+                continue
             opcode, sub_id, log_time = struct.unpack_from("<BIQ", data)
             assert opcode == 1 and sub_id == 7
             got.append((log_time, decode(data[13:])))
-    return info, got
+    return info, got, advertised
 
 
 def test_the_live_server_speaks_foxglove_and_follows_the_truth(tmp_path: Path) -> None:
@@ -359,7 +458,7 @@ def test_the_live_server_speaks_foxglove_and_follows_the_truth(tmp_path: Path) -
     port = _free_tcp_port()
     log = tmp_path / "service.log"
 
-    async def main() -> tuple[dict[str, Any], list[tuple[int, Any]], Any]:
+    async def main() -> tuple[dict[str, Any], list[tuple[int, Any]], dict[str, str], Any]:
         sim = SimHarness(sc, lockstep_period_s=1.0 / sc.guidance.rate_hz)
         await sim.start()
         doc = service_config(
@@ -369,7 +468,7 @@ def test_the_live_server_speaks_foxglove_and_follows_the_truth(tmp_path: Path) -
         cfg = write_config(doc, tmp_path / "service.yaml")
         with process(smz_rover_cmd("run", "--config", str(cfg), "--lockstep"), log) as proc:
             try:
-                info, got = await asyncio.wait_for(
+                info, got, advertised = await asyncio.wait_for(
                     _foxglove_client(port, "smz/rover1/telemetry/pose", 200), 60.0
                 )
                 assert proc.poll() is None, tail(log)
@@ -377,10 +476,23 @@ def test_the_live_server_speaks_foxglove_and_follows_the_truth(tmp_path: Path) -
                 proc.terminate()
                 await asyncio.to_thread(proc.wait, 10)
                 await sim.close()
-        return info, got, sim.ap
+        return info, got, advertised, sim.ap
 
-    info, got, ap = run_async(main, 120.0)
+    info, got, advertised, ap = run_async(main, 120.0)
     assert info["name"] == "smz-rover rover1"
+    # The same channels as the MCAP's (tests/scenario/test_records.py), the simulated
+    # world aside: a rover has none.
+    assert advertised == {
+        "smz/rover1/telemetry/state": "smz.State",
+        "smz/rover1/telemetry/plot": "smz.Plot",
+        "smz/rover1/telemetry/tf": "foxglove.FrameTransform",
+        "smz/rover1/telemetry/pose": "foxglove.PoseInFrame",
+        "smz/rover1/telemetry/smz": "foxglove.SceneUpdate",
+        "smz/rover1/telemetry/trail": "foxglove.PosesInFrame",
+        "smz/rover1/telemetry/ranges": "foxglove.PointCloud",
+        "smz/rover1/path": "foxglove.SceneUpdate",
+        "smz/rover1/events": "foxglove.Log",
+    }
     top_speed = sc.vehicle.wheel_radius_m * sc.vehicle.wheel_speed_max_rad_s
     truth = ap.truth
     moving = 0
