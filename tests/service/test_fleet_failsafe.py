@@ -183,7 +183,10 @@ def test_a_fleet_channel_that_never_opens_never_drives(tmp_path: Path) -> None:
         fake = FakeFleetTelemetry(starts=False)
         svc = ServiceRun(_config(sc, sim.port, tmp_path), lockstep=True, telemetry=fake)
         svc.start()
-        await within(sim.at(5.0, lambda _ap: None), 30.0, "5 s of simulated time")
+        # 5 s beyond the EKF origin: before it the autopilot sends no pose (idle ticks).
+        assert sim.ap is not None
+        until = sim.ap.ekf_origin_delay_s + 5.0
+        await within(sim.at(until, lambda _ap: None), 30.0, f"{until:g} s of simulated time")
         await sim.close()
         await svc.close()
         ours = [k for k in svc.ticks if k.decision.action is not Action.IDLE]
