@@ -35,3 +35,5 @@ sensors:
     min_range_m: 0.05
     max_range_m: 6.0
     rate_hz: 40
+autopilot:
+  loop_rate_hz: 100.0  # SCHED_LOOP_RATE: a 50 Hz guidance needs more than 0.8 x 50 Hz

@@ -581,6 +581,15 @@ def check_autopilot(cfg: Config) -> None:
             f"guidance.cruise_speed_m_s = {cfg.guidance.cruise_speed_m_s:g}: the autopilot "
             f"clamps GUIDED speeds to autopilot.speed_max_m_s (WP_SPEED) = {ap.speed_max_m_s:g}"
         )
+    if cfg.guidance.rate_hz > ap.stream_rate_max_hz:
+        # The ticks are phase-locked to the pose and T_lag counts one tick period of
+        # pose age: a pose slower than the ticks would break the lag the design uses.
+        raise ConfigError(
+            f"guidance.rate_hz = {cfg.guidance.rate_hz:g}: above what the autopilot streams, "
+            f"0.8 x autopilot.loop_rate_hz (SCHED_LOOP_RATE) = {ap.stream_rate_max_hz:g} Hz; "
+            f"lower it, or raise SCHED_LOOP_RATE and autopilot.loop_rate_hz to at least "
+            f"{cfg.guidance.rate_hz / 0.8:g}"
+        )
 
 
 def load_config(path: str | FsPath | None = None) -> Config:

@@ -7,6 +7,7 @@ import math
 
 from smz_rover.config import Config
 from smz_rover.core.design import DesignReport, design
+from smz_rover.service.streams import min_timed_rate
 
 
 def report_for(cfg: Config) -> DesignReport:
@@ -23,11 +24,13 @@ def sensor_warnings(cfg: Config, report: DesignReport) -> list[str]:
             "the clearance B_S would not cover the footprint"
         )
     ceiling = cfg.autopilot.stream_rate_max_hz
-    if cfg.guidance.rate_hz > ceiling:
+    need = min_timed_rate(cfg.service.pose_timeout_s)
+    if need > ceiling:
         out.append(
-            f"guidance.rate_hz = {cfg.guidance.rate_hz:g} Hz is above what the autopilot "
-            f"streams (0.8 x autopilot.loop_rate_hz = {ceiling:g} Hz): the pose is asked "
-            f"for at {ceiling:g} Hz and some ticks run without a new one"
+            f"service.pose_timeout_s = {cfg.service.pose_timeout_s:g} s: a pose that survives "
+            f"a ground station's stream reset during a transfer needs {need:.1f} Hz, above "
+            f"what the autopilot streams ({ceiling:g} Hz): a MAVProxy start-up on the "
+            "service's channel may stop the rover for a few ticks (docs/service.md, Streams)"
         )
     blind = cfg.sensors.blind_ahead(report.sensor_range_needed_m)
     if blind:

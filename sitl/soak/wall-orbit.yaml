@@ -49,3 +49,5 @@ sensors:
 expect:
   outcomes:
   - reached
+autopilot:
+  loop_rate_hz: 100.0  # SCHED_LOOP_RATE: a 50 Hz guidance needs more than 0.8 x 50 Hz

@@ -392,6 +392,10 @@ def generate(
             "dropout_prob": dropout,
         },
     }
+    if rate > 40.0:
+        # Rover's 50 Hz loop streams at most 40 Hz (config.check_autopilot): the vehicle
+        # of a 50 Hz guidance runs SCHED_LOOP_RATE 100.
+        base["autopilot"] = {"loop_rate_hz": 100.0}
     length = _polyline_length(waypoints, closed)
     if timeout_s is None:
         # Open paths: twice the time of the path at cruise speed, for detours; loops

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,7 @@ from svc_harness import (
 from smz_rover.config import ConfigError, parse_config
 from smz_rover.core.design import autopilot_terms, cap_turn_rate, design
 from smz_rover.core.params import Vehicle
+from smz_rover.designtool import report_for, sensor_warnings
 from smz_rover.mavlink.signing import load_signing_passphrase, passphrase_key
 from smz_rover.scenario.model import Scenario, parse_scenario
 from smz_rover.service.mission import MissionDownload
@@ -491,6 +493,11 @@ def test_signing_passphrase_is_mavproxys_key(tmp_path: Path) -> None:
             {"guidance": {"cruise_speed_m_s": 2.5}, "autopilot": {"speed_max_m_s": 2.0}},
             "guidance.cruise_speed_m_s = 2.5: the autopilot clamps GUIDED speeds",
         ),
+        (
+            {"guidance": {"rate_hz": 50}},
+            "guidance.rate_hz = 50: above what the autopilot streams, 0.8 x "
+            "autopilot.loop_rate_hz (SCHED_LOOP_RATE) = 40 Hz",
+        ),
     ],
 )
 def test_bad_autopilot_input_is_one_line(doc: dict[str, Any], expected: str) -> None:
@@ -499,6 +506,27 @@ def test_bad_autopilot_input_is_one_line(doc: dict[str, Any], expected: str) -> 
     text = str(info.value)
     assert "\n" not in text and text.startswith("rover.yaml: ")
     assert expected in text, text
+
+
+def test_rate_ceiling_follows_the_autopilot_loop() -> None:
+    """The config's guidance-rate ceiling is 0.8 x autopilot.loop_rate_hz (what
+    set_message_interval accepts, GCS_Common.cpp): 40 Hz is taken on Rover's 50 Hz
+    loop, 40.5 Hz is not, 50 Hz is with SCHED_LOOP_RATE 100; and a pose timeout too
+    short for a reset during a transfer at that ceiling is a design warning.
+    (Before: 50 Hz on a 50 Hz loop was a warning, the guidance ticking faster than the
+    pose it is phase-locked to.)"""
+    assert parse_config({"guidance": {"rate_hz": 40}}).guidance.rate_hz == 40
+    with pytest.raises(ConfigError, match=re.escape("guidance.rate_hz = 40.5")):
+        parse_config({"guidance": {"rate_hz": 40.5}})
+    cfg = parse_config({"guidance": {"rate_hz": 50}, "autopilot": {"loop_rate_hz": 100}})
+    assert cfg.autopilot.stream_rate_max_hz == 80
+    assert sensor_warnings(cfg, report_for(cfg)) == []
+    short = parse_config({"service": {"pose_timeout_s": 0.2}})
+    warned = sensor_warnings(short, report_for(short))
+    assert any(w.startswith("service.pose_timeout_s = 0.2 s") for w in warned), warned
+    # The boundary: 9 / (0.8 x 0.28125) = 40 Hz, just what Rover's loop streams.
+    edge = parse_config({"service": {"pose_timeout_s": 0.28125}})
+    assert sensor_warnings(edge, report_for(edge)) == []
 
 
 # ------------------------------------------------------------------ end to end
