@@ -30,8 +30,10 @@ What it mimics of ArduPilot Rover (master), each with the source that shows it:
   or a position; speed clamped to WP_SPEED, ``Rover/GCS_MAVLink_Rover.cpp``) and
   SET_ATTITUDE_TARGET (thrust x WP_SPEED, body yaw rate or attitude yaw); other modes
   ignore them. No new setpoint for 3 s: stop, STATUSTEXT "target not received last
-  3secs, stopping", mode stays GUIDED (``Rover/mode_guided.cpp``, hard-coded in every
-  sub-mode; there is no GUID_TIMEOUT parameter). Disarmed: wheels stop.
+  3secs, stopping", mode stays GUIDED (``Rover/mode_guided.cpp``, hard-coded in the
+  heading, turn-rate and steering/throttle sub-modes, the ones the service's setpoints
+  select; a position target has none; there is no GUID_TIMEOUT parameter). Disarmed:
+  wheels stop.
 - The turn rate asked for is slewed by ``ATC_STR_ACC_MAX`` and then clamped to
   ``ATC_STR_RAT_MAX`` (``AR_AttitudeControl::get_steering_out_rate``); the speed is
   slewed by ``ATC_ACCEL_MAX`` / ``ATC_DECEL_MAX`` (0 = ATC_ACCEL_MAX; 0 = no limit)
@@ -460,7 +462,9 @@ class Autopilot:
         tg = self._target
         if tg is None:
             return 0.0, 0.0
-        if self.now - tg.received_t > GUIDED_TIMEOUT_S:
+        # Rover/mode_guided.cpp times out the heading, turn-rate and steering sub-modes;
+        # a position target (SubMode::WP) is driven to however old it is.
+        if tg.position is None and self.now - tg.received_t > GUIDED_TIMEOUT_S:
             if not self._timed_out:
                 self._timed_out = True
                 self.statustext("target not received last 3secs, stopping", M.MAV_SEVERITY_WARNING)

@@ -173,6 +173,28 @@ def test_guid_timeout_stops_with_statustext() -> None:
     assert abs(ap.vehicle.speed) < 1e-3
 
 
+def test_position_target_has_no_guided_timeout() -> None:
+    """Rover/mode_guided.cpp has the 3 s timeout in the heading, turn-rate and
+    steering/throttle sub-modes only: a position target (SubMode::WP) is driven to
+    until reached, however long ago it came. (Broken on purpose, the simulator's
+    timeout on every target: stopped at 3 s with "target not received last 3secs".)"""
+    ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
+    ap.start()
+    guided_armed(ap)
+    position_only = 3576  # ignore velocity, acceleration, yaw and yaw rate
+    ap.handle(
+        wire(
+            M.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, M.MAV_FRAME_LOCAL_NED, position_only, 30.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
+    )
+    out = run(ap, 5.0)
+    texts = [m.text for m in out if m.get_type() == "STATUSTEXT"]
+    assert "target not received last 3secs, stopping" not in texts
+    assert ap.vehicle.speed > 0.5 and ap.vehicle.north > 5.0
+
+
 def test_yaw_rate_sign_and_frames() -> None:
     ap = Autopilot(scenario(), ekf_origin_delay_s=0.0)
     ap.start()
