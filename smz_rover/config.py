@@ -22,6 +22,7 @@ from pydantic import (
     model_validator,
 )
 
+from smz_rover.core.design import GRAVITY_M_S2, autopilot_terms, turn_accel_needed
 from smz_rover.core.params import AutopilotLimits, Gains, Vehicle
 
 
@@ -248,6 +249,8 @@ class AutopilotConfig(_Strict):
     accel_max_m_s2: NonNegFloat = 0.0  # ATC_ACCEL_MAX [1], 0 = no limit
     decel_max_m_s2: NonNegFloat = 0.0  # ATC_DECEL_MAX [0 = ATC_ACCEL_MAX]
     speed_max_m_s: PosFloat = 2.0  # WP_SPEED [2]: GUIDED speeds are clamped to it
+    # ATC_TURN_MAX_G [0.6]: turn rate <= this x g / max(|speed|, 1 m/s)
+    turn_max_g: Annotated[float, Field(ge=0.1, le=10.0)] = 1.3
     loop_rate_hz: Annotated[float, Field(ge=10.0, le=400.0)] = 50.0  # SCHED_LOOP_RATE [50]
 
     @property
@@ -269,6 +272,7 @@ class AutopilotConfig(_Strict):
             "ATC_ACCEL_MAX": self.accel_max_m_s2,
             "ATC_DECEL_MAX": self.decel_max_m_s2,
             "WP_SPEED": self.speed_max_m_s,
+            "ATC_TURN_MAX_G": self.turn_max_g,
             "SCHED_LOOP_RATE": self.loop_rate_hz,
         }
 
@@ -580,6 +584,15 @@ def check_autopilot(cfg: Config) -> None:
         raise ConfigError(
             f"guidance.cruise_speed_m_s = {cfg.guidance.cruise_speed_m_s:g}: the autopilot "
             f"clamps GUIDED speeds to autopilot.speed_max_m_s (WP_SPEED) = {ap.speed_max_m_s:g}"
+        )
+    vehicle = cfg.vehicle.core()
+    cap = autopilot_terms(vehicle, ap.limits()).turn_rate_cap_rad_s
+    needed_g = turn_accel_needed(vehicle, cap, ap.speed_max_m_s) / GRAVITY_M_S2
+    if ap.turn_max_g < needed_g:
+        raise ConfigError(
+            f"autopilot.turn_max_g = {ap.turn_max_g:g}: ATC_TURN_MAX_G would cut turn rates "
+            f"the law commands (turn rate <= g x ATC_TURN_MAX_G / max(speed, 1 m/s)); "
+            f"set it to at least {math.ceil(needed_g * 100) / 100:g} on the vehicle and here"
         )
     if cfg.guidance.rate_hz > ap.stream_rate_max_hz:
         # The ticks are phase-locked to the pose and T_lag counts one tick period of

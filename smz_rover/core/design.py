@@ -46,6 +46,34 @@ def autopilot_terms(vehicle: Vehicle, limits: AutopilotLimits) -> AutopilotTerms
     return AutopilotTerms(cap, response)
 
 
+GRAVITY_M_S2 = 9.80665  # ArduPilot's GRAVITY_MSS
+TURN_SPEED_MIN_M_S = 1.0  # AR_ATTCONTROL_STEER_SPEED_MIN: the G limit's speed floor
+
+
+def turn_accel_needed(vehicle: Vehicle, cap: float, speed_max: float) -> float:
+    """The lateral acceleration ATC_TURN_MAX_G must allow (m/s^2) so that it never
+    cuts a turn rate the law commands.
+
+    AR_AttitudeControl::get_steering_out_rate clamps the turn rate, after the slew and
+    ATC_STR_RAT_MAX, to ATC_TURN_MAX_G x g / max(|speed|, 1 m/s). The law's setpoints
+    lie within the wheel limit (7), u + L|r| <= R w_max, the yaw-rate cap and
+    0 <= u <= speed_max; this is the largest |r| max(u, 1) over that set: at u = 0
+    below 1 m/s (r falls with u there), else at u = 1, speed_max, the kink
+    u = R w_max - L cap, or the vertex R w_max / 2 of u (R w_max - u) / L.
+    """
+    rw, lt = vehicle.wheel_radius_m * vehicle.wheel_speed_max_rad_s, vehicle.half_track_m
+    u_top = min(speed_max, rw)
+
+    def r_at(u: float) -> float:
+        return max(0.0, min(cap, (rw - u) / lt))
+
+    best = r_at(0.0) * TURN_SPEED_MIN_M_S
+    for u in (TURN_SPEED_MIN_M_S, u_top, rw - lt * cap, rw / 2.0):
+        if TURN_SPEED_MIN_M_S <= u <= u_top:
+            best = max(best, r_at(u) * u)
+    return best
+
+
 def cap_turn_rate(u: float, r: float, cap: float) -> tuple[float, float, bool]:
     """(u, r) with |r| <= cap, scaled along the same curvature r/u (the turn the law
     wants, driven slower) rather than clipping r alone (a wider turn). Returns

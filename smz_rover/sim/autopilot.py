@@ -34,11 +34,12 @@ What it mimics of ArduPilot Rover (master), each with the source that shows it:
   heading, turn-rate and steering/throttle sub-modes, the ones the service's setpoints
   select; a position target has none; there is no GUID_TIMEOUT parameter). Disarmed:
   wheels stop.
-- The turn rate asked for is slewed by ``ATC_STR_ACC_MAX`` and then clamped to
-  ``ATC_STR_RAT_MAX`` (``AR_AttitudeControl::get_steering_out_rate``); the speed is
-  slewed by ``ATC_ACCEL_MAX`` / ``ATC_DECEL_MAX`` (0 = ATC_ACCEL_MAX; 0 = no limit)
-  (``libraries/AR_Motors/AR_AttitudeControl.cpp``). Defaults are ArduPilot's (120 deg/s,
-  120 deg/s/s, 1 m/s/s, 0, WP_SPEED 2 m/s); a scenario's ``autopilot`` block (default:
+- The turn rate asked for is slewed by ``ATC_STR_ACC_MAX``, then clamped to
+  ``ATC_STR_RAT_MAX`` and to ATC_TURN_MAX_G x g / max(|speed|, 1 m/s)
+  (``AR_AttitudeControl::get_steering_out_rate``); the speed is slewed by
+  ``ATC_ACCEL_MAX`` / ``ATC_DECEL_MAX`` (0 = ATC_ACCEL_MAX; 0 = no limit)
+  (``libraries/APM_Control/AR_AttitudeControl.cpp``). Defaults are ArduPilot's (120
+  deg/s, 120 deg/s/s, 0.6 g, 1 m/s/s, 0, WP_SPEED 2 m/s); a scenario's ``autopilot`` block (default:
   ``sitl/ardupilot/smz-rover.parm``'s values) sets them.
 - Message scheduling as ``smz_rover.sim.streams`` describes (Rover's 1 Hz stream
   groups until asked, SET_MESSAGE_INTERVAL's DENIED above 0.8 x SCHED_LOOP_RATE,
@@ -72,6 +73,7 @@ from typing import TYPE_CHECKING, Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from smz_rover.core.angles import wrap
+from smz_rover.core.design import GRAVITY_M_S2, TURN_SPEED_MIN_M_S
 from smz_rover.scenario.model import Scenario
 from smz_rover.sim.clearance import StaticClearance, is_static
 from smz_rover.sim.geo import FlatEarth
@@ -118,6 +120,7 @@ ARDUPILOT_DEFAULTS: dict[str, float] = {
     "ATC_ACCEL_MAX": 1.0,  # m/s/s, AR_ATTCONTROL_THR_ACCEL_MAX
     "ATC_DECEL_MAX": 0.0,  # m/s/s, 0 = use ATC_ACCEL_MAX
     "WP_SPEED": 2.0,  # m/s
+    "ATC_TURN_MAX_G": 0.6,  # g, AR_AttitudeControl.cpp _TURN_MAX_G
     "SCHED_LOOP_RATE": 50.0,  # Hz
     "PRX1_TYPE": 0.0,
     "MAV1_OPTIONS": 0.0,
@@ -430,7 +433,8 @@ class Autopilot:
 
     def _attitude_control(self, u: float, r: float) -> tuple[float, float]:
         """What AR_AttitudeControl makes of a (speed, turn rate) target: the turn rate
-        slewed by ATC_STR_ACC_MAX then clamped to ATC_STR_RAT_MAX, the speed slewed by
+        slewed by ATC_STR_ACC_MAX then clamped to ATC_STR_RAT_MAX and to ATC_TURN_MAX_G's
+        lateral acceleration at the current speed, the speed slewed by
         ATC_ACCEL_MAX / ATC_DECEL_MAX (0 = ATC_ACCEL_MAX), 0 meaning no limit."""
         p = self.params
         if not self.armed:
@@ -444,6 +448,13 @@ class Autopilot:
         rate_max = math.radians(p["ATC_STR_RAT_MAX"])
         if rate_max > 0.0:
             r = min(max(r, -rate_max), rate_max)
+        # ATC_TURN_MAX_G: lateral acceleration limit at the current speed (not below
+        # 1 m/s, and never below 1 deg/s).
+        g_max = max(
+            p["ATC_TURN_MAX_G"] * GRAVITY_M_S2 / max(abs(self.vehicle.speed), TURN_SPEED_MIN_M_S),
+            math.radians(1.0),
+        )
+        r = min(max(r, -g_max), g_max)
         accel = p["ATC_ACCEL_MAX"]
         decel = p["ATC_DECEL_MAX"] or accel
         slowing = abs(u) < abs(self._speed) or u * self._speed < 0.0

@@ -56,6 +56,7 @@ ARDUPILOT_LIMITS = {
     "accel_max_m_s2": 1.0,
     "decel_max_m_s2": 0.0,
     "speed_max_m_s": 2.0,
+    "turn_max_g": 0.6,
 }
 FRONT_RANGEFINDER = {"orientation": 0, "max_range_m": 7.0, "fov_deg": 10.0, "rate_hz": 10.0}
 
@@ -126,7 +127,8 @@ def test_parameter_file_is_what_rover_reads() -> None:
     assert values["RNGFND1_ORIENT"] == 0.0  # forward, as the service's rangefinder config
     assert "PRX1_TYPE" not in values  # only when the autopilot itself is fed (comment)
     ap = parse_config({}).autopilot.parameters()
-    for name in ("ATC_STR_RAT_MAX", "ATC_STR_ACC_MAX", "ATC_ACCEL_MAX", "ATC_DECEL_MAX"):
+    names = ("ATC_STR_RAT_MAX", "ATC_STR_ACC_MAX", "ATC_ACCEL_MAX", "ATC_DECEL_MAX")
+    for name in (*names, "ATC_TURN_MAX_G"):
         assert values[name] == ap[name], name
     assert values["WP_SPEED"] == ap["WP_SPEED"]
 
@@ -492,6 +494,12 @@ def test_signing_passphrase_is_mavproxys_key(tmp_path: Path) -> None:
         (
             {"guidance": {"cruise_speed_m_s": 2.5}, "autopilot": {"speed_max_m_s": 2.0}},
             "guidance.cruise_speed_m_s = 2.5: the autopilot clamps GUIDED speeds",
+        ),
+        (
+            {"autopilot": {"turn_max_g": 0.6}},
+            "autopilot.turn_max_g = 0.6: ATC_TURN_MAX_G would cut turn rates the law "
+            "commands (turn rate <= g x ATC_TURN_MAX_G / max(speed, 1 m/s)); set it to at "
+            "least 1.29",
         ),
         (
             {"guidance": {"rate_hz": 50}},

@@ -173,6 +173,21 @@ def test_guid_timeout_stops_with_statustext() -> None:
     assert abs(ap.vehicle.speed) < 1e-3
 
 
+def test_turn_rate_is_limited_by_atc_turn_max_g() -> None:
+    """AR_AttitudeControl::get_steering_out_rate clamps the turn rate, after
+    ATC_STR_RAT_MAX, to ATC_TURN_MAX_G x g / max(|speed|, 1 m/s): with ArduPilot's 0.6 g
+    a pivot turn is held to 5.88 rad/s even with ATC_STR_RAT_MAX 720 deg/s, and the
+    parameter file's 1.3 g lets the paper vehicle's 12.57 rad/s through. (Broken on
+    purpose, the simulator without that clamp: the pivot turn executed at 10 rad/s.)"""
+    for g, expect in ((0.6, 0.6 * 9.80665), (1.3, 10.0)):
+        ap = Autopilot(scenario(), ekf_origin_delay_s=0.0, params={"ATC_TURN_MAX_G": g})
+        ap.start()
+        guided_armed(ap)
+        run(ap, 0.5, setpoint(0.0, 10.0))  # 10 rad/s clockwise, standing
+        assert ap.params["ATC_STR_RAT_MAX"] == 720.0
+        assert ap.vehicle.cmd_r == pytest.approx(-expect), g
+
+
 def test_position_target_has_no_guided_timeout() -> None:
     """Rover/mode_guided.cpp has the 3 s timeout in the heading, turn-rate and
     steering/throttle sub-modes only: a position target (SubMode::WP) is driven to
