@@ -38,7 +38,7 @@ def load_signing_key(path: str | Path) -> bytes:
 def passphrase_key(passphrase: str) -> bytes:
     """The key MAVProxy's ``signing setup PASSPHRASE`` loads: SHA-256 of the text
     (``passphrase_to_key`` in MAVProxy/modules/mavproxy_signing.py)."""
-    return hashlib.sha256(passphrase.encode("utf-8")).digest()
+    return hashlib.sha256(passphrase.encode("ascii")).digest()
 
 
 def load_signing_passphrase(path: str | Path) -> bytes:
@@ -53,4 +53,13 @@ def load_signing_passphrase(path: str | Path) -> bytes:
     passphrase = text.rstrip("\r\n")
     if not passphrase:
         raise ValueError("empty passphrase")
+    if any(c.isspace() for c in passphrase):
+        # mavproxy_signing.py cmd_signing_setup takes args[0]: a phrase with spaces
+        # would be only its first word there, a different key than the whole text here.
+        raise ValueError(
+            "the passphrase has whitespace: MAVProxy's `signing setup` uses only its "
+            "first word; use one word"
+        )
+    if not passphrase.isascii():
+        raise ValueError("the passphrase is not ASCII (MAVProxy hashes it as ASCII)")
     return passphrase_key(passphrase)

@@ -42,6 +42,7 @@ from smz_rover.core.params import Vehicle
 from smz_rover.designtool import report_for, sensor_warnings
 from smz_rover.mavlink.signing import load_signing_passphrase, passphrase_key
 from smz_rover.scenario.model import Scenario, parse_scenario
+from smz_rover.service.daemon import Service
 from smz_rover.service.mission import MissionDownload
 from smz_rover.service.streams import ask_rate, interval_us
 from smz_rover.sim.autopilot import GUIDED, HOLD, Autopilot
@@ -467,12 +468,25 @@ def test_mission_download_takes_only_what_is_addressed_to_it() -> None:
 
 
 def test_signing_passphrase_is_mavproxys_key(tmp_path: Path) -> None:
-    """MAVProxy's `signing setup PASSPHRASE` loads SHA-256 of the text
-    (mavproxy_signing.py passphrase_to_key); the service derives the same key."""
+    """MAVProxy's `signing setup PASSPHRASE` loads SHA-256 of its first argument
+    (mavproxy_signing.py passphrase_to_key of args[0]); the service derives the same
+    key from a one-word passphrase file, and refuses, in one line, a passphrase with
+    whitespace (MAVProxy would have keyed only its first word) or one not in ASCII.
+    (Before: "correct horse battery staple" was hashed whole: a key MAVProxy never
+    sets, and signed links that never come up.)"""
     path = tmp_path / "phrase"
-    path.write_text("correct horse battery staple\n", encoding="utf-8")
-    expect = hashlib.sha256(b"correct horse battery staple").digest()
-    assert load_signing_passphrase(path) == expect == passphrase_key("correct horse battery staple")
+    path.write_text("correct-horse-battery-staple\n", encoding="utf-8")
+    expect = hashlib.sha256(b"correct-horse-battery-staple").digest()
+    assert load_signing_passphrase(path) == expect == passphrase_key("correct-horse-battery-staple")
+    for text, why in (("correct horse\n", "whitespace"), ("grüezi\n", "not ASCII")):
+        path.write_text(text, encoding="utf-8")
+        with pytest.raises(ValueError, match=why) as info:
+            load_signing_passphrase(path)
+        assert "\n" not in str(info.value)
+    cfg = {"mavlink": {"signing_passphrase_file": str(path)}}
+    with pytest.raises(ConfigError, match=re.escape("mavlink.signing_passphrase_file")) as err:
+        Service(parse_config(cfg))
+    assert "\n" not in str(err.value)
 
 
 # ---------------------------------------------------------------- bad input
