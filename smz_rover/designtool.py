@@ -6,7 +6,7 @@ import json
 import math
 
 from smz_rover.config import Config
-from smz_rover.core.design import DesignReport, design
+from smz_rover.core.design import GRAVITY_M_S2, DesignReport, design, turn_accel_needed
 from smz_rover.service.streams import min_timed_rate
 
 
@@ -40,6 +40,13 @@ def sensor_warnings(cfg: Config, report: DesignReport) -> list[str]:
             f"{cfg.sensors.max_range_m:g} m): the service will refuse to drive"
         )
     return out
+
+
+def _turn_g_needed(cfg: Config, report: DesignReport) -> float:
+    vehicle = cfg.vehicle.core()
+    cap = report.turn_rate_cap_rad_s
+    g = turn_accel_needed(vehicle, cap, cfg.autopilot.speed_max_m_s) / GRAVITY_M_S2
+    return math.ceil(g * 100.0) / 100.0  # as config.check_autopilot names it
 
 
 def as_json(cfg: Config, report: DesignReport) -> str:
@@ -76,6 +83,9 @@ def as_text(cfg: Config, report: DesignReport) -> str:
         f"  turn response T_turn = {r.turn_response_s:.3f} s (cap / ATC_STR_ACC_MAX "
         f"{_limit(ap.turn_accel_max_deg_s2, 'deg/s/s')}) -> u_d T_turn = "
         f"{r.turn_response_margin_m:.3f} m",
+        f"  turn G limit needs ATC_TURN_MAX_G >= {_turn_g_needed(cfg, r):.2f} g "
+        f"(autopilot.turn_max_g {ap.turn_max_g:g}): g x it / max(speed, 1 m/s) "
+        "must not cut a turn the law commands",
         f"r_S            {r.r_s_m:.3f} m = Y_max + B_S ({r.safety_margin_m:g}) + u_d T_lag "
         "+ u_d T_turn",
         f"sensor range   needed {r.sensor_range_needed_m:.3f} m (2 r_S), "

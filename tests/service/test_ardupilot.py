@@ -39,7 +39,7 @@ from svc_harness import (
 from smz_rover.config import ConfigError, parse_config
 from smz_rover.core.design import autopilot_terms, cap_turn_rate, design
 from smz_rover.core.params import Vehicle
-from smz_rover.designtool import report_for, sensor_warnings
+from smz_rover.designtool import as_text, report_for, sensor_warnings
 from smz_rover.mavlink.signing import load_signing_passphrase, passphrase_key
 from smz_rover.scenario.model import Scenario, parse_scenario
 from smz_rover.service.daemon import Service
@@ -549,6 +549,16 @@ def test_rate_ceiling_follows_the_autopilot_loop() -> None:
     # The boundary: 9 / (0.8 x 0.28125) = 40 Hz, just what Rover's loop streams.
     edge = parse_config({"service": {"pose_timeout_s": 0.28125}})
     assert sensor_warnings(edge, report_for(edge)) == []
+
+
+def test_design_prints_the_turn_g_limit() -> None:
+    """`smz-rover design` prints what ATC_TURN_MAX_G must allow (core.design
+    turn_accel_needed, the same function the config check uses): 1.29 g for the paper
+    vehicle with the parameter file's 720 deg/s, 0.43 g with ArduPilot's 120 deg/s."""
+    cfg = parse_config({})
+    assert "ATC_TURN_MAX_G >= 1.29 g (autopilot.turn_max_g 1.3)" in as_text(cfg, report_for(cfg))
+    ap = parse_config({"autopilot": ARDUPILOT_LIMITS})
+    assert "ATC_TURN_MAX_G >= 0.43 g (autopilot.turn_max_g 0.6)" in as_text(ap, report_for(ap))
 
 
 # ------------------------------------------------------------------ end to end
