@@ -63,7 +63,7 @@ from smz_rover.service.mission import MissionDownload
 from smz_rover.service.notify import Notifier
 from smz_rover.service.sensing import PoseTracker, RangeTracker
 from smz_rover.service.statefile import StateWriter
-from smz_rover.service.streams import CHECK_PERIOD_S, StreamMonitor, ask_rate
+from smz_rover.service.streams import StreamMonitor, ask_rate
 from smz_rover.service.supervisor import REASON_END, Action, Decision, Inputs, decide
 
 SEV_CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
@@ -225,11 +225,9 @@ class Service:
             cfg.autopilot.stream_rate_max_hz, self._ask_interval, self.log.warning
         )
         self.stream_monitor.want(
-            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self._pose_ask_rate(cfg), timed=True
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self._pose_ask_rate(cfg)
         )
-        self.stream_monitor.want(
-            mavlink.MAVLINK_MSG_ID_ATTITUDE, self._pose_ask_rate(cfg), timed=True
-        )
+        self.stream_monitor.want(mavlink.MAVLINK_MSG_ID_ATTITUDE, self._pose_ask_rate(cfg))
         self.stream_monitor.want(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0)
         rfs = cfg.sensors.rangefinders
         if rfs and cfg.sensors.rangefinder_component_id == cfg.mavlink.autopilot_component_id:
@@ -241,7 +239,6 @@ class Service:
                     cfg.service.range_timeout_s,
                     cfg.autopilot.stream_rate_max_hz,
                 ),
-                timed=True,
             )
         self.streams = self.stream_monitor.streams
 
@@ -339,7 +336,6 @@ class Service:
         self._heartbeat()  # udpout/tcp: let the autopilot (or a lockstep simulator) hear us
         self._every(1.0, self._heartbeat)
         self._every(1.0, self._housekeeping)
-        self._every(CHECK_PERIOD_S, self._check_streams)
         if self._state is not None:
             self._state.save_soon()
             self._every(self.cfg.service.state_interval_s, self._state.save_soon)
@@ -760,12 +756,6 @@ class Service:
             )
         )
 
-    def _check_streams(self) -> None:
-        """Every CHECK_PERIOD_S, not per tick: a gap must be answered within a fraction
-        of the pose timeout (service/streams.py)."""
-        if self.link_up:
-            self.stream_monitor.check(self.clock.now())
-
     def _ask_interval(self, msg_id: int, interval_us: float) -> None:
         self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
 
@@ -947,6 +937,8 @@ class Service:
                 time.sleep(3600)
         timeout = self.cfg.service.range_timeout_s
         self._check_link(now)
+        if self.link_up:
+            self.stream_monitor.check(now)
         inputs = Inputs(
             link_up=self.link_up,
             guided=self.ap_mode == RoverMode.GUIDED,
