@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -38,8 +39,10 @@ from svc_harness import (
 from smz_rover.config import ConfigError, parse_config
 from smz_rover.core.design import autopilot_terms, cap_turn_rate, design
 from smz_rover.core.params import Vehicle
+from smz_rover.designtool import as_text, report_for, sensor_warnings
 from smz_rover.mavlink.signing import load_signing_passphrase, passphrase_key
 from smz_rover.scenario.model import Scenario, parse_scenario
+from smz_rover.service.daemon import Service
 from smz_rover.service.mission import MissionDownload
 from smz_rover.sim.autopilot import GUIDED, HOLD, Autopilot
 
@@ -53,6 +56,7 @@ ARDUPILOT_LIMITS = {
     "accel_max_m_s2": 1.0,
     "decel_max_m_s2": 0.0,
     "speed_max_m_s": 2.0,
+    "turn_max_g": 0.6,
 }
 FRONT_RANGEFINDER = {"orientation": 0, "max_range_m": 7.0, "fov_deg": 10.0, "rate_hz": 10.0}
 
@@ -110,7 +114,8 @@ def test_parameter_file_is_what_rover_reads() -> None:
     assert values["RNGFND1_ORIENT"] == 0.0  # forward, as the service's rangefinder config
     assert "PRX1_TYPE" not in values  # only when the autopilot itself is fed (comment)
     ap = parse_config({}).autopilot.parameters()
-    for name in ("ATC_STR_RAT_MAX", "ATC_STR_ACC_MAX", "ATC_ACCEL_MAX", "ATC_DECEL_MAX"):
+    names = ("ATC_STR_RAT_MAX", "ATC_STR_ACC_MAX", "ATC_ACCEL_MAX", "ATC_DECEL_MAX")
+    for name in (*names, "ATC_TURN_MAX_G"):
         assert values[name] == ap[name], name
     assert values["WP_SPEED"] == ap["WP_SPEED"]
 
@@ -431,12 +436,25 @@ def test_mission_download_takes_only_what_is_addressed_to_it() -> None:
 
 
 def test_signing_passphrase_is_mavproxys_key(tmp_path: Path) -> None:
-    """MAVProxy's `signing setup PASSPHRASE` loads SHA-256 of the text
-    (mavproxy_signing.py passphrase_to_key); the service derives the same key."""
+    """MAVProxy's `signing setup PASSPHRASE` loads SHA-256 of its first argument
+    (mavproxy_signing.py passphrase_to_key of args[0]); the service derives the same
+    key from a one-word passphrase file, and refuses, in one line, a passphrase with
+    whitespace (MAVProxy would have keyed only its first word) or one not in ASCII.
+    (Before: "correct horse battery staple" was hashed whole: a key MAVProxy never
+    sets, and signed links that never come up.)"""
     path = tmp_path / "phrase"
-    path.write_text("correct horse battery staple\n", encoding="utf-8")
-    expect = hashlib.sha256(b"correct horse battery staple").digest()
-    assert load_signing_passphrase(path) == expect == passphrase_key("correct horse battery staple")
+    path.write_text("correct-horse-battery-staple\n", encoding="utf-8")
+    expect = hashlib.sha256(b"correct-horse-battery-staple").digest()
+    assert load_signing_passphrase(path) == expect == passphrase_key("correct-horse-battery-staple")
+    for text, why in (("correct horse\n", "whitespace"), ("grüezi\n", "not ASCII")):
+        path.write_text(text, encoding="utf-8")
+        with pytest.raises(ValueError, match=why) as info:
+            load_signing_passphrase(path)
+        assert "\n" not in str(info.value)
+    cfg = {"mavlink": {"signing_passphrase_file": str(path)}}
+    with pytest.raises(ConfigError, match=re.escape("mavlink.signing_passphrase_file")) as err:
+        Service(parse_config(cfg))
+    assert "\n" not in str(err.value)
 
 
 # ---------------------------------------------------------------- bad input
@@ -459,6 +477,17 @@ def test_signing_passphrase_is_mavproxys_key(tmp_path: Path) -> None:
             {"guidance": {"cruise_speed_m_s": 2.5}, "autopilot": {"speed_max_m_s": 2.0}},
             "guidance.cruise_speed_m_s = 2.5: the autopilot clamps GUIDED speeds",
         ),
+        (
+            {"autopilot": {"turn_max_g": 0.6}},
+            "autopilot.turn_max_g = 0.6: ATC_TURN_MAX_G would cut turn rates the law "
+            "commands (turn rate <= g x ATC_TURN_MAX_G / max(speed, 1 m/s)); set it to at "
+            "least 1.29",
+        ),
+        (
+            {"guidance": {"rate_hz": 50}},
+            "guidance.rate_hz = 50: above what the autopilot streams, 0.8 x "
+            "autopilot.loop_rate_hz (SCHED_LOOP_RATE) = 40 Hz",
+        ),
     ],
 )
 def test_bad_autopilot_input_is_one_line(doc: dict[str, Any], expected: str) -> None:
@@ -467,6 +496,30 @@ def test_bad_autopilot_input_is_one_line(doc: dict[str, Any], expected: str) -> 
     text = str(info.value)
     assert "\n" not in text and text.startswith("rover.yaml: ")
     assert expected in text, text
+
+
+def test_rate_ceiling_follows_the_autopilot_loop() -> None:
+    """The config's guidance-rate ceiling is 0.8 x autopilot.loop_rate_hz (what
+    set_message_interval accepts, GCS_Common.cpp): 40 Hz is taken on Rover's 50 Hz
+    loop, 40.5 Hz is not, 50 Hz is with SCHED_LOOP_RATE 100. (Before: 50 Hz on a 50 Hz
+    loop was a warning, the guidance ticking faster than the pose it is phase-locked
+    to.)"""
+    assert parse_config({"guidance": {"rate_hz": 40}}).guidance.rate_hz == 40
+    with pytest.raises(ConfigError, match=re.escape("guidance.rate_hz = 40.5")):
+        parse_config({"guidance": {"rate_hz": 40.5}})
+    cfg = parse_config({"guidance": {"rate_hz": 50}, "autopilot": {"loop_rate_hz": 100}})
+    assert cfg.autopilot.stream_rate_max_hz == 80
+    assert sensor_warnings(cfg, report_for(cfg)) == []
+
+
+def test_design_prints_the_turn_g_limit() -> None:
+    """`smz-rover design` prints what ATC_TURN_MAX_G must allow (core.design
+    turn_accel_needed, the same function the config check uses): 1.29 g for the paper
+    vehicle with the parameter file's 720 deg/s, 0.43 g with ArduPilot's 120 deg/s."""
+    cfg = parse_config({})
+    assert "ATC_TURN_MAX_G >= 1.29 g (autopilot.turn_max_g 1.3)" in as_text(cfg, report_for(cfg))
+    ap = parse_config({"autopilot": ARDUPILOT_LIMITS})
+    assert "ATC_TURN_MAX_G >= 0.43 g (autopilot.turn_max_g 0.6)" in as_text(ap, report_for(ap))
 
 
 # ------------------------------------------------------------------ end to end
