@@ -26,7 +26,6 @@ guidance:
   brake_decel_m_s2: 1.0         # end-of-path slow-down
   goal_tolerance_m: 0.3         # "reached" within this distance of the last waypoint
   y_max_source: closed_loop     # closed_loop (simulated, 0.21 m here) or paper (eq 21)
-  clearance_guard: true         # turn in place rather than drive towards a reading < B_S
   impact_expiry_s: 1.0          # a stored C_OA with nothing seen within r_S expires
 
 sensors:

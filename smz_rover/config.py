@@ -21,7 +21,8 @@ from pydantic import (
     model_validator,
 )
 
-from smz_rover.core.params import Gains, Vehicle
+from smz_rover.core.params import Gains, GuidanceParams, Vehicle
+from smz_rover.core.safety import AutopilotResponse
 
 
 class ConfigError(ValueError):
@@ -77,7 +78,6 @@ class GuidanceConfig(_Strict):
     brake_decel_m_s2: PosFloat = 1.0
     goal_tolerance_m: PosFloat = 0.3
     y_max_source: Literal["closed_loop", "paper"] = "closed_loop"
-    clearance_guard: bool = True
     impact_expiry_s: PosFloat = 1.0
 
 
@@ -106,7 +106,8 @@ class SensorsConfig(_Strict):
     lidar: LidarConfig = LidarConfig()
     rangefinders: list[RangefinderConfig] = []
     rangefinder_component_id: SysId = 1  # DISTANCE_SENSOR comes from the autopilot
-    noise_std_m: NonNegFloat = 0.0  # simulator only
+    # The simulator adds this range noise; the safety filter takes 3 sigma off readings.
+    noise_std_m: NonNegFloat = 0.0
     dropout_prob: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0  # simulator only
 
     @property
@@ -287,8 +288,21 @@ class Config(_Strict):
             hysteresis_rad=math.radians(g.hysteresis_deg),
             brake_decel_m_s2=g.brake_decel_m_s2,
             goal_tolerance_m=g.goal_tolerance_m,
-            clearance_guard=g.clearance_guard,
             impact_expiry_s=g.impact_expiry_s,
+        )
+
+    def autopilot_response(self) -> AutopilotResponse:
+        """The autopilot response the safety filter predicts through: ArduPilot's
+        default limits and the vehicle's motor time constant (core.safety)."""
+        return AutopilotResponse(motor_time_constant_s=self.vehicle.motor_time_constant_s)
+
+    def guidance_params(self, r_s_m: float) -> GuidanceParams:
+        return GuidanceParams(
+            self.vehicle.core(),
+            self.gains(),
+            r_s_m,
+            self.autopilot_response(),
+            3.0 * self.sensors.noise_std_m,
         )
 
 

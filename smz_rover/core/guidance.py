@@ -17,6 +17,7 @@ from smz_rover.core.angles import wrap
 from smz_rover.core.law import saturated_law, wheel_speeds
 from smz_rover.core.params import GuidanceParams
 from smz_rover.core.path import Path
+from smz_rover.core.safety import SafetyState, Shadows, filter_command, shadows
 from smz_rover.core.smz import (
     SmzState,
     avoidance_target,
@@ -44,6 +45,7 @@ class GuidanceState:
     s: float  # virtual target abscissa on the path
     smz: SmzState = field(default_factory=SmzState)
     reached: bool = False
+    safety: SafetyState = field(default_factory=SafetyState)  # the filter's last command
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,7 +71,9 @@ class Command:
     sigma_oa: bool
     smz_distance: float  # |P - C_OA| (inf without a stored impact)
     reached: bool
-    guarded: bool = False  # the clearance guard held the rover (turning in place)
+    filtered: bool = False  # the safety filter changed the request (core.safety)
+    certified: bool = True  # False: no command was admissible, the backup went out
+    predicted_clearance: float = math.inf  # of the issued command's trajectory
 
 
 def initial_state(path: Path, pose: Pose) -> GuidanceState:
@@ -86,9 +90,16 @@ def step(
     distances: FloatArray,
     dt: float,
     rover_from: int | None = None,
+    *,
+    sectors: Shadows | None = None,
+    velocity: tuple[float, float] | None = None,
 ) -> tuple[GuidanceState, Command]:
     """Advance the guidance by dt seconds. ``bearings``/``distances`` are the readings;
-    those from index ``rover_from`` on are points of other rovers (core.fleet)."""
+    those from index ``rover_from`` on are points of other rovers (core.fleet).
+
+    ``sectors``: the readings' shadows for the safety filter (each sector at its own
+    scan's origin and width); without them the filter takes the readings as rays from
+    the current pose. ``velocity``: the rover's (u, r); without it, the last command."""
     vehicle, gains, r_s = params.vehicle, params.gains, params.r_s_m
     x, y, psi = pose.x, pose.y, pose.psi
 
@@ -161,17 +172,23 @@ def step(
     else:
         u, r = pf.u, pf.r
         target, tx, ty = TARGET_PATH, p.x, p.y
-    near = (
-        _nearest_ahead(bearings, distances, gains.safety_margin_m)
-        if gains.clearance_guard
-        else None
+    # The certificate (core.safety): the admissible command nearest to the request.
+    if sectors is None:
+        n = distances.shape[0]
+        sectors = shadows(np.full(n, x), np.full(n, y), bearings + psi, np.zeros(n), distances)
+    safety, filt = filter_command(
+        u,
+        r,
+        (x, y, psi),
+        velocity if velocity is not None else (state.safety.u, state.safety.r),
+        state.safety,
+        sectors,
+        gains.safety_margin_m,
+        gains.lag_s,
+        dt,
+        params.response,
     )
-    guarded = near is not None
-    if near is not None:
-        # Clutter can break the single-obstacle certificate; never move closer than B_S:
-        # turn in place, away from the nearest reading ahead (|r| = k3 tanh(1) is within
-        # the wheel limits by (10)), until the half-plane ahead is clear again.
-        u, r = 0.0, -math.copysign(gains.k3 * math.tanh(1.0), math.sin(near))
+    u, r = filt.u, filt.r
 
     # The path's virtual target keeps moving meanwhile (paper Fig. 8c), eq (11).
     s_next = state.s + (u * math.cos(theta) + pf.k4 * s1) * dt
@@ -198,11 +215,13 @@ def step(
         sigma_oa=smz.engaged,
         smz_distance=dist,
         reached=False,
-        guarded=guarded,
+        filtered=filt.changed,
+        certified=filt.certified,
+        predicted_clearance=filt.clearance_m,
     )
     if reached:
         # Stopped at the end: zero, and the state stays as it was (the target too).
-        return GuidanceState(state.s, state.smz, True), replace(
+        return GuidanceState(state.s, state.smz, True, SafetyState()), replace(
             command,
             u=0.0,
             r=0.0,
@@ -216,19 +235,6 @@ def step(
             sigma_oa=False,
             smz_distance=math.inf,
             reached=True,
-            guarded=False,
+            filtered=False,
         )
-    return GuidanceState(s_next, smz, False), command
-
-
-def _nearest_ahead(bearings: FloatArray, distances: FloatArray, limit: float) -> float | None:
-    """Bearing of the nearest reading closer than ``limit`` in the forward half-plane."""
-    if not distances.size:
-        return None
-    near = np.flatnonzero(distances < limit)
-    if not near.size:
-        return None
-    ahead = near[np.cos(bearings[near]) > 0.0]
-    if not ahead.size:
-        return None
-    return float(bearings[ahead[np.argmin(distances[ahead])]])
+    return GuidanceState(s_next, smz, False, safety), command

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from smz_rover.core.safety import AutopilotResponse
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,9 +46,6 @@ class Gains:
     hysteresis_rad: float = math.radians(3.0)
     brake_decel_m_s2: float = 1.0
     goal_tolerance_m: float = 0.3
-    # Never drive towards a reading nearer than B_S (turn in place instead): clutter
-    # with passages narrower than 2 r_S can defeat the single-obstacle certificate.
-    clearance_guard: bool = True
     # A stored C_OA with no reading inside its SMZ circle for this long expires.
     impact_expiry_s: float = 1.0
 
@@ -58,3 +57,7 @@ class GuidanceParams:
     vehicle: Vehicle
     gains: Gains
     r_s_m: float
+    # The autopilot's response, which the safety filter (core.safety) predicts through.
+    response: AutopilotResponse = field(default_factory=AutopilotResponse)
+    # Taken off every reading's distance by the filter: the sensors' range error.
+    range_margin_m: float = 0.0

@@ -37,13 +37,14 @@ from smz_rover.core.fleet import FleetParams, follow_speed, neighbour_impacts
 from smz_rover.core.guidance import (
     Command,
     GuidanceState,
+    Pose,
     initial_state,
     step,
 )
 from smz_rover.core.law import wheel_speeds, within_wheel_limits
-from smz_rover.core.params import GuidanceParams
 from smz_rover.core.path import Path
 from smz_rover.core.readings import relative
+from smz_rover.core.safety import FloatArray, Shadows, concat_shadows, shadows
 from smz_rover.mavlink.endpoint import Endpoint, parse_endpoint
 from smz_rover.mavlink.link import MavLink
 from smz_rover.mavlink.protocol import (
@@ -148,7 +149,7 @@ class Service:
         vehicle, gains = cfg.vehicle.core(), cfg.gains()
         check_admissible(vehicle, gains)  # (10) and (18), whoever built the config
         self.design: DesignReport = design(vehicle, gains, cfg.guidance.y_max_source)
-        self.params = GuidanceParams(vehicle, gains, self.design.r_s_m)
+        self.params = cfg.guidance_params(self.design.r_s_m)
         self.period = 1.0 / cfg.guidance.rate_hz
         self.counters = Counters()
         self.loop_stats = LoopStats()
@@ -952,6 +953,8 @@ class Service:
                 distances,
                 self.period,
                 rover_from,
+                sectors=self._shadows(now, range_timeout, pose, bearings, distances, rover_from),
+                velocity=self.pose.body_velocity(),
             )
         except Exception as exc:  # a fault in the guidance: stop now, retry in a second
             self.counters.guidance_faults += 1
@@ -979,6 +982,32 @@ class Service:
                 self.telemetry.event("avoid_off", "SMZ released; back on the path")
         self._publish_state(now, cmd, points, sent=(u, r))
         return cmd
+
+    def _shadows(
+        self,
+        now: float,
+        range_timeout: float,
+        pose: Pose,
+        bearings: FloatArray,
+        distances: FloatArray,
+        rover_from: int | None,
+    ) -> Shadows:
+        """The safety filter's shadows: each sensor's sectors from its own scan's pose;
+        other rovers' points as rays from here (they move: core.safety, assumption 1)."""
+        rows = self.ranges.world_sectors(now, range_timeout)
+        margin = self.params.range_margin_m
+        sh = shadows(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4], margin)
+        if rover_from is None:
+            return sh
+        n = distances.shape[0] - rover_from
+        rovers = shadows(
+            np.full(n, pose.x),
+            np.full(n, pose.y),
+            bearings[rover_from:] + pose.psi,
+            np.zeros(n),
+            distances[rover_from:],
+        )
+        return concat_shadows(sh, rovers)
 
     def _transition(self, old: Decision, new: Decision) -> None:
         if new.action is Action.DRIVE:

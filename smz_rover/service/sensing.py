@@ -28,6 +28,25 @@ from smz_rover.mavlink.ranges import DecodeStats, decode_distance_sensor, decode
 FloatArray = npt.NDArray[np.float64]
 EARTH_RADIUS_M = 6_378_137.0
 _EMPTY = np.zeros((0, 2))
+_NO_SECTORS = np.zeros((0, 5))
+
+
+def _sectors(
+    pose: Pose, bearings: FloatArray, half_width: float, distances: FloatArray
+) -> FloatArray:
+    """(n, 5) rows for the safety filter: origin x, y, absolute bearing (planar, CCW),
+    half width, distance; each reading placed at the pose of its own scan."""
+    n = distances.shape[0]
+    return np.stack(
+        [
+            np.full(n, pose.x),
+            np.full(n, pose.y),
+            bearings + pose.psi,
+            np.full(n, half_width),
+            distances,
+        ],
+        axis=1,
+    )
 
 
 def _finite(*values: float) -> bool:
@@ -289,6 +308,11 @@ class PoseTracker:
         (north, east), yaw, _ = self.position_and_heading(now)
         return Pose(east, north, heading_ned_to_psi(yaw))
 
+    def body_velocity(self) -> tuple[float, float]:
+        """(forward speed, yaw rate CCW) from LOCAL_POSITION_NED and ATTITUDE."""
+        fwd = self.v_north * math.cos(self.yaw) + self.v_east * math.sin(self.yaw)
+        return fwd, -self.yaw_rate
+
     def planar_at(self, now: float, limit_s: float = 0.2) -> Pose:
         """The pose dead-reckoned to ``now`` with the last velocity and yaw rate.
 
@@ -311,8 +335,13 @@ class RangeTracker:
         self.cfg = sensors
         self.decode = DecodeStats()
         self.lidar_points = _EMPTY
+        self.lidar_sectors = _NO_SECTORS
         self.lidar_t = -math.inf
         self.rangefinder_points: dict[int, FloatArray] = {}
+        self.rangefinder_sectors: dict[int, FloatArray] = {}
+        self._rf_half_width = {
+            rf.orientation: math.radians(rf.fov_deg) / 2.0 for rf in sensors.rangefinders
+        }
         self.rangefinder_t: dict[int, float] = {}
         self.configured_orientations = {rf.orientation for rf in sensors.rangefinders}
         frame = sensors.lidar.frame
@@ -330,6 +359,8 @@ class RangeTracker:
             self.decode.drop("no_data")
             return
         self.lidar_points = to_world(pose, bearings, distances)
+        step = float(msg.increment_f) or float(msg.increment)  # decoded: finite, non-zero
+        self.lidar_sectors = _sectors(pose, bearings, abs(math.radians(step)) / 2.0, distances)
         self.lidar_t = now
 
     def on_distance_sensor(self, msg: Any, pose: Pose, now: float) -> None:
@@ -342,6 +373,7 @@ class RangeTracker:
         if _nothing_seen(msg):
             # Not a drop: a sensor saying "free up to max_distance" is a good reading.
             self.rangefinder_points[orientation] = _EMPTY
+            self.rangefinder_sectors[orientation] = _NO_SECTORS
             self.rangefinder_t[orientation] = now
             return
         reading = decode_distance_sensor(msg, self.decode)
@@ -349,6 +381,9 @@ class RangeTracker:
             return
         b, d = reading
         self.rangefinder_points[orientation] = to_world(pose, np.array([b]), np.array([d]))
+        self.rangefinder_sectors[orientation] = _sectors(
+            pose, np.array([b]), self._rf_half_width[orientation], np.array([d])
+        )
         self.rangefinder_t[orientation] = now
 
     def stale_sources(self, now: float, timeout: float) -> list[str]:
@@ -365,7 +400,9 @@ class RangeTracker:
         """Forget every reading: they were placed with a pose in a frame that is gone
         (a re-acquired jump). Each sensor counts as silent until it speaks again."""
         self.lidar_points, self.lidar_t = _EMPTY, -math.inf
+        self.lidar_sectors = _NO_SECTORS
         self.rangefinder_points.clear()
+        self.rangefinder_sectors.clear()
         self.rangefinder_t.clear()
 
     def world_points(self, now: float, timeout: float) -> FloatArray:
@@ -377,6 +414,18 @@ class RangeTracker:
                 parts.append(pts)
         if not parts:
             return _EMPTY
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    def world_sectors(self, now: float, timeout: float) -> FloatArray:
+        """The fresh readings as sectors (rows of ``_sectors``), for the safety filter."""
+        parts = []
+        if now - self.lidar_t <= timeout:
+            parts.append(self.lidar_sectors)
+        for o, rows in self.rangefinder_sectors.items():
+            if now - self.rangefinder_t.get(o, -math.inf) <= timeout:
+                parts.append(rows)
+        if not parts:
+            return _NO_SECTORS
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 

@@ -2,7 +2,10 @@
 (DISTANCE_SENSOR), cast against the world with ``World.raycast``.
 
 Sensor yaws are clockwise from the nose, so a ray's absolute bearing is the vehicle
-heading (NED, clockwise) plus the sensor yaw.
+heading (NED, clockwise) plus the sensor yaw. Each lidar sector (+- increment / 2) and
+each rangefinder cone (+- fov / 2) reports its nearest obstacle point, exactly
+(``World.sector_min``), as a lidar bridge's per-sector minimum and a rangefinder's
+cone do; the safety filter (core.safety) relies on it.
 
 Out-of-range conventions, as ArduPilot and MAVLink use them:
 
@@ -38,20 +41,10 @@ MAVLinkMessage = Any
 UINT16_MAX = 0xFFFF
 OUT_OF_RANGE_ADD_CM = 100  # ArduPilot's BENEWAKE_OUT_OF_RANGE_ADD_CM
 OBSTACLE_SECTORS = 72  # the fixed array length of OBSTACLE_DISTANCE
-_FOV_RAY_SPACING_DEG = 5.0
 
 
 def _cm(m: float) -> int:
     return min(max(round(m * 100.0), 0), UINT16_MAX - 1)
-
-
-def fov_offsets(fov_deg: float) -> FloatArray:
-    """Ray yaws (rad, relative to the sensor axis) across a field of view: one ray for
-    a zero fov, else at least 3 rays no more than 5 degrees apart, edges included."""
-    if fov_deg <= 0.0:
-        return np.zeros(1)
-    n = max(3, math.ceil(fov_deg / _FOV_RAY_SPACING_DEG) + 1)
-    return np.radians(np.linspace(-fov_deg / 2.0, fov_deg / 2.0, n))
 
 
 class RangeSensors:
@@ -66,27 +59,16 @@ class RangeSensors:
         self._lidar_yaw = np.radians(
             lidar.angle_offset_deg + lidar.increment_deg * np.arange(lidar.sectors)
         )
+        self._lidar_half = math.radians(lidar.increment_deg) / 2.0
         self._lidar_min_cm = _cm(lidar.min_range_m)
         self._lidar_max_cm = _cm(lidar.max_range_m)
         self._lidar_increment = min(max(round(lidar.increment_deg), 1), 255)
         self._unused = [UINT16_MAX] * (OBSTACLE_SECTORS - lidar.sectors)
         self._rf: list[RangefinderConfig] = list(cfg.rangefinders)
-        self._rf_yaw = [
-            math.radians(45.0 * rf.orientation) + fov_offsets(rf.fov_deg) for rf in self._rf
-        ]
 
     # --------------------------------------------------------------- geometry
 
-    def _cast(
-        self,
-        north: float,
-        east: float,
-        heading: float,
-        yaws: FloatArray,
-        max_range: float,
-        t: float,
-    ) -> FloatArray:
-        d = self.world.raycast(north, east, heading + yaws, max_range, t)
+    def _noisy(self, d: FloatArray) -> FloatArray:
         if self.cfg.noise_std_m > 0.0:
             # inf stays inf: a ray that saw nothing has nothing to be noisy about.
             d = np.maximum(d + self._rng.normal(0.0, self.cfg.noise_std_m, d.shape[0]), 0.0)
@@ -104,7 +86,13 @@ class RangeSensors:
         if self._dropped():
             return None
         lidar = self.cfg.lidar
-        d = self._cast(north, east, heading, self._lidar_yaw, lidar.max_range_m, t)
+        # A lidar bridge reports the nearest return in each sector (+- increment / 2):
+        # the safety filter (core.safety) relies on it.
+        d = self._noisy(
+            self.world.sector_min(
+                north, east, heading + self._lidar_yaw, self._lidar_half, lidar.max_range_m, t
+            )
+        )
         nothing = self._lidar_max_cm + 1
         cm = np.where(np.isfinite(d) & (d <= lidar.max_range_m), np.round(d * 100.0), nothing)
         distances = cm.astype(np.int64).tolist() + self._unused
@@ -137,15 +125,28 @@ class RangeSensors:
         keep = [i for i in indices if not self._dropped()]
         if not keep:
             return []
-        yaws = np.concatenate([self._rf_yaw[i] for i in keep])
-        d = self._cast(north, east, heading, yaws, max(self._rf[i].max_range_m for i in keep), t)
+        # Each cone's nearest return, exactly (World.sector_min), noise drawn in one go.
+        d = self._noisy(
+            np.array(
+                [
+                    float(
+                        self.world.sector_min(
+                            north,
+                            east,
+                            np.array([heading + math.radians(45.0 * self._rf[i].orientation)]),
+                            math.radians(self._rf[i].fov_deg) / 2.0,
+                            self._rf[i].max_range_m,
+                            t,
+                        )[0]
+                    )
+                    for i in keep
+                ]
+            )
+        )
         out = []
-        start = 0
-        for i in keep:
+        for j, i in enumerate(keep):
             rf = self._rf[i]
-            n = self._rf_yaw[i].shape[0]
-            nearest = float(d[start : start + n].min())
-            start += n
+            nearest = float(d[j])
             max_cm = _cm(rf.max_range_m)
             if math.isfinite(nearest) and nearest <= rf.max_range_m:
                 current = _cm(nearest)

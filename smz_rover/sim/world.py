@@ -140,6 +140,58 @@ class World:
         out[out > max_range] = np.inf
         return out
 
+    def sector_min(
+        self,
+        north: float,
+        east: float,
+        centres_rad: FloatArray,
+        half_width_rad: float,
+        max_range: float,
+        t: float = 0.0,
+    ) -> FloatArray:
+        """Nearest obstacle point within each sector (absolute bearing, clockwise from
+        north, +- ``half_width_rad`` < pi/2): what a lidar bridge reports per sector.
+
+        Exact, not sampled: the distance to a segment or a disc is convex along it, so
+        its minimum over the part inside a wedge is at the closest point (when that is
+        inside), at an endpoint inside, or where an edge ray crosses it. ``inf`` when
+        nothing lies within ``max_range``.
+        """
+        if half_width_rad <= 0.0:
+            return self.raycast(north, east, centres_rad, max_range, t)
+        edges = self.raycast(
+            north,
+            east,
+            np.concatenate([centres_rad - half_width_rad, centres_rad + half_width_rad]),
+            np.inf,
+            t,
+        )
+        n = centres_rad.shape[0]
+        out = np.minimum(edges[:n], edges[n:])
+        a, b, c, r = self.geometry_at(t)
+        o = np.array([north, east])
+        cand: list[FloatArray] = []
+        if a.shape[0]:
+            ab = b - a
+            den = np.einsum("ij,ij->i", ab, ab)
+            den[den == 0.0] = 1.0
+            k = np.clip(np.einsum("ij,ij->i", o - a, ab) / den, 0.0, 1.0)
+            cand += [a - o, b - o, a + ab * k[:, None] - o]
+        if c.shape[0]:
+            oc = c - o
+            dist = np.hypot(oc[:, 0], oc[:, 1])
+            scale = np.where(dist > 0.0, np.maximum(dist - r, 0.0) / np.where(dist > 0, dist, 1), 0)
+            cand.append(oc * scale[:, None])
+        if cand:
+            pts = np.concatenate(cand)  # (P, 2) candidate nearest points, relative to o
+            rng = np.hypot(pts[:, 0], pts[:, 1])
+            bearing = np.arctan2(pts[:, 1], pts[:, 0])
+            off = (bearing[None, :] - centres_rad[:, None] + np.pi) % (2.0 * np.pi) - np.pi
+            inside = (np.abs(off) <= half_width_rad) | (rng[None, :] == 0.0)
+            out = np.minimum(out, np.where(inside, rng[None, :], np.inf).min(axis=1))
+        out[out > max_range] = np.inf
+        return out
+
 
 def _inside(poly: FloatArray, north: float, east: float) -> bool:
     """Even-odd point-in-polygon test."""

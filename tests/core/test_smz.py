@@ -115,28 +115,3 @@ def test_vanished_impact_expires_and_is_replaced_or_dropped() -> None:
     # A reading within r_S of C_OA confirms it.
     seen = confirm_impact(s, 0.0, 0.0, 0.0, np.array([0.0]), np.array([3.2]), 0.2, R_S, 1.0)
     assert seen.unconfirmed_s == 0.0 and (seen.c_x, seen.c_y) == (3.0, 0.0)
-
-
-def test_clearance_guard_never_drives_towards_a_close_reading() -> None:
-    """Closer than B_S ahead: the rover turns in place, away from the reading."""
-    from smz_rover.core.design import guidance_params
-    from smz_rover.core.guidance import Pose, initial_state, step
-    from smz_rover.core.params import Gains, Vehicle
-    from smz_rover.core.path import Path
-
-    params = guidance_params(Vehicle(), Gains())
-    path = Path([[0, 0], [0, 20]])
-    pose = Pose(0.0, 0.0, 0.0)
-    state = initial_state(path, pose)
-    for bearing in (-1.2, -0.3, 0.0, 0.4, 1.3):
-        b, d = np.array([bearing, 2.0]), np.array([0.45, 3.0])  # 0.45 m < B_S = 0.5 m
-        _, cmd = step(params, path, state, pose, b, d, 0.05)
-        assert cmd.guarded and cmd.u == 0.0
-        assert cmd.r != 0.0  # turning in place ...
-        if bearing:
-            assert cmd.r * bearing < 0.0  # ... away from the reading
-        assert max(abs(cmd.w_left), abs(cmd.w_right)) <= params.vehicle.wheel_speed_max_rad_s
-    # Behind, or farther than B_S: the guard stays out of the way.
-    for b, d in ((np.array([2.5]), np.array([0.45])), (np.array([0.2]), np.array([0.55]))):
-        _, cmd = step(params, path, state, pose, b, d, 0.05)
-        assert not cmd.guarded and cmd.u > 0.0

@@ -79,5 +79,5 @@ def test_step_keeps_the_wheels_within_limits(
     assert cmd.u >= 0.0
     for value in (cmd.u, cmd.r, cmd.w_left, cmd.w_right, state.s):
         assert math.isfinite(value)
-    if cmd.guarded:
-        assert cmd.u == 0.0
+    if not cmd.certified:  # the safety filter's backup: brake along the current arc
+        assert (cmd.u, cmd.r) == (0.0, 0.0)
