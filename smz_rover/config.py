@@ -21,6 +21,7 @@ from pydantic import (
     model_validator,
 )
 
+from smz_rover.core.design import DesignReport, SensingResponse, design
 from smz_rover.core.params import Gains, GuidanceParams, Vehicle
 from smz_rover.core.safety import AutopilotResponse
 
@@ -295,6 +296,24 @@ class Config(_Strict):
         """The autopilot response the safety filter predicts through: ArduPilot's
         default limits and the vehicle's motor time constant (core.safety)."""
         return AutopilotResponse(motor_time_constant_s=self.vehicle.motor_time_constant_s)
+
+    def sensing_response(self) -> SensingResponse:
+        """The design inputs of the sensors and the autopilot's response (core.design)."""
+        halves = [math.radians(rf.fov_deg) / 2.0 for rf in self.sensors.rangefinders]
+        if self.sensors.lidar.enabled:
+            halves.append(math.radians(self.sensors.lidar.increment_deg) / 2.0)
+        return SensingResponse(
+            sector_half_width_rad=max(halves, default=0.0),
+            motor_time_constant_s=self.vehicle.motor_time_constant_s,
+            decel_m_s2=self.autopilot_response().decel_max_m_s2,
+            period_s=1.0 / self.guidance.rate_hz,
+        )
+
+    def design_report(self) -> DesignReport:
+        """r_S and the terms behind it for this config (``smz-rover design``)."""
+        return design(
+            self.vehicle.core(), self.gains(), self.guidance.y_max_source, self.sensing_response()
+        )
 
     def guidance_params(self, r_s_m: float) -> GuidanceParams:
         return GuidanceParams(

@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 
 from smz_rover.config import Config
-from smz_rover.core.design import DesignReport, design
+from smz_rover.core.design import SECTOR_FACTOR_MAX, DesignReport
 
 
 def report_for(cfg: Config) -> DesignReport:
-    return design(cfg.vehicle.core(), cfg.gains(), cfg.guidance.y_max_source)
+    return cfg.design_report()
 
 
 def sensor_warnings(cfg: Config, report: DesignReport) -> list[str]:
@@ -20,6 +20,13 @@ def sensor_warnings(cfg: Config, report: DesignReport) -> list[str]:
             f"guidance.safety_margin_m = {cfg.guidance.safety_margin_m:g} m is below "
             f"vehicle.footprint_radius_m = {cfg.vehicle.footprint_radius_m:g} m: "
             "the clearance B_S would not cover the footprint"
+        )
+    if report.sector_factor >= SECTOR_FACTOR_MAX:
+        out.append(
+            f"sensor sectors {2 * report.sector_half_width_deg:g} deg wide: the SMZ needs "
+            f"4 sin(h/2) < {SECTOR_FACTOR_MAX:g} to bound where C_OA is; r_S is capped there "
+            "and its intrusion bound is not certified (the clearance B_S still holds: the "
+            "safety filter keeps it)"
         )
     blind = cfg.sensors.blind_ahead(report.sensor_range_needed_m)
     if blind:
@@ -58,8 +65,19 @@ def as_text(cfg: Config, report: DesignReport) -> str:
         f"{r.worst_incidence_deg:.0f} deg over [0, 90])",
         f"  paper (21)   {r.y_max_paper_m:.3f} m   (K_2 = {r.k2:g}, theta0 = 90 deg)",
         f"lag            T_lag = {r.lag_s:.3f} s -> u_d T_lag = {r.lag_margin_m:.3f} m",
-        f"r_S            {r.r_s_m:.3f} m = Y_max + B_S ({r.safety_margin_m:g}) + u_d T_lag",
-        f"sensor range   needed {r.sensor_range_needed_m:.3f} m (2 r_S), "
+        f"response       motor tau = {r.motor_time_constant_s:.3f} s -> u_d tau = "
+        f"{r.response_margin_m:.3f} m",
+        f"sectors        widest half width h = {r.sector_half_width_deg:.2f} deg "
+        f"(lidar increment / 2, rangefinder fov / 2) -> 4 sin(h/2) = {r.sector_factor:.4f}, "
+        f"r_S 4 sin(h/2) = {r.sector_margin_m:.3f} m",
+        f"r_S            {r.r_s_m:.3f} m = (Y_max + B_S ({r.safety_margin_m:g}) + u_d T_lag "
+        f"+ u_d tau) / (1 - 4 sin(h/2))",
+        f"intrusion      bound Y_max + u_d (T_lag + tau) = {r.intrusion_bound_m:.3f} m",
+        f"filter         horizon {r.filter_horizon_s:.3f} s = T_lag + dt + u_d / a + tau "
+        f"(a = ATC_DECEL_MAX {r.decel_m_s2:g} m/s/s); reach {r.filter_reach_m:.3f} m = "
+        f"u_d (T_lag + dt) + u_d^2 / 2a + u_d tau",
+        f"sensor range   needed {r.sensor_range_needed_m:.3f} m (2 r_S, and the filter's "
+        f"reach + B_S), "
         f"configured {cfg.sensors.max_range_m:g} m",
         f"corridor       narrowest passable {r.min_corridor_m:.3f} m (2 r_S)",
     ]

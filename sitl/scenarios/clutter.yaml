@@ -1,50 +1,50 @@
 name: clutter
 description: >
   Two rovers' worth of clutter: pillars (r = 0.4 m) and 1 m boxes in nine rows,
-  3.6 m apart, across a 42 m straight path, each row shifted sideways so that the
+  4.32 m apart, across a 42 m straight path, each row shifted sideways so that the
   rover meets obstacles at varying offsets and weaves from one passage to the next.
-  Every free passage between two obstacles is at least 2.4 m wide (2 r_S + 0.35 m
-  for the default vehicle, r_S = 1.026 m).
+  Every free passage between two obstacles is at least 2 r_S + 0.3 m wide for the
+  default vehicle (r_S = 1.236 m with the sector and motor-lag terms of issue 15).
 start: {north: 0.0, east: 0.0, heading_deg: 90}
 path:
   waypoints: [[0, 0], [0, 42]]
 world:
   obstacles:
-    - circle: {center: [-6.6, 6.0], radius: 0.4}
-    - polygon: [[-3.8, 5.69], [-3.8, 6.69], [-2.8, 6.69], [-2.8, 5.69]]
-    - circle: {center: [0.0, 5.75], radius: 0.4}
-    - polygon: [[2.8, 5.64], [2.8, 6.64], [3.8, 6.64], [3.8, 5.64]]
-    - polygon: [[-5.7, 9.35], [-5.7, 10.35], [-4.7, 10.35], [-4.7, 9.35]]
-    - circle: {center: [-1.9, 9.41], radius: 0.4}
-    - polygon: [[0.9, 9.1], [0.9, 10.1], [1.9, 10.1], [1.9, 9.1]]
-    - circle: {center: [4.7, 9.78], radius: 0.4}
-    - circle: {center: [-4.0, 13.14], radius: 0.4}
-    - polygon: [[-1.2, 12.56], [-1.2, 13.56], [-0.2, 13.56], [-0.2, 12.56]]
-    - circle: {center: [2.6, 13.45], radius: 0.4}
-    - polygon: [[5.4, 12.51], [5.4, 13.51], [6.4, 13.51], [6.4, 12.51]]
-    - polygon: [[-6.4, 16.07], [-6.4, 17.07], [-5.4, 17.07], [-5.4, 16.07]]
-    - circle: {center: [-2.6, 17.02], radius: 0.4}
-    - polygon: [[0.2, 16.23], [0.2, 17.23], [1.2, 17.23], [1.2, 16.23]]
-    - circle: {center: [4.0, 16.67], radius: 0.4}
-    - circle: {center: [-4.6, 20.52], radius: 0.4}
-    - polygon: [[-1.8, 19.98], [-1.8, 20.98], [-0.8, 20.98], [-0.8, 19.98]]
-    - circle: {center: [2.0, 20.17], radius: 0.4}
-    - polygon: [[4.8, 20.13], [4.8, 21.13], [5.8, 21.13], [5.8, 20.13]]
-    - polygon: [[-6.8, 23.7], [-6.8, 24.7], [-5.8, 24.7], [-5.8, 23.7]]
-    - circle: {center: [-3.0, 23.75], radius: 0.4}
-    - polygon: [[-0.2, 23.63], [-0.2, 24.63], [0.8, 24.63], [0.8, 23.63]]
-    - circle: {center: [3.6, 24.08], radius: 0.4}
-    - circle: {center: [-4.9, 27.43], radius: 0.4}
-    - polygon: [[-2.1, 27.08], [-2.1, 28.08], [-1.1, 28.08], [-1.1, 27.08]]
-    - circle: {center: [1.7, 27.8], radius: 0.4}
-    - polygon: [[4.5, 26.85], [4.5, 27.85], [5.5, 27.85], [5.5, 26.85]]
-    - polygon: [[-4.2, 30.55], [-4.2, 31.55], [-3.2, 31.55], [-3.2, 30.55]]
-    - circle: {center: [-0.4, 31.45], radius: 0.4}
-    - polygon: [[2.4, 30.52], [2.4, 31.52], [3.4, 31.52], [3.4, 30.52]]
-    - circle: {center: [6.2, 31.19], radius: 0.4}
-    - circle: {center: [-5.6, 35.01], radius: 0.4}
-    - polygon: [[-2.8, 34.25], [-2.8, 35.25], [-1.8, 35.25], [-1.8, 34.25]]
-    - circle: {center: [1.0, 34.65], radius: 0.4}
-    - polygon: [[3.8, 34.55], [3.8, 35.55], [4.8, 35.55], [4.8, 34.55]]
+    - circle: {center: [-7.92, 3.00], radius: 0.4}
+    - polygon: [[-4.46, 2.73], [-4.46, 3.73], [-3.46, 3.73], [-3.46, 2.73]]
+    - circle: {center: [0.00, 2.70], radius: 0.4}
+    - polygon: [[3.46, 2.67], [3.46, 3.67], [4.46, 3.67], [4.46, 2.67]]
+    - polygon: [[-6.74, 7.12], [-6.74, 8.12], [-5.74, 8.12], [-5.74, 7.12]]
+    - circle: {center: [-2.28, 7.09], radius: 0.4}
+    - polygon: [[1.18, 6.82], [1.18, 7.82], [2.18, 7.82], [2.18, 6.82]]
+    - circle: {center: [5.64, 7.54], radius: 0.4}
+    - circle: {center: [-4.80, 11.57], radius: 0.4}
+    - polygon: [[-1.34, 10.97], [-1.34, 11.97], [-0.34, 11.97], [-0.34, 10.97]]
+    - circle: {center: [3.12, 11.94], radius: 0.4}
+    - polygon: [[6.58, 10.91], [6.58, 11.91], [7.58, 11.91], [7.58, 10.91]]
+    - polygon: [[-7.58, 15.18], [-7.58, 16.18], [-6.58, 16.18], [-6.58, 15.18]]
+    - circle: {center: [-3.12, 16.22], radius: 0.4}
+    - polygon: [[0.34, 15.38], [0.34, 16.38], [1.34, 16.38], [1.34, 15.38]]
+    - circle: {center: [4.80, 15.80], radius: 0.4}
+    - circle: {center: [-5.52, 20.42], radius: 0.4}
+    - polygon: [[-2.06, 19.88], [-2.06, 20.88], [-1.06, 20.88], [-1.06, 19.88]]
+    - circle: {center: [2.40, 20.00], radius: 0.4}
+    - polygon: [[5.86, 20.06], [5.86, 21.06], [6.86, 21.06], [6.86, 20.06]]
+    - polygon: [[-8.06, 24.34], [-8.06, 25.34], [-7.06, 25.34], [-7.06, 24.34]]
+    - circle: {center: [-3.60, 24.30], radius: 0.4}
+    - polygon: [[-0.14, 24.26], [-0.14, 25.26], [0.86, 25.26], [0.86, 24.26]]
+    - circle: {center: [4.32, 24.70], radius: 0.4}
+    - circle: {center: [-5.88, 28.72], radius: 0.4}
+    - polygon: [[-2.42, 28.40], [-2.42, 29.40], [-1.42, 29.40], [-1.42, 28.40]]
+    - circle: {center: [2.04, 29.16], radius: 0.4}
+    - polygon: [[5.50, 28.12], [5.50, 29.12], [6.50, 29.12], [6.50, 28.12]]
+    - polygon: [[-4.94, 32.56], [-4.94, 33.56], [-3.94, 33.56], [-3.94, 32.56]]
+    - circle: {center: [-0.48, 33.54], radius: 0.4}
+    - polygon: [[2.98, 32.52], [2.98, 33.52], [3.98, 33.52], [3.98, 32.52]]
+    - circle: {center: [7.44, 33.23], radius: 0.4}
+    - circle: {center: [-6.72, 37.81], radius: 0.4}
+    - polygon: [[-3.26, 37.00], [-3.26, 38.00], [-2.26, 38.00], [-2.26, 37.00]]
+    - circle: {center: [1.20, 37.38], radius: 0.4}
+    - polygon: [[4.66, 37.36], [4.66, 38.36], [5.66, 38.36], [5.66, 37.36]]
 expect: {outcomes: [reached]}
 timeout_s: 60

@@ -1,7 +1,8 @@
 name: maze
 description: >
   A small serpentine maze: two baffles inside an outer corridor, every free corridor
-  2 r_S + 0.5 m = 2.55 m wide for the default vehicle (r_S = 1.026 m).
+  2.55 m wide: 2 r_S + 0.08 m for the default vehicle (r_S = 1.236 m; 2 r_S +
+  0.5 m when it was written, before the sector and motor-lag terms of issue 15).
 start: {north: 0.0, east: 0.0, heading_deg: 90}
 path:
   waypoints: [[0, 0], [0, 30]]

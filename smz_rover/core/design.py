@@ -4,6 +4,13 @@ Y_max is the deepest intrusion into the SMZ circle when the avoidance law of
 SPEC 4.3 takes over on the circle, over incidence angles in [0, pi/2]. The paper
 reads it off Fig. 4 (eq 21 with K_2); we simulate the configured law and gains
 instead, and also report eq (21)'s bound for comparison.
+
+Two things the paper assumes away enter r_S too (issue 15), each by one function:
+the sensors' angular resolution (``sector_factor``) and the wheels' response
+(``response_margin``); and the safety filter's horizon (``filter_horizon``) sets how
+far the sensors must see:
+
+    r_S = (Y_max + B_S + u_d T_lag + u_d tau) / (1 - 4 sin(h / 2))
 """
 
 from __future__ import annotations
@@ -21,6 +28,56 @@ _INCIDENCES = 19  # 0, 5, ..., 90 deg
 
 
 @dataclass(frozen=True, slots=True)
+class SensingResponse:
+    """The design inputs beyond the vehicle and gains (zero: the paper's ideal).
+
+    ``sector_half_width_rad``: the widest sensor sector's half width (a lidar's
+    increment / 2, a rangefinder's fov / 2). ``motor_time_constant_s``: the wheels'
+    first-order lag. ``decel_m_s2``: the autopilot's ATC_DECEL_MAX. ``period_s``: the
+    guidance period."""
+
+    sector_half_width_rad: float = 0.0
+    motor_time_constant_s: float = 0.0
+    decel_m_s2: float = 1.0
+    period_s: float = 0.0
+
+
+SECTOR_FACTOR_MAX = 0.75  # beyond it (r_S x 4) the sensors are too coarse for the SMZ
+
+
+def sector_factor(half_width_rad: float) -> float:
+    """4 sin(h/2): a sector reading is placed at the sector's centre, but the nearest
+    obstacle point may be anywhere across it at that range rho, up to the chord
+    2 rho sin(h/2) away. C_OA comes from a reading within 2 r_S (core.guidance), so it
+    is off by up to 2 r_S 2 sin(h/2), and r_S (1 - 4 sin(h/2)) must hold the rest.
+    Capped at SECTOR_FACTOR_MAX: coarser sensors leave the SMZ's bound uncertified
+    (the design tool warns; the clearance B_S still rests on the safety filter)."""
+    return min(4.0 * math.sin(0.5 * half_width_rad), SECTOR_FACTOR_MAX)
+
+
+def response_margin(cruise_m_s: float, motor_time_constant_s: float) -> float:
+    """u_d tau: the wheels follow a new command through a first-order lag tau, so the
+    rover runs on about tau longer than T_lag before the command acts."""
+    return cruise_m_s * motor_time_constant_s
+
+
+def filter_horizon(
+    cruise_m_s: float, lag_s: float, period_s: float, decel_m_s2: float, tau_s: float
+) -> tuple[float, float]:
+    """The safety filter's horizon at cruise speed (core.safety): (seconds, metres).
+
+    Dead time T_lag, one guidance period, then braking at ATC_DECEL_MAX behind the
+    wheels' lag: u_d (T_lag + dt) + u_d^2 / (2 a) + u_d tau along the arc."""
+    seconds = lag_s + period_s + cruise_m_s / decel_m_s2 + tau_s
+    reach = (
+        cruise_m_s * (lag_s + period_s)
+        + cruise_m_s * cruise_m_s / (2.0 * decel_m_s2)
+        + cruise_m_s * tau_s
+    )
+    return seconds, reach
+
+
+@dataclass(frozen=True, slots=True)
 class DesignReport:
     u_max_m_s: float
     k2: float
@@ -35,7 +92,15 @@ class DesignReport:
     safety_margin_m: float
     lag_s: float
     lag_margin_m: float  # u_d T_lag
-    intrusion_bound_m: float  # Y_max + u_d T_lag = r_S - B_S: the sampled-time certificate
+    intrusion_bound_m: float  # Y_max + u_d (T_lag + tau): the sampled-time certificate
+    sector_half_width_deg: float
+    sector_factor: float  # 4 sin(h/2)
+    sector_margin_m: float  # r_S 4 sin(h/2)
+    motor_time_constant_s: float
+    response_margin_m: float  # u_d tau
+    filter_horizon_s: float
+    filter_reach_m: float
+    decel_m_s2: float
     r_s_m: float
     sensor_range_needed_m: float
     min_corridor_m: float
@@ -92,12 +157,20 @@ def paper_bound(gains: Gains) -> float:
 
 
 @functools.lru_cache(maxsize=64)
-def design(vehicle: Vehicle, gains: Gains, y_max_source: str = "closed_loop") -> DesignReport:
-    """r_S = Y_max + B_S + u_d T_lag, with Y_max at the r_S it produces (fixed point)."""
+def design(
+    vehicle: Vehicle,
+    gains: Gains,
+    y_max_source: str = "closed_loop",
+    sensing: SensingResponse = SensingResponse(),
+) -> DesignReport:
+    """r_S = (Y_max + B_S + u_d T_lag + u_d tau) / (1 - 4 sin(h/2)), with Y_max at the
+    r_S it produces (fixed point)."""
     u_d = gains.cruise_speed_m_s
     lag_margin = u_d * gains.lag_s
+    resp = response_margin(u_d, sensing.motor_time_constant_s)
+    factor = sector_factor(sensing.sector_half_width_rad)
     y_paper = paper_bound(gains)
-    r_s = y_paper + gains.safety_margin_m + lag_margin
+    r_s = (y_paper + gains.safety_margin_m + lag_margin + resp) / (1.0 - factor)
     y_loop, worst = 0.0, 0.0
     for _ in range(8):  # the circle's curvature 1/r_S feeds back into the intrusion
         y_loop, worst = 0.0, 0.0
@@ -107,12 +180,15 @@ def design(vehicle: Vehicle, gains: Gains, y_max_source: str = "closed_loop") ->
             if y > y_loop:
                 y_loop, worst = y, inc
         y_used = y_loop if y_max_source == "closed_loop" else y_paper
-        new_r_s = y_used + gains.safety_margin_m + lag_margin
+        new_r_s = (y_used + gains.safety_margin_m + lag_margin + resp) / (1.0 - factor)
         converged = abs(new_r_s - r_s) < 1e-4
         r_s = new_r_s
         if converged or y_max_source != "closed_loop":
             break
     y_used = y_loop if y_max_source == "closed_loop" else y_paper
+    horizon_s, reach = filter_horizon(
+        u_d, gains.lag_s, sensing.period_s, sensing.decel_m_s2, sensing.motor_time_constant_s
+    )
     return DesignReport(
         u_max_m_s=vehicle.u_max,
         k2=gains.k2,
@@ -127,9 +203,17 @@ def design(vehicle: Vehicle, gains: Gains, y_max_source: str = "closed_loop") ->
         safety_margin_m=gains.safety_margin_m,
         lag_s=gains.lag_s,
         lag_margin_m=lag_margin,
-        intrusion_bound_m=y_used + lag_margin,
+        intrusion_bound_m=y_used + lag_margin + resp,
+        sector_half_width_deg=math.degrees(sensing.sector_half_width_rad),
+        sector_factor=factor,
+        sector_margin_m=r_s * factor,
+        motor_time_constant_s=sensing.motor_time_constant_s,
+        response_margin_m=resp,
+        filter_horizon_s=horizon_s,
+        filter_reach_m=reach,
+        decel_m_s2=sensing.decel_m_s2,
         r_s_m=r_s,
-        sensor_range_needed_m=2.0 * r_s,
+        sensor_range_needed_m=max(2.0 * r_s, reach + gains.safety_margin_m),
         min_corridor_m=2.0 * r_s,
         cruise_speed_m_s=u_d,
     )

@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from smz_rover.core.angles import heading_ned_to_psi, psi_to_heading_ned
-from smz_rover.core.design import design
 from smz_rover.core.guidance import GuidanceState, Pose, initial_state, step
 from smz_rover.core.params import GuidanceParams
 from smz_rover.core.readings import relative, to_world
@@ -58,7 +57,7 @@ def run_kinematic(
 ) -> KinematicResult:
     cfg = scenario.config()
     vehicle, gains = cfg.vehicle.core(), cfg.gains()
-    report = design(vehicle, gains, cfg.guidance.y_max_source)
+    report = cfg.design_report()
     if params is None:
         params = GuidanceParams(vehicle, gains, report.r_s_m)
     world = World(scenario.world.obstacles)

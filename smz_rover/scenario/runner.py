@@ -212,7 +212,9 @@ def record_tick(
     """Append the tick's row (the simulator's truth beside the service's command) and,
     when the SMZ engages, its impact point (also used by the fleet runner)."""
     v = ap.vehicle
-    clearance = ap.world.clearance(v.north, v.east, now)
+    # The lowest clearance over the physics steps since the previous row (issue 15:
+    # one sample per tick missed the dips between ticks, 10 cm apart at 2 m/s).
+    clearance = ap.take_min_clearance()
     avoiding = bool(cmd is not None and cmd.sigma_oa)
     newly = avoiding and (not rows or not rows[-1].avoiding)
     if newly and cmd is not None and cmd.c_oa is not None:

@@ -56,7 +56,6 @@ from typing import Any
 import yaml
 
 from smz_rover.config import ConfigError
-from smz_rover.core.design import design
 from smz_rover.scenario.model import Obstacle, Scenario, parse_scenario
 from smz_rover.scenario.runner import run_scenario
 
@@ -244,7 +243,7 @@ class Generated:
 
 def r_s_of(scenario: Scenario) -> float:
     cfg = scenario.config()
-    return design(cfg.vehicle.core(), cfg.gains(), cfg.guidance.y_max_source).r_s_m
+    return cfg.design_report().r_s_m
 
 
 def scenario_yaml(scenario: Scenario) -> str:

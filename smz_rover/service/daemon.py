@@ -32,7 +32,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from smz_rover import __version__
 from smz_rover.config import Config, ConfigError, check_admissible
 from smz_rover.core.angles import psi_to_heading_ned
-from smz_rover.core.design import DesignReport, design
+from smz_rover.core.design import DesignReport
 from smz_rover.core.fleet import FleetParams, follow_speed, neighbour_impacts
 from smz_rover.core.guidance import (
     Command,
@@ -148,7 +148,7 @@ class Service:
         self._on_tick = on_tick  # an observer (the scenario runner records each tick)
         vehicle, gains = cfg.vehicle.core(), cfg.gains()
         check_admissible(vehicle, gains)  # (10) and (18), whoever built the config
-        self.design: DesignReport = design(vehicle, gains, cfg.guidance.y_max_source)
+        self.design: DesignReport = cfg.design_report()
         self.params = cfg.guidance_params(self.design.r_s_m)
         self.period = 1.0 / cfg.guidance.rate_hz
         self.counters = Counters()

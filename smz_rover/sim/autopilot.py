@@ -199,15 +199,7 @@ class Autopilot:
         self._lidar_interval = 1.0 / scenario.sensors.lidar.rate_hz
         self._lidar_hb_due = 0.0
         self._next_event = 0.0
-        # Collision checks: clearance only needs recomputing once the vehicle (plus
-        # the fastest obstacle) could have used up the margin left at the last check.
-        self._obstacle_speed = max(
-            (math.hypot(*ob.velocity) for ob in scenario.world.obstacles), default=0.0
-        )
-        self._appear_times = sorted(
-            {ob.appear_s for ob in scenario.world.obstacles if ob.appear_s > 0.0}
-        )
-        self._margin = -1.0  # force a check at the first step
+        self._window_clearance = math.inf  # lowest since take_min_clearance()
         self._footprint = scenario.vehicle.footprint_radius_m
         self._fast_clearance = (
             StaticClearance(self.world)
@@ -284,17 +276,23 @@ class Autopilot:
         if self.faults is not None:
             self.faults.poll(self)  # before this instant's messages: a fault at t acts at t
         now = self.now
+        # The clearance of every physics step: the collision check and the honest
+        # minimum (``take_min_clearance``), not one sample per guidance tick.
+        clearance = self.clearance()
+        if clearance < self._window_clearance:
+            self._window_clearance = clearance
         if not v.collided:
-            self._margin -= abs(v.speed) * self.dt + self._obstacle_speed * self.dt
-            if self._appear_times and now >= self._appear_times[0]:
-                self._appear_times.pop(0)
-                self._margin = -1.0
-            if self._margin < 0.0:
-                self._check_collision(self.clearance())
+            self._check_collision(clearance)
         if self.steps % self._truth_every == 0:
             self._record_truth()
         if now + 1e-9 >= self._next_event:
             self._emit_due()
+
+    def take_min_clearance(self) -> float:
+        """The lowest clearance over the physics steps since the last call (or since
+        the start), then start a new window: a runner's row holds its interval's minimum."""
+        low, self._window_clearance = self._window_clearance, math.inf
+        return low
 
     def clearance(self) -> float:
         """World clearance of the vehicle's reference point now (``World.clearance``)."""
@@ -305,8 +303,7 @@ class Autopilot:
 
     def _check_collision(self, clearance: float) -> None:
         v = self.vehicle
-        self._margin = clearance - self._footprint
-        if self._margin < 0.0 and not v.collided:
+        if clearance < self._footprint and not v.collided:
             v.collide()
             self.collision = (self.now, v.north, v.east)
             self.statustext(
@@ -317,6 +314,7 @@ class Autopilot:
     def _record_truth(self) -> None:
         v = self.vehicle
         clearance = self.clearance()
+        self._window_clearance = min(self._window_clearance, clearance)
         if not v.collided:
             self._check_collision(clearance)
         self.truth.append(

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import pytest
 
-from smz_rover.core.design import design
 from smz_rover.scenario.kinematic import LIDAR72, RING8, run_kinematic
 from smz_rover.scenario.model import load_scenario
 
@@ -37,7 +36,7 @@ CORE_SCENARIOS = [
 def test_scenario_passes_safely(name: str, rays: str, rate_hz: float) -> None:
     scenario = load_scenario(SCENARIOS / f"{name}.yaml")
     cfg = scenario.config()
-    report = design(cfg.vehicle.core(), cfg.gains())
+    report = cfg.design_report()
     result = run_kinematic(scenario, rays=rays, rate_hz=rate_hz)
     b_s = cfg.guidance.safety_margin_m
     assert result.outcome == "reached", result
@@ -51,7 +50,7 @@ def test_maze_corridors_are_two_r_s_plus_half_a_metre() -> None:
     """The maze's geometry matches its claim for the default vehicle."""
     scenario = load_scenario(SCENARIOS / "maze.yaml")
     cfg = scenario.config()
-    r_s = design(cfg.vehicle.core(), cfg.gains()).r_s_m
+    r_s = cfg.design_report().r_s_m
     walls = [ob.wall for ob in scenario.world.obstacles if ob.wall]
     baffles = sorted(w[0][1] for w in walls if w[0][1] == w[1][1])
     gaps = [b - a for a, b in itertools.pairwise(baffles)]

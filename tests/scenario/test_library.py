@@ -10,7 +10,6 @@ from pathlib import Path
 
 import pytest
 
-from smz_rover.core.design import design
 from smz_rover.scenario.model import Obstacle, Scenario, load_scenario
 from smz_rover.scenario.runner import run_scenario
 
@@ -24,7 +23,7 @@ def _load(name: str) -> Scenario:
 
 def _r_s(scenario: Scenario) -> float:
     cfg = scenario.config()
-    return design(cfg.vehicle.core(), cfg.gains()).r_s_m
+    return cfg.design_report().r_s_m
 
 
 def _seg_point(p: Pt, a: Pt, b: Pt) -> float:

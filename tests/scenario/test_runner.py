@@ -111,8 +111,10 @@ def test_outputs_agree_with_each_other(box_outputs: tuple[Scenario, RunResult, P
 
 
 def test_collision_is_reported_as_collision(tmp_path: Path) -> None:
-    """A pillar crossing the path at 1 m/s beats the SMZ (r_S has no term for an
-    obstacle's speed; see BENCHMARKS.md): the run is a collision, and says so.
+    """A pillar crossing the path at 4 m/s, twice the rover's speed, cannot be kept
+    away from (the safety filter knows only where it was seen; issue 15, item 3 is not
+    built): the run is a collision, and says so. (At 2 m/s the filter now slows the
+    rover enough that the pillar passes in front: reached, 0.37 m.)
 
     (A lidar looking backwards only, or none, makes the service refuse to drive: it
     needs 2 r_S of sight ahead. That is a stop, not a collision; checked below too.)"""
@@ -121,10 +123,10 @@ def test_collision_is_reported_as_collision(tmp_path: Path) -> None:
     fast = [ob.model_dump(exclude_unset=True) for ob in crossing.world.obstacles]
     for ob in fast:
         if any(ob.get("velocity", (0.0, 0.0))):
-            # Twice as fast from twice as far: the same meeting point and time.
-            ob["velocity"] = [2.0 * v for v in ob["velocity"]]
+            # Four times as fast from four times as far: the same meeting point and time.
+            ob["velocity"] = [4.0 * v for v in ob["velocity"]]
             n, e = ob["circle"]["center"]
-            ob["circle"]["center"] = [2.0 * n, e]
+            ob["circle"]["center"] = [4.0 * n, e]
     blind = load_scenario(path, overrides={"world": {"obstacles": fast}})
     result = _run(blind)
     footprint = blind.config().vehicle.footprint_radius_m

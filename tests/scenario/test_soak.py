@@ -31,7 +31,6 @@ from hypothesis import strategies as st
 from matplotlib.path import Path as MplPath
 
 from smz_rover.cli import main
-from smz_rover.core.design import design
 from smz_rover.scenario import soak
 from smz_rover.scenario.model import Obstacle, load_scenario
 from smz_rover.sim.world import World
@@ -108,7 +107,7 @@ def test_generated_worlds_leave_2_r_s_passages(seed: int, index: int) -> None:
     gen = soak.generate(seed, index)
     sc = gen.scenario
     cfg = sc.config()
-    r_s = design(cfg.vehicle.core(), cfg.gains(), cfg.guidance.y_max_source).r_s_m
+    r_s = cfg.design_report().r_s_m
     assert gen.r_s_m == pytest.approx(r_s)
     assert gen.required_gap_m == pytest.approx(2.0 * r_s + soak.DEFAULT_MARGIN_M)
     moving = [o for o in sc.world.obstacles if o.velocity != (0.0, 0.0)]

@@ -1,0 +1,66 @@
+"""The clearance certificate (core.safety) on every physics step, judged from the
+simulator's truth: the soak's known violations and the clutter worlds across lidar
+resolutions (8, 24, 36 and 72 sectors) and guidance rates (10, 20 and 50 Hz).
+
+Before the safety filter these broke: l-corner 0.474 m (B_S 0.5 m), 0.42-0.46 m with
+an 8-sector lidar and a collision with the clearance guard off; wall-tip-stall 0.464 m
+with 8 rays; sparse lidars 0.447 m (issue 15). The clearance is the minimum over the
+simulator's 5 ms physics steps (``Autopilot.take_min_clearance``), not tick samples.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import pytest
+
+from smz_rover.scenario.model import Scenario, load_scenario
+from smz_rover.scenario.runner import RunResult, run_scenario
+
+ROOT = Path(__file__).resolve().parents[2] / "sitl"
+SOAK = sorted((ROOT / "soak").glob("*.yaml"))
+SECTORS = (8, 24, 36, 72)
+
+
+def _with_sectors(path: Path, sectors: int) -> Scenario:
+    lidar = {"sectors": sectors, "increment_deg": 360.0 / sectors}
+    return load_scenario(path, overrides={"sensors": {"lidar": lidar}})
+
+
+def _run(scenario: Scenario, rate_hz: float | None = None) -> RunResult:
+    return asyncio.run(run_scenario(scenario, rate_hz=rate_hz))
+
+
+def _check(scenario: Scenario, result: RunResult) -> None:
+    b_s = scenario.config().guidance.safety_margin_m
+    summary = result.summary()
+    assert result.min_clearance_m >= b_s, summary
+    assert result.outcome in scenario.expect.outcomes, summary
+    assert result.max_wheel_ratio <= 1.0 + 1e-9, summary
+
+
+@pytest.mark.parametrize("sectors", SECTORS)
+@pytest.mark.parametrize("file", SOAK, ids=[f.stem for f in SOAK])
+def test_soak_violations_hold_b_s_across_lidar_resolutions(file: Path, sectors: int) -> None:
+    """Broken on purpose (the filter bypassed: ``filter_command`` returning the
+    request), l-corner with 8 sectors ends at 0.45 m < B_S and fails here."""
+    scenario = _with_sectors(file, sectors)
+    _check(scenario, _run(scenario))
+
+
+CLUTTER = ("box", "u-trap", "clutter")
+
+
+@pytest.mark.parametrize("sectors", SECTORS)
+@pytest.mark.parametrize("name", CLUTTER)
+def test_clutter_holds_b_s_with_sparse_lidars_at_10_hz(name: str, sectors: int) -> None:
+    scenario = _with_sectors(ROOT / "scenarios" / f"{name}.yaml", sectors)
+    _check(scenario, _run(scenario, rate_hz=10.0))
+
+
+@pytest.mark.parametrize("rate_hz", (10.0, 20.0, 50.0))
+@pytest.mark.parametrize("name", ("box", "u-trap", "clutter", "long-wall", "maze"))
+def test_library_holds_b_s_at_every_guidance_rate(name: str, rate_hz: float) -> None:
+    scenario = load_scenario(ROOT / "scenarios" / f"{name}.yaml")
+    _check(scenario, _run(scenario, rate_hz=rate_hz))
