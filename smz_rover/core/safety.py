@@ -89,6 +89,7 @@ were seen, no more.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -212,23 +213,18 @@ def distance_to_shadows(px: FloatArray, py: FloatArray, sh: Shadows) -> FloatArr
     """Distance from each point (n,) to each shadow (s,): an (n, s) array.
 
     Inside the sector's bearings the nearest shadow point is on the arc (d - rho);
-    outside, it is on one of the two edge rays (from the arc's corner outwards).
+    outside, it is on one of the two edge rays (from the arc's corner outwards). Each
+    point is expressed in the frame of each edge (a complex product): real part along
+    the edge, imaginary part across it (positive: counter-clockwise of it).
     """
-    dx = px[:, None] - sh.ox[None, :]
-    dy = py[:, None] - sh.oy[None, :]
-    cross_lo = sh.lo_c * dy - sh.lo_s * dx  # >= 0: counter-clockwise of the lo edge
-    cross_hi = dx * sh.hi_s - dy * sh.hi_c  # >= 0: clockwise of the hi edge
+    rel = (px + 1j * py)[:, None] - (sh.ox + 1j * sh.oy)[None, :]
+    lo = rel * (sh.lo_c - 1j * sh.lo_s)
+    hi = rel * (sh.hi_c - 1j * sh.hi_s)
     start = sh.start
-    inside = np.maximum(start - np.hypot(dx, dy), 0.0)
-    t_lo = dx * sh.lo_c + dy * sh.lo_s
-    t_hi = dx * sh.hi_c + dy * sh.hi_s
-    edge_lo = np.where(
-        t_lo >= start, np.abs(cross_lo), np.hypot(dx - start * sh.lo_c, dy - start * sh.lo_s)
-    )
-    edge_hi = np.where(
-        t_hi >= start, np.abs(cross_hi), np.hypot(dx - start * sh.hi_c, dy - start * sh.hi_s)
-    )
-    within = (cross_lo >= 0.0) & (cross_hi >= 0.0)
+    edge_lo = np.where(lo.real >= start, np.abs(lo.imag), np.abs(lo - start))
+    edge_hi = np.where(hi.real >= start, np.abs(hi.imag), np.abs(hi - start))
+    within = (lo.imag >= 0.0) & (hi.imag <= 0.0)
+    inside = np.maximum(start - np.abs(rel), 0.0)
     result: FloatArray = np.where(within, inside, np.minimum(edge_lo, edge_hi))
     return result
 
@@ -260,6 +256,7 @@ class Trajectory:
     length: FloatArray
 
 
+@functools.lru_cache(maxsize=32)
 def _lag_weights(
     duration: float, steps: int, tau: float
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, tuple[float, float]]:
@@ -343,6 +340,63 @@ def predict(
     return Trajectory(px, py, 0.5 * spacing + _INTEGRATION_M, length)
 
 
+def predict_one(
+    x0: float,
+    y0: float,
+    psi0: float,
+    u0: float,
+    r0: float,
+    previous: SafetyState,
+    u: float,
+    r: float,
+    lag_s: float,
+    dt: float,
+    response: AutopilotResponse,
+) -> tuple[list[float], list[float], float]:
+    """``predict`` for one command in plain floats (numpy's per-call cost dominates at
+    this size): the sample points and the margin. The same phases and formulas."""
+    tau = response.motor_time_constant_s
+    xs: list[float] = []
+    ys: list[float] = []
+    x, y, psi, uu, rr = x0, y0, psi0, u0, r0
+    spacing = 0.0
+    for span, steps, (ut, rt) in (
+        (lag_s, _STEPS_A, (previous.u, previous.r)),
+        (dt, _STEPS_B, (u, r)),
+    ):
+        h = span / steps
+        du, dr = uu - ut, rr - rt
+        for i in range(steps):
+            t0 = i * h
+            if tau > 0.0:
+                w = tau * (math.exp(-t0 / tau) - math.exp(-(t0 + h) / tau))
+                c = tau * (1.0 - math.exp(-(t0 + 0.5 * h) / tau))
+            else:
+                w = c = 0.0
+            ds = ut * h + du * w
+            mid = psi + rt * (t0 + 0.5 * h) + dr * c
+            x += ds * math.cos(mid)
+            y += ds * math.sin(mid)
+            xs.append(x)
+            ys.append(y)
+            spacing = max(spacing, abs(ds))
+        e = math.exp(-span / tau) if tau > 0.0 else 0.0
+        psi += rt * span + dr * tau * (1.0 - e)
+        uu, rr = ut + du * e, rt + dr * e
+    ub = max(uu, 0.0)
+    stop = ub * ub / (2.0 * response.decel_max_m_s2) + ub * tau
+    kappa = rr / ub if ub > _STOPPED_M_S else 0.0
+    for j in range(1, _STEPS_C + 1):
+        sj = stop * j / _STEPS_C
+        ang = kappa * sj
+        half = 0.5 * ang
+        chord = sj * (math.sin(half) / half if abs(half) > 1e-9 else 1.0)
+        xs.append(x + chord * math.cos(psi + half))
+        ys.append(y + chord * math.sin(psi + half))
+    spacing = max(spacing, stop / _STEPS_C)
+    return xs, ys, 0.5 * spacing + _INTEGRATION_M
+
+
 def _min_clearance(traj: Trajectory, sh: Shadows) -> FloatArray:
     """Each candidate's smallest sample distance to the shadows, (K,)."""
     k, n = traj.x.shape
@@ -414,19 +468,18 @@ def _filter_near(
     dt: float,
     response: AutopilotResponse,
 ) -> tuple[SafetyState, Filtered]:
-    here = float(distance_to_shadows(np.array([x0]), np.array([y0]), sh).min())
     # Predicted at the rate the autopilot will turn (ATC_STR_RAT_MAX clamps it); sent
     # as requested, so that a safe request goes out unchanged.
     rate_max = response.steer_rate_max_rad_s
     r_sent = r_req
     r_req = min(max(r_req, -rate_max), rate_max)
-    traj = predict(
-        x0, y0, psi0, u0, r0, state, np.array([u_req]), np.array([r_req]), lag_s, dt, response
-    )
-    clear = _min_clearance(traj, sh)
-    need = np.minimum(safety_margin_m + traj.margin, here)
-    if clear[0] >= need[0]:
-        return SafetyState(u_req, r_req), Filtered(u_req, r_sent, False, True, float(clear[0]))
+    px, py, margin = predict_one(x0, y0, psi0, u0, r0, state, u_req, r_req, lag_s, dt, response)
+    # One distance evaluation for the rover's point now and the request's path.
+    d = distance_to_shadows(np.array([x0, *px]), np.array([y0, *py]), sh).min(axis=1)
+    here = float(d[0])
+    clear_req = float(d[1:].min())
+    if clear_req >= min(safety_margin_m + margin, here):
+        return SafetyState(u_req, r_req), Filtered(u_req, r_sent, False, True, clear_req)
     us = u_req * _SPEED_GRID
     rs = np.full(us.shape[0], r_req)
     traj = predict(x0, y0, psi0, u0, r0, state, us, rs, lag_s, dt, response)

@@ -32,11 +32,20 @@ def _run(scenario: Scenario, rate_hz: float | None = None) -> RunResult:
     return asyncio.run(run_scenario(scenario, rate_hz=rate_hz))
 
 
-def _check(scenario: Scenario, result: RunResult) -> None:
+# The worlds leave passages of 2 r_S + 0.3 m for the 72-sector lidar; a coarser lidar
+# grows r_S by its sector term (core.design.sector_factor), and where 2 r_S no longer
+# fits the passages the SMZ need not get through: a safe timeout is then allowed.
+LIVE_SECTORS = (36, 72)
+
+
+def _check(scenario: Scenario, result: RunResult, live: bool = True) -> None:
     b_s = scenario.config().guidance.safety_margin_m
     summary = result.summary()
     assert result.min_clearance_m >= b_s, summary
-    assert result.outcome in scenario.expect.outcomes, summary
+    if live:
+        assert result.outcome in scenario.expect.outcomes, summary
+    else:
+        assert result.outcome in ("reached", "timeout", "stopped"), summary
     assert result.max_wheel_ratio <= 1.0 + 1e-9, summary
 
 
@@ -46,7 +55,7 @@ def test_soak_violations_hold_b_s_across_lidar_resolutions(file: Path, sectors: 
     """Broken on purpose (the filter bypassed: ``filter_command`` returning the
     request), l-corner with 8 sectors ends at 0.45 m < B_S and fails here."""
     scenario = _with_sectors(file, sectors)
-    _check(scenario, _run(scenario))
+    _check(scenario, _run(scenario), sectors in LIVE_SECTORS)
 
 
 CLUTTER = ("box", "u-trap", "clutter")
@@ -56,7 +65,7 @@ CLUTTER = ("box", "u-trap", "clutter")
 @pytest.mark.parametrize("name", CLUTTER)
 def test_clutter_holds_b_s_with_sparse_lidars_at_10_hz(name: str, sectors: int) -> None:
     scenario = _with_sectors(ROOT / "scenarios" / f"{name}.yaml", sectors)
-    _check(scenario, _run(scenario, rate_hz=10.0))
+    _check(scenario, _run(scenario, rate_hz=10.0), sectors in LIVE_SECTORS)
 
 
 @pytest.mark.parametrize("rate_hz", (10.0, 20.0, 50.0))
