@@ -8,8 +8,8 @@ of simulated driving are done. Each world is one of two kinds:
 - ``2rs``: static obstacles (some vanish; that only widens passages) whose pairwise
   distances, and distances to the path's start and goal, are all at least
   ``2 r_S + margin``, checked geometrically when the world is made (and again, with
-  the simulator's own geometry, by the tests). The SMZ method promises no collision
-  here: a collision is a failure.
+  the simulator's own geometry, by the tests). The safety filter promises clearance
+  >= B_S on every physics step here: a collision, or a run below B_S, is a failure.
 - ``dynamic``: the same, plus obstacles that move (up to 0.5 m/s). r_S has no term
   for an obstacle's speed, so nothing is promised: collisions are reported apart.
 
@@ -107,6 +107,7 @@ RUN_FIELDS = (
     "timeout_s",
     "duration_s",
     "min_clearance_m",
+    "b_s_m",
     "footprint_m",
     "max_intrusion_m",
     "intrusion_bound_m",
@@ -648,6 +649,7 @@ def _describe(gen: Generated) -> dict[str, Any]:
         "expected": gen.expected,
         "timeout_s": sc.timeout_s,
         "footprint_m": cfg.vehicle.footprint_radius_m,
+        "b_s_m": cfg.guidance.safety_margin_m,
     }
 
 
@@ -1043,6 +1045,7 @@ def build_report(opts: SoakOptions, st: _State, wall_s: float) -> dict[str, Any]
             "runs": len(group),
             "outcomes": dict(Counter(r.get("outcome") for r in group)),
             "collisions": sum(r.get("outcome") == "collision" for r in group),
+            "below_b_s": _below_b_s(group),
             "min_clearance_m": _min([r.get("min_clearance_m") for r in group]),
             "min_clearance_minus_footprint_m": _min(
                 [
@@ -1108,6 +1111,9 @@ def build_report(opts: SoakOptions, st: _State, wall_s: float) -> dict[str, Any]
         "collisions_2rs": by_world[WORLD_2RS]["collisions"],
         "collisions_dynamic": by_world[WORLD_DYNAMIC]["collisions"],
         "collisions": collisions,
+        # The safety filter's certificate (core.safety): clearance >= B_S on every
+        # physics step of a static world; a run below it fails the soak (issue 15).
+        "below_b_s_2rs": by_world[WORLD_2RS]["below_b_s"],
         "min_clearance_m": _min([r.get("min_clearance_m") for r in rows]),
         "crashes": crashes,
         "warnings": dict(log_totals),
@@ -1117,6 +1123,17 @@ def build_report(opts: SoakOptions, st: _State, wall_s: float) -> dict[str, Any]
     report["failures"] = failures(report)
     report["ok"] = not report["failures"]
     return report
+
+
+def _below_b_s(rows: list[dict[str, Any]]) -> list[str]:
+    """Runs whose clearance over the physics steps went below their B_S."""
+    return [
+        str(r.get("name"))
+        for r in rows
+        if r.get("min_clearance_m") is not None
+        and r.get("b_s_m") is not None
+        and r["min_clearance_m"] < r["b_s_m"]
+    ]
 
 
 def _many_runs_memory(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -1156,6 +1173,9 @@ def failures(report: dict[str, Any]) -> list[str]:
     out = []
     if report["collisions_2rs"]:
         out.append(f"{report['collisions_2rs']} collision(s) in 2 r_S worlds")
+    below = report.get("below_b_s_2rs") or []
+    if below:
+        out.append(f"{len(below)} run(s) below B_S in 2 r_S worlds: {', '.join(below[:5])}")
     if report["crashes"]:
         out.append(f"{len(report['crashes'])} crash(es)")
     if report["memory"].get("flat") is False:
@@ -1223,7 +1243,8 @@ def summary_text(report: dict[str, Any]) -> str:
             for k, v in report["by_path"].items()
             if v
         ),
-        f"2 r_S worlds: {w2['runs']} runs, {w2['collisions']} collisions, min clearance "
+        f"2 r_S worlds: {w2['runs']} runs, {w2['collisions']} collisions, "
+        f"{len(w2['below_b_s'])} below B_S, min clearance "
         f"{_mb(w2['min_clearance_m'], 'm')} (footprint margin "
         f"{_mb(w2['min_clearance_minus_footprint_m'], 'm')})",
         f"dynamic worlds (no guarantee): {wd['runs']} runs, {wd['collisions']} collisions, "

@@ -250,6 +250,7 @@ def test_what_fails_a_soak() -> None:
     assert soak.failures(_report(collisions_dynamic=3)) == []  # no promise there
     assert soak.failures(_report(memory={"flat": None})) == []  # not measured enough
     assert soak.failures(_report(collisions_2rs=1))
+    assert soak.failures(_report(below_b_s_2rs=["soak-1-0003"]))  # the certificate broke
     assert soak.failures(_report(crashes=[{"name": "x"}]))
     assert soak.failures(_report(memory={"flat": False}))
     assert soak.failures(_report(long_run={"flat": False, "run": {}}))
