@@ -38,11 +38,24 @@ def run(iterations: int = 50_000) -> dict[str, float]:
         # Restart every 100 ticks so that the scene stays stationary.
         state = initial_state(path, pose) if i % 100 == 99 else new_state
     us = samples / 1000.0
+    # The safety filter searching (core.safety): a wall 1 m ahead at 1.5 m/s, so the
+    # request is refused and the speed grid evaluated every tick.
+    wall = far.copy()
+    wall[[0, 1, 71]] = (1.0, 1.1, 1.1)
+    ahead = Pose(0.3, 0.4, 1.5)
+    busy = np.empty(max(iterations // 10, 1))
+    state = initial_state(path, ahead)
+    for i in range(busy.shape[0]):
+        t0 = clock()
+        new_state, _ = step(params, path, state, ahead, bearings, wall, 0.05, velocity=(1.5, 0.0))
+        busy[i] = clock() - t0
+        state = initial_state(path, ahead) if i % 100 == 99 else new_state
     return {
         "median_us": float(np.median(us)),
         "p99_us": float(np.percentile(us, 99)),
         "mean_us": float(np.mean(us)),
         "iterations": float(iterations),
+        "filter_search_median_us": float(np.median(busy)) / 1000.0,
     }
 
 
@@ -59,7 +72,11 @@ def main(argv: list[str] | None = None) -> int:
         f"median {res['median_us']:.1f} us   p99 {res['p99_us']:.1f} us   "
         f"mean {res['mean_us']:.1f} us   ({int(res['iterations'])} steps)"
     )
-    goal = 50.0
+    print(
+        f"with the safety filter searching (wall 1 m ahead): median "
+        f"{res['filter_search_median_us']:.1f} us"
+    )
+    goal = 60.0  # issue 15: with the safety filter
     verdict = "meets" if res["median_us"] <= goal else "MISSES"
     print(f"goal: median <= {goal:.0f} us -> {verdict}")
     return 0 if math.isfinite(res["median_us"]) else 1
