@@ -100,6 +100,11 @@ class RunResult:
     sim_time_s: float
     wall_time_s: float
     real_time_factor: float
+    # Contacts (the simulator latches at the first: 0 or 1 each), told apart by the
+    # rover's own speed then: a moving obstacle driving into a stopped rover is not
+    # the rover's doing (issue 15, passive safety).
+    contacts_moving: int = 0
+    contacts_stopped: int = 0
     engagements: list[dict[str, float]] = field(default_factory=list)
     barn: dict[str, Any] | None = None
     rows: list[TickRow] = field(default_factory=list, repr=False)
@@ -283,6 +288,8 @@ def _result(
         sim_time_s=sim_time,
         wall_time_s=wall,
         real_time_factor=sim_time / wall if wall > 0 else math.inf,
+        contacts_moving=int(ap.collision is not None and ap.collision_speed > STILL_SPEED_M_S),
+        contacts_stopped=int(ap.collision is not None and ap.collision_speed <= STILL_SPEED_M_S),
         engagements=engagements,
         rows=rows,
     )

@@ -169,6 +169,7 @@ class Autopilot:
         self.mode = MANUAL
         self.armed = False
         self.collision: tuple[float, float, float] | None = None  # (t, north, east)
+        self.collision_speed = 0.0
         self.truth: list[TruthRow] = []
         self.statustexts: list[tuple[float, str]] = []
         self.lidar_enabled = scenario.sensors.lidar.enabled
@@ -304,6 +305,7 @@ class Autopilot:
     def _check_collision(self, clearance: float) -> None:
         v = self.vehicle
         if clearance < self._footprint and not v.collided:
+            self.collision_speed = abs(v.speed)  # the rover's own speed at contact
             v.collide()
             self.collision = (self.now, v.north, v.east)
             self.statustext(

@@ -131,11 +131,13 @@ def test_collision_is_reported_as_collision(tmp_path: Path) -> None:
     result = _run(blind)
     footprint = blind.config().vehicle.footprint_radius_m
     assert result.outcome == "collision", result
+    assert result.contacts_moving + result.contacts_stopped == 1
     assert result.min_clearance_m < footprint
     assert result.duration_s < blind.timeout_s
     write_outputs(result, blind, tmp_path, plot=False)
     summary = json.loads((tmp_path / "summary.json").read_text(encoding="utf-8"))
     assert summary["outcome"] == "collision"
+    print(f"contacts moving {summary['contacts_moving']}, stopped {summary['contacts_stopped']}")
 
     backwards = load_scenario(
         SCENARIOS / "box.yaml",
