@@ -537,7 +537,9 @@ class Service:
         r_s = self.design.r_s_m + self.cfg.guidance.cruise_speed_m_s * excess
         if r_s != self.params.r_s_m:
             # The SMZ state carries over: C_OA, side and winding do not depend on r_S.
-            self.params = replace(self.params, r_s_m=r_s)
+            # The safety filter's dead time grows by the same excess (core.safety).
+            gains = replace(self.params.gains, lag_s=self.cfg.lag_s + excess)
+            self.params = replace(self.params, r_s_m=r_s, gains=gains)
             # The sensors must now see 2 r_S of the grown circle ahead, or the rover stops.
             self.blind_ahead = self.cfg.sensors.blind_ahead(2.0 * r_s)
             self.sensors_reach = not self.blind_ahead
