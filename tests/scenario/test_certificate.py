@@ -58,13 +58,13 @@ def test_soak_violations_hold_b_s_across_lidar_resolutions(file: Path, sectors: 
     _check(scenario, _run(scenario), sectors in LIVE_SECTORS)
 
 
-CLUTTER = ("box", "u-trap", "clutter")
+CLUTTER = ("scenarios/box", "scenarios/u-trap", "scenarios/clutter", "soak/l-corner")
 
 
 @pytest.mark.parametrize("sectors", SECTORS)
 @pytest.mark.parametrize("name", CLUTTER)
 def test_clutter_holds_b_s_with_sparse_lidars_at_10_hz(name: str, sectors: int) -> None:
-    scenario = _with_sectors(ROOT / "scenarios" / f"{name}.yaml", sectors)
+    scenario = _with_sectors(ROOT / f"{name}.yaml", sectors)
     _check(scenario, _run(scenario, rate_hz=10.0), sectors in LIVE_SECTORS)
 
 

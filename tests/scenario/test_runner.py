@@ -202,6 +202,9 @@ def test_library_scenario_ends_as_expected(file: Path) -> None:
     result = _library_run(file.stem)
     expected = scenario.expect.outcomes
     assert result.outcome in expected, (result.outcome, expected, result.summary())
+    static = all(not any(ob.velocity) for ob in scenario.world.obstacles)
+    if static:  # the safety filter's certificate, on every physics step (issue 15)
+        assert result.min_clearance_m >= _b_s(scenario), result.summary()
     if result.outcome == "reached":
         assert result.min_clearance_m >= _b_s(scenario), result.summary()
         assert result.duration_s < scenario.timeout_s
