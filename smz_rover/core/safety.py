@@ -84,7 +84,14 @@ within the wheel limits (7) gives a command within them.
 
 Moving obstacles (other rovers, pedestrians) break assumption (1); they are passed in
 as zero-width shadows from the current pose and the filter keeps B_S from where they
-were seen, no more.
+were seen, no more. A caller that has only points (``core.guidance.step`` without
+``sectors``: the kinematic loop, unit tests) gets them as zero-width shadows too: rays
+prove only the ray free, so assumption (6) is then the caller's to meet.
+
+Cost: the request is checked in plain floats (``predict_one``; numpy's per-call
+overhead dominates at 25 points), shadows that no sample can reach are dropped by a
+bound before any distance is computed, and the distances are one (points x shadows)
+evaluation; only a refused request pays for the numpy grid (``predict``).
 """
 
 from __future__ import annotations
