@@ -98,9 +98,20 @@ def test_design_json_has_the_documented_keys() -> None:
         "r_s_m",
         "sensor_range_needed_m",
         "min_corridor_m",
+        "sector_margin_m",
+        "response_margin_m",
+        "filter_horizon_s",
+        "filter_reach_m",
     ):
         assert isinstance(data[key], float), key
-    assert data["sensor_range_needed_m"] == pytest.approx(2 * data["r_s_m"])
+    # The SMZ needs 2 r_S of sight; the safety filter its reach plus B_S (issue 15).
+    needed = max(2 * data["r_s_m"], data["filter_reach_m"] + data["safety_margin_m"])
+    assert data["sensor_range_needed_m"] == pytest.approx(needed)
+    assert data["r_s_m"] == pytest.approx(
+        (data["y_max_m"] + data["safety_margin_m"] + data["lag_margin_m"])
+        + data["response_margin_m"]
+        + data["sector_margin_m"]
+    )
     assert abs(data["u_max_m_s"] - 2.90) < 0.005
 
 
