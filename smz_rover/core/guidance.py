@@ -93,13 +93,16 @@ def step(
     *,
     sectors: Shadows | None = None,
     velocity: tuple[float, float] | None = None,
+    dead_time_s: float | None = None,
 ) -> tuple[GuidanceState, Command]:
     """Advance the guidance by dt seconds. ``bearings``/``distances`` are the readings;
     those from index ``rover_from`` on are points of other rovers (core.fleet).
 
     ``sectors``: the readings' shadows for the safety filter (each sector at its own
     scan's origin and width); without them the filter takes the readings as rays from
-    the current pose. ``velocity``: the rover's (u, r); without it, the last command."""
+    the current pose. ``velocity``: the rover's (u, r); without it, the last command.
+    ``dead_time_s``: from the pose's instant to the command acting (pose age + link
+    delay); without it, T_lag."""
     vehicle, gains, r_s = params.vehicle, params.gains, params.r_s_m
     x, y, psi = pose.x, pose.y, pose.psi
 
@@ -190,7 +193,7 @@ def step(
         state.safety,
         sectors,
         gains.safety_margin_m,
-        gains.lag_s,
+        gains.lag_s if dead_time_s is None else dead_time_s,
         dt,
         params.response,
     )

@@ -26,7 +26,8 @@ The prediction (the autopilot response model)
 ---------------------------------------------
 From the pose (x0, y0, psi0) with velocity (u0, r0), three phases:
 
-A. dead time T_lag: the autopilot still tracks the previous command;
+A. the dead time (the pose's age plus the link's round trip, which the service
+   measures; T_lag when the caller does not say): the previous command still acts;
 B. one guidance period dt: it tracks the candidate command;
 C. the backup: brake along the arc it is on at the end of B, the speed target
    ramping down at ATC_DECEL_MAX, the wheels following it with the motor time
@@ -53,7 +54,8 @@ Assumptions: (1) the world is static; (2) each scan is placed at the pose it was
 from, and poses are exact (readings' ages then do not matter: a cone proven free stays
 free); (3) a sector's distance is the nearest return over its width, with an error
 below the ``range_margin_m`` taken off every shadow's start; (4) the autopilot responds
-as modelled above, with dead time at most T_lag and motor lag at most tau; (5) the
+as modelled above: the dead time as given (a longer or shorter one changes where the
+new command starts acting, so it must be measured, not bounded), the motor lag tau; (5) the
 footprint is covered by B_S (footprint radius <= B_S), so the reference point's
 clearance is what matters; (6) the sensors cover every direction within reach.
 

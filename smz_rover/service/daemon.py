@@ -957,6 +957,9 @@ class Service:
                 rover_from,
                 sectors=self._shadows(now, range_timeout, pose, bearings, distances, rover_from),
                 velocity=self.pose.body_velocity(),
+                # The pose is this old, and the command takes up to a round trip to act.
+                dead_time_s=self.pose.age(now)
+                + max(self.link_latency_s, self.cfg.guidance.link_latency_s),
             )
         except Exception as exc:  # a fault in the guidance: stop now, retry in a second
             self.counters.guidance_faults += 1
