@@ -196,6 +196,13 @@ def step(
         gains.lag_s if dead_time_s is None else dead_time_s,
         dt,
         params.response,
+        # Other yaw rates, when the requested one is blocked: up to the law's turn in
+        # place, k3 tanh(1), within the wheel limit |u| + L |r| <= R w_max, (7).
+        (
+            gains.k3 * math.tanh(1.0),
+            vehicle.wheel_radius_m * vehicle.wheel_speed_max_rad_s,
+            vehicle.half_track_m,
+        ),
     )
     u, r = filt.u, filt.r
 

@@ -80,9 +80,11 @@ nearer than it is: the filter then lets it back out rather than freezing.
 
 Nearest to the request: the request itself when admissible (the fast path, which
 also returns at once when no shadow lies within reach); else the largest admissible
-speed on a grid of fractions of the requested speed at the requested yaw rate; else
-the backup. Every candidate has |u| <= the request's at the same r, so a request
-within the wheel limits (7) gives a command within them.
+speed on a grid of fractions of the requested speed at the requested yaw rate; if
+that is under a quarter of the request, the fastest admissible command at other yaw
+rates (up to the law's turn-in-place rate, with |u| + L |r| <= R w_max), nearest the
+requested rate; else the backup. Every candidate is within the wheel limits (7) when
+the request is: |u| <= the request's at the same r, or |u| + L |r| <= R w_max.
 
 Moving obstacles (other rovers, pedestrians) break assumption (1); they are passed in
 as zero-width shadows from the current pose and the filter keeps B_S from where they
@@ -108,6 +110,9 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 
 _SPEED_GRID = np.array([0.875, 0.75, 0.625, 0.5, 0.375, 0.25, 0.125, 0.0])
+_SLOW = 0.25  # below this fraction of the request, other yaw rates are tried too
+_ALT_SPEEDS = np.array([1.0, 0.5, 0.25])  # ... at these fractions of the speed
+_RATES = 9  # ... over [-turn rate, +turn rate]
 _STEPS_A = 4  # midpoint-heading steps over the dead time
 _STEPS_B = 4  # ... over the guidance period
 _STEPS_C = 16  # samples along the braking arc
@@ -425,8 +430,12 @@ def filter_command(
     lag_s: float,
     dt: float,
     response: AutopilotResponse,
+    turn: tuple[float, float, float] | None = None,
 ) -> tuple[SafetyState, Filtered]:
     """The admissible command nearest to (u_req, r_req): see the module docstring.
+
+    ``turn`` = (largest yaw rate to try, R w_max, L): when the requested yaw rate is
+    blocked, other rates within it (and the wheel limit) are tried; None: not.
 
     ``pose`` (x, y, psi) and ``velocity`` (u, r) are the rover's, planar frame;
     ``state`` is what this filter issued last; ``sh`` the shadows of the readings.
@@ -456,6 +465,7 @@ def filter_command(
                 lag_s,
                 dt,
                 response,
+                turn,
             )
     rate_max = response.steer_rate_max_rad_s
     tracked = min(max(r_req, -rate_max), rate_max)
@@ -476,6 +486,7 @@ def _filter_near(
     lag_s: float,
     dt: float,
     response: AutopilotResponse,
+    turn: tuple[float, float, float] | None,
 ) -> tuple[SafetyState, Filtered]:
     # Predicted at the rate the autopilot will turn (ATC_STR_RAT_MAX clamps it); sent
     # as requested, so that a safe request goes out unchanged.
@@ -494,9 +505,33 @@ def _filter_near(
     traj = predict(x0, y0, psi0, u0, r0, state, us, rs, lag_s, dt, response)
     clear = _min_clearance(traj, sh)
     ok = np.flatnonzero(clear >= np.minimum(safety_margin_m + traj.margin, here))
+    best: tuple[float, float, float, float] | None = None  # (u, r tracked, r sent, clear)
     if ok.size:
         i = int(ok[0])  # the grid runs from the fastest down
-        u = float(us[i])
-        return SafetyState(u, r_req), Filtered(u, r_sent, True, True, float(clear[i]))
+        best = (float(us[i]), r_req, r_sent, float(clear[i]))
+    if turn is not None and u_req > 0.0 and (best is None or best[0] < _SLOW * u_req):
+        # Blocked at the requested yaw rate: another rate may still make way (sliding
+        # past an edge rather than stalling in front of it). Fastest first, then the
+        # rate nearest the request; |u| + L |r| <= R w_max, the mixer's limit.
+        rate, wheel_speed, half_track = turn
+        rates = np.linspace(-rate, rate, _RATES)
+        ua = np.minimum(
+            u_req * _ALT_SPEEDS[:, None], wheel_speed - half_track * np.abs(rates)[None, :]
+        ).ravel()
+        ra = np.broadcast_to(rates[None, :], (_ALT_SPEEDS.shape[0], _RATES)).ravel()
+        keep = ua > 0.0
+        ua, ra = ua[keep], ra[keep]
+        if ua.size:
+            alt = predict(x0, y0, psi0, u0, r0, state, ua, ra, lag_s, dt, response)
+            clear_alt = _min_clearance(alt, sh)
+            good = np.flatnonzero(clear_alt >= np.minimum(safety_margin_m + alt.margin, here))
+            if good.size:
+                j = int(good[np.lexsort((np.abs(ra[good] - r_req), -ua[good]))[0]])
+                if best is None or ua[j] > best[0]:
+                    r_alt = float(ra[j])
+                    best = (float(ua[j]), r_alt, r_alt, float(clear_alt[j]))
+    if best is not None:
+        u, r_track, r_out, c = best
+        return SafetyState(u, r_track), Filtered(u, r_out, True, True, c)
     # The backup: brake along the current arc, certified by an earlier tick's readings.
     return SafetyState(0.0, 0.0), Filtered(0.0, 0.0, True, False, here)

@@ -20,7 +20,12 @@ def test_paper_table1_reference_figures() -> None:
     assert report.y_max_m == pytest.approx(0.21, abs=0.02)
     assert report.y_max_source == "closed_loop"
     assert report.r_s_m == pytest.approx(report.y_max_m + 0.5 + 2.0 * 0.16)
-    assert report.sensor_range_needed_m == pytest.approx(2 * report.r_s_m)
+    # The SMZ needs 2 r_S of sight, the safety filter its reach (braking from u_d at
+    # 1 m/s/s after T_lag: 0.32 + 2.0 m) plus B_S (issue 15).
+    assert report.filter_reach_m == pytest.approx(2.0 * 0.16 + 2.0**2 / 2.0)
+    assert report.sensor_range_needed_m == pytest.approx(
+        max(2 * report.r_s_m, report.filter_reach_m + 0.5)
+    )
     assert report.min_corridor_m == pytest.approx(2 * report.r_s_m)
     # The paper's eq (21) bound is looser than the simulated loop.
     assert report.y_max_paper_m > report.y_max_m

@@ -28,6 +28,7 @@ B_S = 0.5
 LAG = 0.16
 RESPONSE = AutopilotResponse(motor_time_constant_s=0.05, decel_max_m_s2=1.0)
 FINE_DT = 1e-3
+TURN = (3.5 * math.tanh(1.0), 0.1 * 10.0 * math.pi, 0.25)  # the default vehicle's
 # Half the filter's largest sample spacing at 2 m/s (stopping arc / 16) plus its 1 mm
 # integration bound, rounded up: a request this far clear must come back unchanged.
 CLEAR_MARGIN = 0.1
@@ -118,7 +119,7 @@ sector = st.tuples(
 )
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=400, deadline=None)
 @given(
     secs=st.lists(sector, min_size=1, max_size=6),
     psi=st.floats(-math.pi, math.pi),
@@ -140,16 +141,17 @@ def test_filter_never_lets_the_predicted_clearance_cross_b_s(
     """Broken on purpose: with phase A left out (the dead time set to 0 in ``predict``)
     hypothesis finds a command whose reference path comes within 0.261 m of a shadow
     (B_S = 0.5 m). Dropping the half-spacing margin or the u_B tau term of the stopping
-    arc was not caught in 150 examples: both are bounds whose effect is second order."""
+    arc was not caught in 400 examples: both are bounds whose effect is second order."""
     arr = np.array(secs, dtype=float)
     sh = shadows(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4])
     pose = (0.0, 0.0, psi)
     state, out = filter_command(
-        req[0], req[1], pose, (u0, r0), SafetyState(*prev), sh, B_S, LAG, dt, RESPONSE
+        req[0], req[1], pose, (u0, r0), SafetyState(*prev), sh, B_S, LAG, dt, RESPONSE, TURN
     )
     r_req = min(max(req[1], -RESPONSE.steer_rate_max_rad_s), RESPONSE.steer_rate_max_rad_s)
-    assert 0.0 <= out.u <= req[0] and state.u == out.u and state.r in (r_req, 0.0)
-    assert out.r in (req[1], 0.0)  # sent as requested; the autopilot clamps it
+    assert 0.0 <= out.u <= req[0] and state.u == out.u and state.r in (r_req, 0.0, out.r)
+    if out.r not in (req[1], 0.0):  # another yaw rate: within the law's turn and the wheels
+        assert abs(out.r) <= TURN[0] and out.u + TURN[2] * abs(out.r) <= TURN[1] + 1e-9
     here = ref_clearance([(0.0, 0.0)], secs)
     if out.certified and here >= B_S + CLEAR_MARGIN:
         issued = ref_trajectory(pose, (u0, r0), prev, (state.u, state.r), dt)
