@@ -411,6 +411,21 @@ def predict_one(
     return xs, ys, 0.5 * spacing + _INTEGRATION_M
 
 
+def _away_from_nearest(x0: float, y0: float, psi0: float, sh: Shadows) -> float:
+    """+1 (turn left) or -1 (right): away from the nearest shadow's corner; 0 if it is
+    straight behind or ahead."""
+    d = distance_to_shadows(np.array([x0]), np.array([y0]), sh)[0]
+    k = int(np.argmin(d))
+    mid_c, mid_s = sh.lo_c[k] + sh.hi_c[k], sh.lo_s[k] + sh.hi_s[k]
+    norm = math.hypot(mid_c, mid_s) or 1.0
+    px = sh.ox[k] + sh.start[k] * mid_c / norm - x0
+    py = sh.oy[k] + sh.start[k] * mid_s / norm - y0
+    side = math.sin(math.atan2(py, px) - psi0)
+    if abs(side) < 1e-3:
+        return 0.0
+    return -1.0 if side > 0.0 else 1.0
+
+
 def _min_clearance(traj: Trajectory, sh: Shadows) -> FloatArray:
     """Each candidate's smallest sample distance to the shadows, (K,)."""
     k, n = traj.x.shape
@@ -530,6 +545,14 @@ def _filter_near(
                 if best is None or ua[j] > best[0]:
                     r_alt = float(ra[j])
                     best = (float(ua[j]), r_alt, r_alt, float(clear_alt[j]))
+    if turn is not None and best is not None and best[0] == 0.0 and u0 <= _STOPPED_M_S:
+        # Stopped, and only a turn in place is left: turn away from the nearest shadow
+        # (as the rate the request gave may be none), so that a heading opens up.
+        # Admissible: a stopped rover turning in place does not move its reference point.
+        away = _away_from_nearest(x0, y0, psi0, sh)
+        if away != 0.0 and abs(best[1]) < 0.5 * turn[0]:
+            rate = min(turn[0], turn[1] / turn[2]) * away
+            best = (0.0, rate, rate, best[3])
     if best is not None:
         u, r_track, r_out, c = best
         return SafetyState(u, r_track), Filtered(u, r_out, True, True, c)
