@@ -26,6 +26,7 @@ guidance:
   brake_decel_m_s2: 1.0         # end-of-path slow-down
   goal_tolerance_m: 0.3         # "reached" within this distance of the last waypoint
   y_max_source: closed_loop     # closed_loop (simulated, 0.21 m here) or paper (eq 21)
+  r_s_sensing_terms: true       # r_S budgets sector width and wheel lag (issue 15)
   impact_expiry_s: 1.0          # a stored C_OA with nothing seen within r_S expires
 
 sensors:

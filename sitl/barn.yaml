@@ -9,8 +9,12 @@
 # Why these gains: r_S = Y_max + B_S + u_d T_lag sets the narrowest passage. B_S must
 # cover the footprint (0.334 m) plus a little; T_lag = 1/40 + 1/50 + 0.01 = 0.055 s;
 # cruise 0.5 m/s keeps Y_max and the lag term small: r_S = 0.463 m, 2 r_S = 0.93 m.
-# B_S = 0.37 m = footprint + 0.036 m; the clearance guard never lets the rover drive
-# towards a reading nearer than B_S, so a collision needs more than u_d T_lag overshoot.
+# B_S = 0.37 m = footprint + 0.036 m; the safety filter (core/safety.py) keeps the
+# clearance >= B_S on every physics step whatever the SMZ asks. r_S leaves out the
+# sector (5 deg) and wheel-lag terms of issue 15 (r_s_sensing_terms: false): with them
+# r_S = 0.539 m, and on 20 sampled worlds success fell from 8 to 5 (every loss a
+# world the SMZ threads with r_S = 0.463 m); the SMZ's intrusion bound is then not
+# certified for the sector displacement, the clearance still is.
 vehicle:
   wheel_radius_m: 0.098
   half_track_m: 0.185
@@ -28,6 +32,7 @@ guidance:
   link_latency_s: 0.01
   hysteresis_deg: 3
   goal_tolerance_m: 0.5
+  r_s_sensing_terms: false
 sensors:
   lidar:
     sectors: 72

@@ -8,6 +8,7 @@ admissibility conditions (10) and (18) are checked here too, with their numbers.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path as FsPath
 from typing import Annotated, Any, Literal
 
@@ -79,6 +80,10 @@ class GuidanceConfig(_Strict):
     brake_decel_m_s2: PosFloat = 1.0
     goal_tolerance_m: PosFloat = 0.3
     y_max_source: Literal["closed_loop", "paper"] = "closed_loop"
+    # r_S budgets the sensors' sector width and the wheels' lag (issue 15); false keeps
+    # the paper's r_S = Y_max + B_S + u_d T_lag (the clearance still rests on the
+    # safety filter, but the SMZ's intrusion bound then ignores those two terms).
+    r_s_sensing_terms: bool = True
     impact_expiry_s: PosFloat = 1.0
 
 
@@ -307,6 +312,7 @@ class Config(_Strict):
             motor_time_constant_s=self.vehicle.motor_time_constant_s,
             decel_m_s2=self.autopilot_response().decel_max_m_s2,
             period_s=1.0 / self.guidance.rate_hz,
+            in_r_s=self.guidance.r_s_sensing_terms,
         )
 
     def design_report(self) -> DesignReport:
@@ -314,6 +320,11 @@ class Config(_Strict):
         return design(
             self.vehicle.core(), self.gains(), self.guidance.y_max_source, self.sensing_response()
         )
+
+    def design_report_with_terms(self) -> DesignReport:
+        """The report with the sector and response terms in r_S, whatever the config."""
+        sensing = replace(self.sensing_response(), in_r_s=True)
+        return design(self.vehicle.core(), self.gains(), self.guidance.y_max_source, sensing)
 
     def guidance_params(self, r_s_m: float) -> GuidanceParams:
         return GuidanceParams(

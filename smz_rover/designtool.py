@@ -21,6 +21,14 @@ def sensor_warnings(cfg: Config, report: DesignReport) -> list[str]:
             f"vehicle.footprint_radius_m = {cfg.vehicle.footprint_radius_m:g} m: "
             "the clearance B_S would not cover the footprint"
         )
+    if not cfg.guidance.r_s_sensing_terms:
+        out.append(
+            "guidance.r_s_sensing_terms = false: r_S leaves out the sector and response "
+            "terms (they would add "
+            f"{cfg.design_report_with_terms().r_s_m - report.r_s_m:.3f} m); the SMZ's "
+            "intrusion bound is then not certified, the clearance B_S still is (the "
+            "safety filter)"
+        )
     if report.sector_factor >= SECTOR_FACTOR_MAX:
         out.append(
             f"sensor sectors {2 * report.sector_half_width_deg:g} deg wide: the SMZ needs "

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import math
 import random
 import subprocess
 import sys
@@ -264,3 +265,16 @@ def test_random_documents_in_real_processes_exit_2_in_one_line(tmp_path: Path) -
                 check=False,
             )
             _refused_in_one_line(proc.returncode, proc.stderr)
+
+
+def test_r_s_budgets_sectors_and_wheel_lag_unless_told_not_to() -> None:
+    """Issue 15: r_S = (Y_max + B_S + u_d T_lag + u_d tau) / (1 - 4 sin(h/2)); with
+    ``guidance.r_s_sensing_terms: false`` the paper's Y_max + B_S + u_d T_lag."""
+    full = Config().design_report()
+    paper = Config.model_validate({"guidance": {"r_s_sensing_terms": False}}).design_report()
+    base = full.y_max_m + full.safety_margin_m + full.lag_margin_m
+    assert paper.r_s_m == pytest.approx(paper.y_max_m + 0.5 + paper.lag_margin_m)
+    assert full.r_s_m == pytest.approx((base + 2.0 * 0.05) / (1 - 4 * math.sin(math.radians(1.25))))
+    assert full.r_s_m > paper.r_s_m
+    # The filter's horizon uses the wheel lag either way.
+    assert paper.filter_reach_m == full.filter_reach_m

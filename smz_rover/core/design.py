@@ -40,6 +40,9 @@ class SensingResponse:
     motor_time_constant_s: float = 0.0
     decel_m_s2: float = 1.0
     period_s: float = 0.0
+    # False: the sector and response terms are reported but left out of r_S (the
+    # SMZ's intrusion bound then ignores them; the clearance rests on the filter).
+    in_r_s: bool = True
 
 
 SECTOR_FACTOR_MAX = 0.75  # beyond it (r_S x 4) the sensors are too coarse for the SMZ
@@ -167,8 +170,8 @@ def design(
     r_S it produces (fixed point)."""
     u_d = gains.cruise_speed_m_s
     lag_margin = u_d * gains.lag_s
-    resp = response_margin(u_d, sensing.motor_time_constant_s)
-    factor = sector_factor(sensing.sector_half_width_rad)
+    resp = response_margin(u_d, sensing.motor_time_constant_s) if sensing.in_r_s else 0.0
+    factor = sector_factor(sensing.sector_half_width_rad) if sensing.in_r_s else 0.0
     y_paper = paper_bound(gains)
     r_s = (y_paper + gains.safety_margin_m + lag_margin + resp) / (1.0 - factor)
     y_loop, worst = 0.0, 0.0
