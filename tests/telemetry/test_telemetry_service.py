@@ -415,10 +415,25 @@ def test_ranges_lie_on_the_obstacles(capture: Capture) -> None:
     for r in ranges:
         assert r["t"] in capture.ticks
     # No sensor noise in box.yaml: off the geometry by OBSTACLE_DISTANCE's cm steps,
-    # plus what dead-reckoning the pose to the scan's arrival leaves (real time here).
-    worst = max(capture.world.clearance(n, e) for n, e in points)
+    # plus what dead-reckoning the pose to the scan's arrival leaves (real time here),
+    # plus where the sector's nearest point is: anywhere across the sector at that
+    # range rho (the simulator reports each sector's minimum, as a bridge does), so up
+    # to the chord 2 rho sin(h/2) from the sector's centre where the point is drawn.
     stall = _stall_s(capture)
-    assert worst <= 0.06 + capture.cfg.guidance.cruise_speed_m_s * stall, (worst, stall)
+    speed = capture.cfg.guidance.cruise_speed_m_s
+    lidar = capture.cfg.sensors.lidar
+    half = math.radians(lidar.increment_deg) / 2.0
+    rover = {st["t"]: (st["north"], st["east"]) for st in capture.messages("telemetry/state")}
+    worst = 0.0
+    for r in ranges:
+        if r["t"] not in rover:
+            continue
+        rn, re = rover[r["t"]]
+        for n, e in r["points_ne"]:
+            rho = math.hypot(n - rn, e - re) + speed / lidar.rate_hz  # from the scan's pose
+            off = capture.world.clearance(n, e) - 2.0 * rho * math.sin(half / 2.0)
+            worst = max(worst, off)
+    assert worst <= 0.06 + speed * stall, (worst, stall)
     assert any(len(r["points_ne"]) > 5 for r in ranges)
 
 
