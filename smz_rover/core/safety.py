@@ -40,9 +40,10 @@ the same tau, so (u, r) is a convex combination of start and target). Under that
 response the command (0, 0) decays u and r in proportion: the rover brakes along its
 current arc, faster than phase C assumes, so phase C is at least as pessimistic as
 the simulator. The turn-rate slew ATC_STR_ACC_MAX is not in A and B (the simulator
-does not slew today; the design tool budgets it as a response time); when the
-simulator slews, A and B must slew the same way, or the predicted arcs differ.
-The requested yaw rate is clamped to ATC_STR_RAT_MAX as the autopilot clamps it.
+does not slew today; issue 12 adds the slew to the simulator and its response time to
+the design); when the simulator slews, A and B must slew the same way, or the
+predicted arcs differ. The prediction clamps the yaw rate to ATC_STR_RAT_MAX as the
+autopilot does (the setpoint goes out as requested).
 
 The path is sampled at spacing delta (the largest step between samples of a
 candidate's path); a continuous path point is within delta / 2 of a sample, so each
