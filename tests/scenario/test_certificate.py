@@ -52,8 +52,8 @@ def _check(scenario: Scenario, result: RunResult, live: bool = True) -> None:
 @pytest.mark.parametrize("sectors", SECTORS)
 @pytest.mark.parametrize("file", SOAK, ids=[f.stem for f in SOAK])
 def test_soak_violations_hold_b_s_across_lidar_resolutions(file: Path, sectors: int) -> None:
-    """Broken on purpose (the filter bypassed: ``filter_command`` returning the
-    request), l-corner with 8 sectors ends at 0.45 m < B_S and fails here."""
+    """With the sector terms in r_S the SMZ alone keeps these above B_S (filter
+    bypassed: l-corner 0.617 m at 72 sectors); the next test takes them out."""
     scenario = _with_sectors(file, sectors)
     _check(scenario, _run(scenario), sectors in LIVE_SECTORS)
 
@@ -73,3 +73,18 @@ def test_clutter_holds_b_s_with_sparse_lidars_at_10_hz(name: str, sectors: int) 
 def test_library_holds_b_s_at_every_guidance_rate(name: str, rate_hz: float) -> None:
     scenario = load_scenario(ROOT / "scenarios" / f"{name}.yaml")
     _check(scenario, _run(scenario, rate_hz=rate_hz))
+
+
+@pytest.mark.parametrize("sectors", (8, 72))
+def test_the_filter_alone_holds_b_s_in_the_l_corner(sectors: int) -> None:
+    """r_S without the issue-15 terms (the paper's, as BARN's config runs): the SMZ's
+    one-obstacle bound does not cover the concave corner, the filter does.
+    Broken on purpose (``filter_command`` returning the request): 0.414 m (72 sectors)
+    and 0.469 m (8 sectors) < B_S = 0.5 m, so this fails; with the filter, 0.505 m and
+    0.529 m."""
+    lidar = {"sectors": sectors, "increment_deg": 360.0 / sectors}
+    scenario = load_scenario(
+        ROOT / "soak" / "l-corner.yaml",
+        overrides={"guidance": {"r_s_sensing_terms": False}, "sensors": {"lidar": lidar}},
+    )
+    _check(scenario, _run(scenario))
