@@ -332,8 +332,13 @@ class Config(_Strict):
             self.gains(),
             r_s_m,
             self.autopilot_response(),
-            3.0 * self.sensors.noise_std_m,
+            # Off every reading: 3 sigma of noise, and a centimetre, the resolution of
+            # OBSTACLE_DISTANCE and DISTANCE_SENSOR (a reading may be rounded up by it).
+            3.0 * self.sensors.noise_std_m + RANGE_RESOLUTION_M,
         )
+
+
+RANGE_RESOLUTION_M = 0.01  # MAVLink range messages carry whole centimetres
 
 
 def check_admissible(vehicle: Vehicle, gains: Gains) -> None:

@@ -75,9 +75,13 @@ command (the request, a slower one, the backup, or a turn in place) always exist
 New readings never make a certified trajectory wrong; they can only change which
 command is certified next.
 
-When the clearance is already below B_S (an assumption failed: noise beyond the
-margin, a moving obstacle), a command is admissible if it does not bring the rover
-nearer than it is: the filter then lets it back out rather than freezing.
+When the clearance is already below B_S + delta / 2 (an assumption failed: noise
+beyond the margin, a moving obstacle; or the rover sits in the band the sampling
+margin leaves above B_S), a command is admissible if no sample comes nearer than the
+rover is: the filter then lets it move on or back out rather than freezing. Between
+samples such a path may dip by up to delta / 2 (millimetres at 0.5 m/s), so in that
+band the guarantee is B_S less half the sample spacing; the centimetre taken off every
+reading for the messages' resolution (``config``) covers it in practice (BARN).
 
 Nearest to the request: the request itself when admissible (the fast path, which
 also returns at once when no shadow lies within reach); else the largest admissible
