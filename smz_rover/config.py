@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import replace
 from pathlib import Path as FsPath
 from typing import Annotated, Any, Literal
 
@@ -22,8 +23,16 @@ from pydantic import (
     model_validator,
 )
 
-from smz_rover.core.design import GRAVITY_M_S2, autopilot_terms, turn_accel_needed
-from smz_rover.core.params import AutopilotLimits, Gains, Vehicle
+from smz_rover.core.design import (
+    GRAVITY_M_S2,
+    DesignReport,
+    SensingResponse,
+    autopilot_terms,
+    design,
+    turn_accel_needed,
+)
+from smz_rover.core.params import AutopilotLimits, Gains, GuidanceParams, Vehicle
+from smz_rover.core.safety import AutopilotResponse
 
 
 class ConfigError(ValueError):
@@ -79,7 +88,10 @@ class GuidanceConfig(_Strict):
     brake_decel_m_s2: PosFloat = 1.0
     goal_tolerance_m: PosFloat = 0.3
     y_max_source: Literal["closed_loop", "paper"] = "closed_loop"
-    clearance_guard: bool = True
+    # r_S budgets the sensors' sector width and the wheels' lag (issue 15); false keeps
+    # the paper's r_S = Y_max + B_S + u_d T_lag (the clearance still rests on the
+    # safety filter, but the SMZ's intrusion bound then ignores those two terms).
+    r_s_sensing_terms: bool = True
     impact_expiry_s: PosFloat = 1.0
 
 
@@ -113,7 +125,8 @@ class SensorsConfig(_Strict):
     lidar: LidarConfig = LidarConfig()
     rangefinders: list[RangefinderConfig] = []
     rangefinder_component_id: SysId = 1  # DISTANCE_SENSOR comes from the autopilot
-    noise_std_m: NonNegFloat = 0.0  # simulator only
+    # The simulator adds this range noise; the safety filter takes 3 sigma off readings.
+    noise_std_m: NonNegFloat = 0.0
     dropout_prob: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0  # simulator only
 
     @property
@@ -465,10 +478,59 @@ class Config(_Strict):
             hysteresis_rad=math.radians(g.hysteresis_deg),
             brake_decel_m_s2=g.brake_decel_m_s2,
             goal_tolerance_m=g.goal_tolerance_m,
-            clearance_guard=g.clearance_guard,
             impact_expiry_s=g.impact_expiry_s,
             limits=self.autopilot.limits(),
         )
+
+    def autopilot_response(self) -> AutopilotResponse:
+        """The autopilot response the safety filter predicts through (core.safety): the
+        braking limit ATC_DECEL_MAX (0: ATC_ACCEL_MAX) of the ``autopilot`` block, and
+        the vehicle's motor time constant. With no limit set (0) the filter keeps
+        ArduPilot's default 1 m/s/s: the autopilot then brakes at least that hard."""
+        ap = self.autopilot
+        decel = ap.decel_max_m_s2 or ap.accel_max_m_s2
+        return AutopilotResponse(
+            decel_max_m_s2=decel if decel > 0.0 else AutopilotResponse().decel_max_m_s2,
+            motor_time_constant_s=self.vehicle.motor_time_constant_s,
+        )
+
+    def sensing_response(self) -> SensingResponse:
+        """The design inputs of the sensors and the autopilot's response (core.design)."""
+        halves = [math.radians(rf.fov_deg) / 2.0 for rf in self.sensors.rangefinders]
+        if self.sensors.lidar.enabled:
+            halves.append(math.radians(self.sensors.lidar.increment_deg) / 2.0)
+        return SensingResponse(
+            sector_half_width_rad=max(halves, default=0.0),
+            motor_time_constant_s=self.vehicle.motor_time_constant_s,
+            decel_m_s2=self.autopilot_response().decel_max_m_s2,
+            period_s=1.0 / self.guidance.rate_hz,
+            in_r_s=self.guidance.r_s_sensing_terms,
+        )
+
+    def design_report(self) -> DesignReport:
+        """r_S and the terms behind it for this config (``smz-rover design``)."""
+        return design(
+            self.vehicle.core(), self.gains(), self.guidance.y_max_source, self.sensing_response()
+        )
+
+    def design_report_with_terms(self) -> DesignReport:
+        """The report with the sector and response terms in r_S, whatever the config."""
+        sensing = replace(self.sensing_response(), in_r_s=True)
+        return design(self.vehicle.core(), self.gains(), self.guidance.y_max_source, sensing)
+
+    def guidance_params(self, r_s_m: float) -> GuidanceParams:
+        return GuidanceParams(
+            self.vehicle.core(),
+            self.gains(),
+            r_s_m,
+            self.autopilot_response(),
+            # Off every reading: 3 sigma of noise, and a centimetre, the resolution of
+            # OBSTACLE_DISTANCE and DISTANCE_SENSOR (a reading may be rounded up by it).
+            3.0 * self.sensors.noise_std_m + RANGE_RESOLUTION_M,
+        )
+
+
+RANGE_RESOLUTION_M = 0.01  # MAVLink range messages carry whole centimetres
 
 
 def record_path(cfg: Config, text: str) -> str | None:

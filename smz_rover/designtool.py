@@ -6,11 +6,16 @@ import json
 import math
 
 from smz_rover.config import Config
-from smz_rover.core.design import GRAVITY_M_S2, DesignReport, design, turn_accel_needed
+from smz_rover.core.design import (
+    GRAVITY_M_S2,
+    SECTOR_FACTOR_MAX,
+    DesignReport,
+    turn_accel_needed,
+)
 
 
 def report_for(cfg: Config) -> DesignReport:
-    return design(cfg.vehicle.core(), cfg.gains(), cfg.guidance.y_max_source)
+    return cfg.design_report()
 
 
 def sensor_warnings(cfg: Config, report: DesignReport) -> list[str]:
@@ -21,6 +26,21 @@ def sensor_warnings(cfg: Config, report: DesignReport) -> list[str]:
             f"guidance.safety_margin_m = {cfg.guidance.safety_margin_m:g} m is below "
             f"vehicle.footprint_radius_m = {cfg.vehicle.footprint_radius_m:g} m: "
             "the clearance B_S would not cover the footprint"
+        )
+    if not cfg.guidance.r_s_sensing_terms:
+        out.append(
+            "guidance.r_s_sensing_terms = false: r_S leaves out the sector and response "
+            "terms (they would add "
+            f"{cfg.design_report_with_terms().r_s_m - report.r_s_m:.3f} m); the SMZ's "
+            "intrusion bound is then not certified, the clearance B_S still is (the "
+            "safety filter)"
+        )
+    if report.sector_factor >= SECTOR_FACTOR_MAX:
+        out.append(
+            f"sensor sectors {2 * report.sector_half_width_deg:g} deg wide: the SMZ needs "
+            f"4 sin(h/2) < {SECTOR_FACTOR_MAX:g} to bound where C_OA is; r_S is capped there "
+            "and its intrusion bound is not certified (the clearance B_S still holds: the "
+            "safety filter keeps it)"
         )
     blind = cfg.sensors.blind_ahead(report.sensor_range_needed_m)
     if blind:
@@ -76,9 +96,19 @@ def as_text(cfg: Config, report: DesignReport) -> str:
         f"  turn G limit needs ATC_TURN_MAX_G >= {_turn_g_needed(cfg, r):.2f} g "
         f"(autopilot.turn_max_g {ap.turn_max_g:g}): g x it / max(speed, 1 m/s) "
         "must not cut a turn the law commands",
-        f"r_S            {r.r_s_m:.3f} m = Y_max + B_S ({r.safety_margin_m:g}) + u_d T_lag "
-        "+ u_d T_turn",
-        f"sensor range   needed {r.sensor_range_needed_m:.3f} m (2 r_S), "
+        f"response       motor tau = {r.motor_time_constant_s:.3f} s -> u_d tau = "
+        f"{r.response_margin_m:.3f} m",
+        f"sectors        widest half width h = {r.sector_half_width_deg:.2f} deg "
+        f"(lidar increment / 2, rangefinder fov / 2) -> 4 sin(h/2) = {r.sector_factor:.4f}, "
+        f"r_S 4 sin(h/2) = {r.sector_margin_m:.3f} m",
+        f"r_S            {r.r_s_m:.3f} m = (Y_max + B_S ({r.safety_margin_m:g}) + u_d T_lag "
+        f"+ u_d T_turn + u_d tau) / (1 - 4 sin(h/2))",
+        f"intrusion      bound Y_max + u_d (T_lag + T_turn + tau) = {r.intrusion_bound_m:.3f} m",
+        f"filter         horizon {r.filter_horizon_s:.3f} s = T_lag + dt + u_d / a + tau "
+        f"(a = ATC_DECEL_MAX {r.decel_m_s2:g} m/s/s); reach {r.filter_reach_m:.3f} m = "
+        f"u_d (T_lag + dt) + u_d^2 / 2a + u_d tau",
+        f"sensor range   needed {r.sensor_range_needed_m:.3f} m (2 r_S, and the filter's "
+        f"reach + B_S), "
         f"configured {cfg.sensors.max_range_m:g} m",
         f"corridor       narrowest passable {r.min_corridor_m:.3f} m (2 r_S)",
     ]

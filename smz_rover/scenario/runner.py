@@ -102,6 +102,11 @@ class RunResult:
     sim_time_s: float
     wall_time_s: float
     real_time_factor: float
+    # Contacts (the simulator latches at the first: 0 or 1 each), told apart by the
+    # rover's own speed then: a moving obstacle driving into a stopped rover is not
+    # the rover's doing (issue 15, passive safety).
+    contacts_moving: int = 0
+    contacts_stopped: int = 0
     engagements: list[dict[str, float]] = field(default_factory=list)
     barn: dict[str, Any] | None = None
     safety_margin_m: float = math.nan  # B_S the service used (the scenario's or --config's)
@@ -260,7 +265,9 @@ def record_tick(
     """Append the tick's row (the simulator's truth beside the service's command) and,
     when the SMZ engages, its impact point (also used by the fleet runner)."""
     v = ap.vehicle
-    clearance = ap.world.clearance(v.north, v.east, now)
+    # The lowest clearance over the physics steps since the previous row (issue 15:
+    # one sample per tick missed the dips between ticks, 10 cm apart at 2 m/s).
+    clearance = ap.take_min_clearance()
     avoiding = bool(cmd is not None and cmd.sigma_oa)
     newly = avoiding and (not rows or not rows[-1].avoiding)
     if newly and cmd is not None and cmd.c_oa is not None:
@@ -329,6 +336,8 @@ def _result(
         sim_time_s=sim_time,
         wall_time_s=wall,
         real_time_factor=sim_time / wall if wall > 0 else math.inf,
+        contacts_moving=int(ap.collision is not None and ap.collision_speed > STILL_SPEED_M_S),
+        contacts_stopped=int(ap.collision is not None and ap.collision_speed <= STILL_SPEED_M_S),
         engagements=engagements,
         safety_margin_m=cfg.guidance.safety_margin_m,
         rows=rows,

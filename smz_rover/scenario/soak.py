@@ -8,8 +8,8 @@ of simulated driving are done. Each world is one of two kinds:
 - ``2rs``: static obstacles (some vanish; that only widens passages) whose pairwise
   distances, and distances to the path's start and goal, are all at least
   ``2 r_S + margin``, checked geometrically when the world is made (and again, with
-  the simulator's own geometry, by the tests). The SMZ method promises no collision
-  here: a collision is a failure.
+  the simulator's own geometry, by the tests). The safety filter promises clearance
+  >= B_S on every physics step here: a collision, or a run below B_S, is a failure.
 - ``dynamic``: the same, plus obstacles that move (up to 0.5 m/s). r_S has no term
   for an obstacle's speed, so nothing is promised: collisions are reported apart.
 
@@ -56,7 +56,6 @@ from typing import Any
 import yaml
 
 from smz_rover.config import ConfigError
-from smz_rover.core.design import design
 from smz_rover.scenario.model import Obstacle, Scenario, parse_scenario
 from smz_rover.scenario.outdir import ensure_out_dir
 from smz_rover.scenario.runner import run_scenario
@@ -112,6 +111,7 @@ RUN_FIELDS = (
     "timeout_s",
     "duration_s",
     "min_clearance_m",
+    "b_s_m",
     "footprint_m",
     "max_intrusion_m",
     "intrusion_bound_m",
@@ -248,7 +248,7 @@ class Generated:
 
 def r_s_of(scenario: Scenario) -> float:
     cfg = scenario.config()
-    return design(cfg.vehicle.core(), cfg.gains(), cfg.guidance.y_max_source).r_s_m
+    return cfg.design_report().r_s_m
 
 
 def scenario_yaml(scenario: Scenario) -> str:
@@ -657,6 +657,7 @@ def _describe(gen: Generated) -> dict[str, Any]:
         "expected": gen.expected,
         "timeout_s": sc.timeout_s,
         "footprint_m": cfg.vehicle.footprint_radius_m,
+        "b_s_m": cfg.guidance.safety_margin_m,
     }
 
 
@@ -1091,6 +1092,7 @@ def build_report(opts: SoakOptions, st: _State, wall_s: float) -> dict[str, Any]
             "runs": len(group),
             "outcomes": dict(Counter(r.get("outcome") for r in group)),
             "collisions": sum(r.get("outcome") == "collision" for r in group),
+            "below_b_s": _below_b_s(group),
             "min_clearance_m": _min([r.get("min_clearance_m") for r in group]),
             "min_clearance_minus_footprint_m": _min(
                 [
@@ -1156,6 +1158,9 @@ def build_report(opts: SoakOptions, st: _State, wall_s: float) -> dict[str, Any]
         "collisions_2rs": by_world[WORLD_2RS]["collisions"],
         "collisions_dynamic": by_world[WORLD_DYNAMIC]["collisions"],
         "collisions": collisions,
+        # The safety filter's certificate (core.safety): clearance >= B_S on every
+        # physics step of a static world; a run below it fails the soak (issue 15).
+        "below_b_s_2rs": by_world[WORLD_2RS]["below_b_s"],
         "min_clearance_m": _min([r.get("min_clearance_m") for r in rows]),
         "crashes": crashes,
         "warnings": dict(log_totals),
@@ -1165,6 +1170,17 @@ def build_report(opts: SoakOptions, st: _State, wall_s: float) -> dict[str, Any]
     report["failures"] = failures(report)
     report["ok"] = not report["failures"]
     return report
+
+
+def _below_b_s(rows: list[dict[str, Any]]) -> list[str]:
+    """Runs whose clearance over the physics steps went below their B_S."""
+    return [
+        str(r.get("name"))
+        for r in rows
+        if r.get("min_clearance_m") is not None
+        and r.get("b_s_m") is not None
+        and r["min_clearance_m"] < r["b_s_m"]
+    ]
 
 
 def _many_runs_memory(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -1204,6 +1220,9 @@ def failures(report: dict[str, Any]) -> list[str]:
     out = []
     if report["collisions_2rs"]:
         out.append(f"{report['collisions_2rs']} collision(s) in 2 r_S worlds")
+    below = report.get("below_b_s_2rs") or []
+    if below:
+        out.append(f"{len(below)} run(s) below B_S in 2 r_S worlds: {', '.join(below[:5])}")
     if report["crashes"]:
         out.append(f"{len(report['crashes'])} crash(es)")
     if report["memory"].get("flat") is False:
@@ -1271,7 +1290,8 @@ def summary_text(report: dict[str, Any]) -> str:
             for k, v in report["by_path"].items()
             if v
         ),
-        f"2 r_S worlds: {w2['runs']} runs, {w2['collisions']} collisions, min clearance "
+        f"2 r_S worlds: {w2['runs']} runs, {w2['collisions']} collisions, "
+        f"{len(w2['below_b_s'])} below B_S, min clearance "
         f"{_mb(w2['min_clearance_m'], 'm')} (footprint margin "
         f"{_mb(w2['min_clearance_minus_footprint_m'], 'm')})",
         f"dynamic worlds (no guarantee): {wd['runs']} runs, {wd['collisions']} collisions, "

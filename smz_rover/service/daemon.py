@@ -32,18 +32,19 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from smz_rover import __version__
 from smz_rover.config import Config, ConfigError, check_admissible, record_path
 from smz_rover.core.angles import psi_to_heading_ned
-from smz_rover.core.design import DesignReport, cap_turn_rate, design
+from smz_rover.core.design import DesignReport, cap_turn_rate
 from smz_rover.core.fleet import FleetParams, follow_speed, neighbour_impacts
 from smz_rover.core.guidance import (
     Command,
     GuidanceState,
+    Pose,
     initial_state,
     step,
 )
 from smz_rover.core.law import wheel_speeds, within_wheel_limits
-from smz_rover.core.params import GuidanceParams
 from smz_rover.core.path import Path
 from smz_rover.core.readings import relative
+from smz_rover.core.safety import FloatArray, Shadows, concat_shadows, shadows
 from smz_rover.mavlink.endpoint import Endpoint, parse_endpoint
 from smz_rover.mavlink.link import MavLink
 from smz_rover.mavlink.protocol import (
@@ -139,8 +140,8 @@ class Service:
         self._on_tick = on_tick  # an observer (the scenario runner records each tick)
         vehicle, gains = cfg.vehicle.core(), cfg.gains()
         check_admissible(vehicle, gains)  # (10) and (18), whoever built the config
-        self.design: DesignReport = design(vehicle, gains, cfg.guidance.y_max_source)
-        self.params = GuidanceParams(vehicle, gains, self.design.r_s_m)
+        self.design: DesignReport = cfg.design_report()
+        self.params = cfg.guidance_params(self.design.r_s_m)
         self.period = 1.0 / cfg.guidance.rate_hz
         self.counters = Counters()
         self.loop_stats = LoopStats()
@@ -619,7 +620,9 @@ class Service:
         r_s = self.design.r_s_m + self.cfg.guidance.cruise_speed_m_s * excess
         if r_s != self.params.r_s_m:
             # The SMZ state carries over: C_OA, side and winding do not depend on r_S.
-            self.params = replace(self.params, r_s_m=r_s)
+            # The safety filter's dead time grows by the same excess (core.safety).
+            gains = replace(self.params.gains, lag_s=self.cfg.lag_s + excess)
+            self.params = replace(self.params, r_s_m=r_s, gains=gains)
             # The sensors must now see 2 r_S of the grown circle ahead, or the rover stops.
             self.blind_ahead = self.cfg.sensors.blind_ahead(2.0 * r_s)
             self.sensors_reach = not self.blind_ahead
@@ -1034,6 +1037,11 @@ class Service:
                 distances,
                 self.period,
                 rover_from,
+                sectors=self._shadows(now, range_timeout, pose, bearings, distances, rover_from),
+                velocity=self.pose.body_velocity(),
+                # The pose is this old, and the command takes up to a round trip to act.
+                dead_time_s=self.pose.age(now)
+                + max(self.link_latency_s, self.cfg.guidance.link_latency_s),
             )
         except Exception as exc:  # a fault in the guidance: stop now, retry in a second
             self.counters.guidance_faults += 1
@@ -1064,6 +1072,32 @@ class Service:
                 self.telemetry.event("avoid_off", "SMZ released; back on the path")
         self._publish_state(now, cmd, points, sent=(u, r))
         return cmd
+
+    def _shadows(
+        self,
+        now: float,
+        range_timeout: float,
+        pose: Pose,
+        bearings: FloatArray,
+        distances: FloatArray,
+        rover_from: int | None,
+    ) -> Shadows:
+        """The safety filter's shadows: each sensor's sectors from its own scan's pose;
+        other rovers' points as rays from here (they move: core.safety, assumption 1)."""
+        rows = self.ranges.world_sectors(now, range_timeout)
+        margin = self.params.range_margin_m
+        sh = shadows(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4], margin)
+        if rover_from is None:
+            return sh
+        n = distances.shape[0] - rover_from
+        rovers = shadows(
+            np.full(n, pose.x),
+            np.full(n, pose.y),
+            bearings[rover_from:] + pose.psi,
+            np.zeros(n),
+            distances[rover_from:],
+        )
+        return concat_shadows(sh, rovers)
 
     def _transition(self, old: Decision, new: Decision) -> None:
         if new.action is Action.DRIVE:

@@ -570,11 +570,19 @@ def test_avoidance_engages_near_the_box_only(capture: Capture) -> None:
 
 
 def range_violations(capture: Capture, ranges: list[dict[str, Any]]) -> list[str]:
+    """Points farther off the geometry than the centimetre steps plus the sector's chord:
+    the simulator reports each sector's nearest point at range rho, which may lie
+    anywhere across the sector, and the point is drawn at the sector's centre, up to
+    2 rho sin(h/2) from it (h the sector's half width)."""
+    half = math.radians(capture.cfg.sensors.lidar.increment_deg) / 2.0
+    rover = {st["t"]: (st["north"], st["east"]) for st in capture.messages("telemetry/state")}
     bad = []
     for r in ranges:
+        rn, re = rover[r["t"]]
         for n, e in r["points_ne"]:
+            chord = 2.0 * math.hypot(n - rn, e - re) * math.sin(half / 2.0)
             gap = capture.world.clearance(n, e)
-            if gap > RANGE_TOL_M:
+            if gap > RANGE_TOL_M + chord:
                 bad.append(f"t={r['t']}: range point {gap:.3f} m off the obstacles")
     return bad
 
