@@ -71,7 +71,9 @@ def test_clutter_holds_b_s_with_sparse_lidars_at_10_hz(name: str, sectors: int) 
 @pytest.mark.parametrize("rate_hz", (10.0, 20.0, 50.0))
 @pytest.mark.parametrize("name", ("box", "u-trap", "clutter", "long-wall", "maze"))
 def test_library_holds_b_s_at_every_guidance_rate(name: str, rate_hz: float) -> None:
-    scenario = load_scenario(ROOT / "scenarios" / f"{name}.yaml")
+    # Rover streams at most 0.8 x SCHED_LOOP_RATE: 50 Hz guidance needs a 100 Hz loop.
+    overrides = {"autopilot": {"loop_rate_hz": 100.0}} if rate_hz > 40.0 else None
+    scenario = load_scenario(ROOT / "scenarios" / f"{name}.yaml", overrides=overrides)
     _check(scenario, _run(scenario, rate_hz=rate_hz))
 
 

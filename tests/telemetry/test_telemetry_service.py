@@ -534,12 +534,16 @@ def test_states_at_the_telemetry_rate(capture: Capture) -> None:
 
 
 def c_oa_violations(capture: Capture, states: list[dict[str, Any]]) -> list[str]:
+    """C_OA farther off the geometry than the centimetre steps plus the chord of the
+    sector it came from (see range_violations): only a reading within 2 r_S becomes
+    C_OA (core.guidance), so at most 2 (2 r_S) sin(h/2)."""
+    half = math.radians(capture.cfg.sensors.lidar.increment_deg) / 2.0
     bad = []
     for s in states:
         if s["avoiding"]:
             n, e = s["c_oa_ne"]
             gap = capture.world.clearance(n, e)
-            if gap > C_OA_TOL_M:
+            if gap > C_OA_TOL_M + 4.0 * s["r_s"] * math.sin(half / 2.0):
                 bad.append(f"t={s['t']}: C_OA {gap:.3f} m off the box")
     return bad
 
