@@ -146,22 +146,23 @@ def test_freshness_timeouts_shorter_than_the_latency_stop_the_rover(tmp_path: Pa
 DOC = Path(__file__).resolve().parents[2] / "docs" / "service.md"
 DOC_FIGURES = re.compile(
     r"u-trap with 200 ms injected: clearance ([0-9.]+) m with the growth, ([0-9.]+) m "
-    r"\(< B_S\)\s+without"
+    r"without"
 )
 
 
-def test_the_growth_is_what_keeps_b_s_as_docs_service_md_says(
+def test_the_latency_figures_are_what_docs_service_md_says(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """docs/service.md: "u-trap with 200 ms injected: clearance 0.836 m with the growth,
-    0.341 m (< B_S) without". Both runs, both figures (to 5 mm: lockstep runs are
-    repeatable), and the one without the growth below B_S: the growth is needed.
-    (Written first, this test found the page's figures stale: 0.725 / 0.392 m.)
+    """docs/service.md: "u-trap with 200 ms injected: clearance 1.069 m with the growth,
+    0.733 m without". Both runs, both figures (to 5 mm: lockstep runs are repeatable),
+    both >= B_S: without the r_S growth the SMZ's intrusion bound no longer holds, but the
+    safety filter, whose dead time includes the measured latency, still keeps B_S; the
+    growth is the margin above it. (Before the filter: 0.836 / 0.341 m, below B_S.)
 
-    Without the growth = the service measuring the latency (its freshness checks still
-    add it) but keeping r_S: ``_on_round_trip`` patched for this test only. Break and
-    fail (observed): the growth removed from the daemon (r_S + 0 x excess) -> the first
-    run's clearance is 0.341 m, not 0.836 m."""
+    Without the growth = the service measuring the latency (its freshness checks and the
+    filter still add it) but keeping r_S: ``_on_round_trip`` patched for this test only.
+    Break and fail (observed): the growth removed from the daemon (r_S + 0 x excess) ->
+    the first run's clearance is 0.733 m, not 1.069 m."""
     found = DOC_FIGURES.search(" ".join(DOC.read_text(encoding="utf-8").split()))
     assert found is not None, "docs/service.md no longer states the u-trap figures"
     with_growth, without_growth = float(found.group(1)), float(found.group(2))
@@ -188,9 +189,9 @@ def test_the_growth_is_what_keeps_b_s_as_docs_service_md_says(
 
     b_s = scenario("u-trap").guidance.safety_margin_m
     measured = run_async(grown, 120.0)
+    measured_kept = run_async(kept, 120.0)
     assert measured == pytest.approx(with_growth, abs=0.005)
     assert measured >= b_s
-    measured_kept = run_async(kept, 120.0)
     assert measured_kept == pytest.approx(without_growth, abs=0.005)
-    assert measured_kept < b_s
+    assert b_s <= measured_kept < measured
     print(f"\nu-trap, 200 ms: clearance {measured:.3f} m grown, {measured_kept:.3f} m kept")

@@ -18,7 +18,10 @@ def test_the_window_minimum_is_the_lowest_physics_step() -> None:
     (``take_min_clearance`` returning the current clearance), the per-window check fails.
     """
     pillar = {"circle": {"center": [5.13, 0.8], "radius": 0.2}}
-    ap = Autopilot(scenario(world={"obstacles": [pillar]}, vehicle={"footprint_radius_m": 0.1}))
+    ap = Autopilot(
+        scenario(world={"obstacles": [pillar]}, vehicle={"footprint_radius_m": 0.1}),
+        ekf_origin_delay_s=0.0,  # GUIDED needs the EKF origin (as in tests/sim/test_autopilot)
+    )
     world = World(ap.scenario.world.obstacles)
     ap.start()
     assert command(ap, M.MAV_CMD_DO_SET_MODE, 1, GUIDED).result == M.MAV_RESULT_ACCEPTED
