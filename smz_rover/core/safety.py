@@ -130,11 +130,14 @@ _ARC_FRACTIONS = (np.arange(1, _STEPS_C + 1) / _STEPS_C)[None, :]
 class AutopilotResponse:
     """The autopilot response model: ArduPilot Rover's AR_AttitudeControl limits.
 
-    Defaults are ArduPilot's (libraries/AR_Motors/AR_AttitudeControl.cpp:
+    Defaults are ArduPilot's (libraries/APM_Control/AR_AttitudeControl.cpp:
     AR_ATTCONTROL_STEER_RATE_MAX 120 deg/s, AR_ATTCONTROL_STEER_ACCEL_MAX 120 deg/s/s,
     AR_ATTCONTROL_THR_ACCEL_MAX 1 m/s/s; ATC_DECEL_MAX 0 means "use ATC_ACCEL_MAX").
     The motor time constant is the wheels' first-order lag (the simulator's
-    ``vehicle.motor_time_constant_s``). To be unified with issue 12's config record.
+    ``vehicle.motor_time_constant_s``). ``config.Config.autopilot_response`` takes the
+    braking limit from the ``autopilot:`` block; the steering fields keep ArduPilot's
+    defaults, so the prediction clamps turns at 120 deg/s even where the block lets the
+    autopilot turn faster (a known gap: README, "The safety filter").
     """
 
     steer_rate_max_rad_s: float = math.radians(120.0)  # ATC_STR_RAT_MAX
