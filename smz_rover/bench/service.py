@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from smz_rover.scenario.model import load_scenario
+from smz_rover.world.model import load_scenario
 from smz_rover.scenario.runner import run_config
 from smz_rover.service.daemon import Service
 

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from smz_rover.scenario.model import load_scenario
+from smz_rover.world.model import load_scenario
 from smz_rover.scenario.runner import run_config
 from smz_rover.service.daemon import Service, Telemetry
 

@@ -26,7 +26,7 @@ from pydantic import ValidationError
 
 from smz_rover.config import Config, ConfigError, TelemetryConfig, foxglove_available, parse_config
 from smz_rover.core.guidance import Command
-from smz_rover.scenario.model import Scenario, load_scenario, parse_scenario
+from smz_rover.world.model import Scenario, load_scenario, parse_scenario
 from smz_rover.scenario.outdir import ensure_out_dir
 from smz_rover.scenario.runner import MCAP_FILE, TLOG_FILE, run_config
 from smz_rover.service.daemon import Service, Telemetry

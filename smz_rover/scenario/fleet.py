@@ -53,7 +53,7 @@ from smz_rover.config import Config, ConfigError, foxglove_available, parse_conf
 from smz_rover.core.guidance import Command
 from smz_rover.mavlink.link import MavLink
 from smz_rover.scenario.fleet_security import FleetSecurity
-from smz_rover.scenario.model import FleetScenario, Scenario
+from smz_rover.world.model import FleetScenario, Scenario
 from smz_rover.scenario.runner import (
     STILL_FOR_S,
     STILL_SPEED_M_S,

@@ -17,7 +17,7 @@ from smz_rover.core.angles import heading_ned_to_psi, psi_to_heading_ned
 from smz_rover.core.guidance import GuidanceState, Pose, initial_state, step
 from smz_rover.core.params import GuidanceParams
 from smz_rover.core.readings import relative, to_world
-from smz_rover.scenario.model import Scenario
+from smz_rover.world.model import Scenario
 from smz_rover.sim.world import World
 
 RING8 = "ring8"

@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt
 from matplotlib.collections import LineCollection
 from matplotlib.patches import Circle, Polygon
 
-from smz_rover.scenario.model import FleetScenario, Obstacle, Scenario
+from smz_rover.world.model import FleetScenario, Obstacle, Scenario
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes

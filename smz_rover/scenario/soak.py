@@ -56,7 +56,7 @@ from typing import Any
 import yaml
 
 from smz_rover.config import ConfigError
-from smz_rover.scenario.model import Obstacle, Scenario, parse_scenario
+from smz_rover.world.model import Obstacle, Scenario, parse_scenario
 from smz_rover.scenario.outdir import ensure_out_dir
 from smz_rover.scenario.runner import run_scenario
 

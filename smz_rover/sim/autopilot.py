@@ -74,7 +74,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from smz_rover.core.angles import wrap
 from smz_rover.core.design import GRAVITY_M_S2, TURN_SPEED_MIN_M_S
-from smz_rover.scenario.model import Scenario
+from smz_rover.world.model import Scenario
 from smz_rover.sim.clearance import StaticClearance, is_static
 from smz_rover.sim.geo import FlatEarth
 from smz_rover.sim.sensors import RangeSensors

@@ -22,7 +22,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from smz_rover.scenario.model import Scenario, parse_scenario
+from smz_rover.world.model import Scenario, parse_scenario
 from smz_rover.sim.peer import SimPeer
 from smz_rover.sim.run import run_sim
 

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from smz_rover.scenario.model import Obstacle
+from smz_rover.world.model import Obstacle
 from smz_rover.sim.world import World
 
 _PYTHON_MAX = 48  # primitives up to which a Python loop beats numpy's call overhead

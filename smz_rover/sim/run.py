@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from smz_rover.config import ConfigError
 from smz_rover.mavlink.endpoint import Endpoint, parse_endpoint
 from smz_rover.mavlink.link import MavLink, signing_timestamp_now
-from smz_rover.scenario.model import Scenario
+from smz_rover.world.model import Scenario
 from smz_rover.sim.autopilot import EKF_ORIGIN_DELAY_S, PHYSICS_DT_S, Autopilot, Outgoing
 from smz_rover.sim.clock import lockstep_physics_dt, run_lockstep, run_realtime
 from smz_rover.sim.faults import Fault, FaultSchedule

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from smz_rover.scenario.model import Obstacle
+from smz_rover.world.model import Obstacle
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -21,7 +21,7 @@ from smz_rover.core.params import Gains, GuidanceParams, Vehicle
 from smz_rover.core.path import Path
 from smz_rover.core.smz import SmzState, engagement
 from smz_rover.scenario.kinematic import run_kinematic
-from smz_rover.scenario.model import load_scenario
+from smz_rover.world.model import load_scenario
 
 SOAK = FsPath(__file__).resolve().parents[2] / "sitl" / "soak"
 NO_READINGS = np.zeros(0)

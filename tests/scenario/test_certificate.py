@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from smz_rover.scenario.model import Scenario, load_scenario
+from smz_rover.world.model import Scenario, load_scenario
 from smz_rover.scenario.runner import RunResult, run_scenario
 
 ROOT = Path(__file__).resolve().parents[2] / "sitl"

@@ -22,7 +22,7 @@ import pytest
 from smz_rover.cli import main
 from smz_rover.config import ConfigError
 from smz_rover.scenario.fleet import FleetResult, TickBarrier, run_fleet
-from smz_rover.scenario.model import (
+from smz_rover.world.model import (
     FleetScenario,
     Scenario,
     load_any,

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from smz_rover.scenario.kinematic import LIDAR72, RING8, run_kinematic
-from smz_rover.scenario.model import load_scenario
+from smz_rover.world.model import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "sitl" / "scenarios"
 CORE_SCENARIOS = [

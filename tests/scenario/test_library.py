@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from smz_rover.scenario.model import Obstacle, Scenario, load_scenario
+from smz_rover.world.model import Obstacle, Scenario, load_scenario
 from smz_rover.scenario.runner import run_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "sitl" / "scenarios"

@@ -26,7 +26,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from pymavlink import mavutil
 
 from smz_rover.cli import main
-from smz_rover.scenario.model import load_scenario
+from smz_rover.world.model import load_scenario
 from smz_rover.scenario.runner import MCAP_FILE, TLOG_FILE
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "sitl" / "scenarios"

@@ -20,7 +20,7 @@ from typing import Any
 import pytest
 
 from smz_rover.cli import main
-from smz_rover.scenario.model import Scenario, load_scenario
+from smz_rover.world.model import Scenario, load_scenario
 from smz_rover.scenario.runner import RunResult, run_scenario, write_outputs
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "sitl" / "scenarios"

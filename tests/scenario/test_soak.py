@@ -32,7 +32,7 @@ from matplotlib.path import Path as MplPath
 
 from smz_rover.cli import main
 from smz_rover.scenario import soak
-from smz_rover.scenario.model import Obstacle, load_scenario
+from smz_rover.world.model import Obstacle, load_scenario
 from smz_rover.sim.world import World
 
 _STEP = 0.01  # m between boundary samples

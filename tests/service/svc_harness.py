@@ -30,7 +30,7 @@ import smz_rover.sim.run as sim_run
 from smz_rover.config import Config, load_config
 from smz_rover.core.guidance import Command
 from smz_rover.mavlink.link import MavLink
-from smz_rover.scenario.model import Scenario, load_scenario
+from smz_rover.world.model import Scenario, load_scenario
 from smz_rover.service.daemon import Service
 from smz_rover.service.supervisor import Decision
 from smz_rover.sim.autopilot import Autopilot

@@ -36,7 +36,7 @@ from svc_harness import (
     within,
 )
 
-from smz_rover.scenario.model import Scenario
+from smz_rover.world.model import Scenario
 from smz_rover.service.supervisor import Action
 from smz_rover.sim.autopilot import GUIDED, GUIDED_TIMEOUT_S, HOLD, Autopilot
 from smz_rover.sim.faults import parse_fault

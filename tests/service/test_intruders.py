@@ -28,7 +28,7 @@ from svc_harness import (
     within,
 )
 
-from smz_rover.scenario.model import Scenario, load_scenario
+from smz_rover.world.model import Scenario, load_scenario
 from smz_rover.service.supervisor import Action
 from smz_rover.sim.autopilot import HOLD
 

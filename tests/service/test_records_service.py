@@ -49,7 +49,7 @@ from svc_harness import (
 from websockets.typing import Subprotocol
 
 from smz_rover.mavlink.tlog import TlogRecorder, rotated_name
-from smz_rover.scenario.model import parse_scenario
+from smz_rover.world.model import parse_scenario
 from smz_rover.sim.autopilot import HOLD
 
 MAX_FRAME = 8 + 280  # a stamp and the longest MAVLink 2 frame (signed)

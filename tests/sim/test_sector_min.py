@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from smz_rover.scenario.model import Obstacle
+from smz_rover.world.model import Obstacle
 from smz_rover.sim.world import World
 
 

@@ -16,7 +16,7 @@ from typing import Any
 import aiohttp
 
 from smz_rover.scenario.fleet import run_fleet
-from smz_rover.scenario.model import load_fleet
+from smz_rover.world.model import load_fleet
 
 FOUR_CORNERS = Path(__file__).resolve().parents[2] / "sitl" / "fleet" / "four-corners.yaml"
 

@@ -243,7 +243,7 @@ def _wait_matched(pub: Any) -> None:
 
 
 def _scenario() -> Any:
-    from smz_rover.scenario.model import load_scenario
+    from smz_rover.world.model import load_scenario
 
     return load_scenario(
         BOX,
