@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from smz_rover.world.model import load_scenario
 from smz_rover.scenario.runner import run_config
 from smz_rover.service.daemon import Service
+from smz_rover.world.model import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "sitl" / "scenarios" / "long-mission.yaml"

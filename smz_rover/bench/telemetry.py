@@ -37,9 +37,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from smz_rover.world.model import load_scenario
 from smz_rover.scenario.runner import run_config
 from smz_rover.service.daemon import Service, Telemetry
+from smz_rover.world.model import load_scenario
 
 SCENARIO: dict[str, Any] = {
     "name": "telemetry-bench",

@@ -19,8 +19,8 @@ from typing import Any
 
 from smz_rover.config import ConfigError, load_config, read_yaml
 from smz_rover.scenario import barn
-from smz_rover.world.model import is_fleet_data, load_scenario, parse_fleet
 from smz_rover.scenario.runner import run_scenario, write_outputs
+from smz_rover.world.model import is_fleet_data, load_scenario, parse_fleet
 
 COLUMNS = (
     "scenario",

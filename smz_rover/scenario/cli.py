@@ -14,9 +14,9 @@ from pathlib import Path as FsPath
 from smz_rover.config import ConfigError, load_config, read_yaml
 from smz_rover.scenario import barn
 from smz_rover.scenario.batch import default_jobs, run_batch, scenario_files, totals
-from smz_rover.world.model import is_fleet_data, load_fleet, load_scenario
 from smz_rover.scenario.outdir import ensure_out_dir
 from smz_rover.scenario.runner import MCAP_FILE, TLOG_FILE, run_scenario, write_outputs
+from smz_rover.world.model import is_fleet_data, load_fleet, load_scenario
 
 
 def _progress(name: str) -> Callable[[float, float], None]:

@@ -26,7 +26,6 @@ from pydantic import ValidationError
 
 from smz_rover.config import Config, ConfigError, TelemetryConfig, foxglove_available, parse_config
 from smz_rover.core.guidance import Command
-from smz_rover.world.model import Scenario, load_scenario, parse_scenario
 from smz_rover.scenario.outdir import ensure_out_dir
 from smz_rover.scenario.runner import MCAP_FILE, TLOG_FILE, run_config
 from smz_rover.service.daemon import Service, Telemetry
@@ -34,6 +33,7 @@ from smz_rover.service.supervisor import Action, Decision
 from smz_rover.sim.autopilot import Autopilot
 from smz_rover.sim.run import run_sim
 from smz_rover.telemetry.fanout import TelemetryFanout
+from smz_rover.world.model import Scenario, load_scenario, parse_scenario
 
 log = logging.getLogger("smz_rover.demo")
 

@@ -53,7 +53,6 @@ from smz_rover.config import Config, ConfigError, foxglove_available, parse_conf
 from smz_rover.core.guidance import Command
 from smz_rover.mavlink.link import MavLink
 from smz_rover.scenario.fleet_security import FleetSecurity
-from smz_rover.world.model import FleetScenario, Scenario
 from smz_rover.scenario.runner import (
     STILL_FOR_S,
     STILL_SPEED_M_S,
@@ -73,6 +72,7 @@ from smz_rover.sim.autopilot import Autopilot
 from smz_rover.sim.run import run_sim
 from smz_rover.telemetry.fanout import TelemetryFanout
 from smz_rover.telemetry.publisher import TelemetryPublisher
+from smz_rover.world.model import FleetScenario, Scenario
 
 log = logging.getLogger(__name__)
 

@@ -17,8 +17,8 @@ from smz_rover.core.angles import heading_ned_to_psi, psi_to_heading_ned
 from smz_rover.core.guidance import GuidanceState, Pose, initial_state, step
 from smz_rover.core.params import GuidanceParams
 from smz_rover.core.readings import relative, to_world
-from smz_rover.world.model import Scenario
 from smz_rover.sim.world import World
+from smz_rover.world.model import Scenario
 
 RING8 = "ring8"
 LIDAR72 = "lidar72"

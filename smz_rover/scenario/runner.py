@@ -24,11 +24,11 @@ from typing import Any
 from smz_rover.config import Config, foxglove_available, parse_config
 from smz_rover.core.guidance import TARGET_NONE, Command
 from smz_rover.mavlink.protocol import mode_name
-from smz_rover.world.model import Scenario
 from smz_rover.service.daemon import Service
 from smz_rover.service.supervisor import Action, Decision
 from smz_rover.sim.autopilot import Autopilot
 from smz_rover.sim.run import run_sim
+from smz_rover.world.model import Scenario
 
 log = logging.getLogger(__name__)
 

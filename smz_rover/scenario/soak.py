@@ -56,9 +56,10 @@ from typing import Any
 import yaml
 
 from smz_rover.config import ConfigError
-from smz_rover.world.model import Obstacle, Scenario, parse_scenario
 from smz_rover.scenario.outdir import ensure_out_dir
 from smz_rover.scenario.runner import run_scenario
+from smz_rover.world.geometry import Shape, distance, point_distance, self_gap, shape_of
+from smz_rover.world.model import Obstacle, Scenario, parse_scenario
 
 Pt = tuple[float, float]
 
@@ -121,106 +122,6 @@ RUN_FIELDS = (
     "warnings",
     "error",
 )
-
-
-# -- geometry: the generator's own distances ------------------------------------------
-
-
-@dataclass(frozen=True)
-class Shape:
-    """An obstacle's geometry as boundary elements, for exact distances."""
-
-    segments: tuple[tuple[Pt, Pt], ...]
-    circles: tuple[tuple[Pt, float], ...]
-    area: tuple[Pt, ...] | None  # a polygon's vertices: points inside are in the obstacle
-    anchors: tuple[Pt, ...]  # points of the obstacle, for containment of one in another
-
-
-def shape_of(ob: Obstacle) -> Shape:
-    if ob.circle is not None:
-        c = (float(ob.circle.center[0]), float(ob.circle.center[1]))
-        return Shape((), ((c, float(ob.circle.radius)),), None, (c,))
-    closed = ob.polygon is not None
-    raw = ob.polygon if ob.polygon is not None else ob.wall or []
-    pts = tuple((float(p[0]), float(p[1])) for p in raw)
-    n = len(pts)
-    segs = tuple((pts[i], pts[(i + 1) % n]) for i in range(n if closed else n - 1))
-    return Shape(segs, (), pts if closed else None, pts)
-
-
-def _point_seg(p: Pt, a: Pt, b: Pt) -> float:
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    den = dx * dx + dy * dy
-    t = 0.0 if den == 0.0 else ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / den
-    t = min(max(t, 0.0), 1.0)
-    return math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy)
-
-
-def _orient(a: Pt, b: Pt, c: Pt) -> float:
-    return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-
-
-def _seg_seg(a: Pt, b: Pt, c: Pt, d: Pt) -> float:
-    d1, d2 = _orient(c, d, a), _orient(c, d, b)
-    d3, d4 = _orient(a, b, c), _orient(a, b, d)
-    if d1 * d2 < 0.0 and d3 * d4 < 0.0:
-        return 0.0  # they cross; touching cases give 0 below
-    return min(_point_seg(a, c, d), _point_seg(b, c, d), _point_seg(c, a, b), _point_seg(d, a, b))
-
-
-def _inside(p: Pt, poly: tuple[Pt, ...]) -> bool:
-    inside = False
-    n = len(poly)
-    for i in range(n):
-        (x1, y1), (x2, y2) = poly[i - 1], poly[i]
-        if (y1 > p[1]) != (y2 > p[1]) and p[0] < (x2 - x1) * (p[1] - y1) / (y2 - y1) + x1:
-            inside = not inside
-    return inside
-
-
-def point_distance(p: Pt, s: Shape) -> float:
-    """Distance from a point to a shape (0 inside it)."""
-    if s.area is not None and _inside(p, s.area):
-        return 0.0
-    best = math.inf
-    for a, b in s.segments:
-        best = min(best, _point_seg(p, a, b))
-    for c, r in s.circles:
-        best = min(best, math.dist(p, c) - r)
-    return max(best, 0.0)
-
-
-def distance(s: Shape, t: Shape) -> float:
-    """Distance between two shapes: 0 if they touch, cross or one contains the other."""
-    if s.area is not None and any(_inside(p, s.area) for p in t.anchors):
-        return 0.0
-    if t.area is not None and any(_inside(p, t.area) for p in s.anchors):
-        return 0.0
-    best = math.inf
-    for a, b in s.segments:
-        for c, d in t.segments:
-            best = min(best, _seg_seg(a, b, c, d))
-        for c, r in t.circles:
-            best = min(best, _point_seg(c, a, b) - r)
-    for c, r in s.circles:
-        for a, b in t.segments:
-            best = min(best, _point_seg(c, a, b) - r)
-        for c2, r2 in t.circles:
-            best = min(best, math.dist(c, c2) - r - r2)
-    return max(best, 0.0)
-
-
-def self_gap(s: Shape) -> float:
-    """The narrowest passage inside one wall: the distance between its non-adjacent
-    segments (a U's two arms). Convex polygons, circles and single segments: inf."""
-    if s.area is not None:
-        return math.inf
-    best = math.inf
-    segs = s.segments
-    for i in range(len(segs)):
-        for j in range(i + 2, len(segs)):
-            best = min(best, _seg_seg(*segs[i], *segs[j]))
-    return best
 
 
 # -- the generator ---------------------------------------------------------------------

@@ -74,14 +74,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from smz_rover.core.angles import wrap
 from smz_rover.core.design import GRAVITY_M_S2, TURN_SPEED_MIN_M_S
-from smz_rover.world.model import Scenario
-from smz_rover.sim.clearance import StaticClearance, is_static
 from smz_rover.sim.geo import FlatEarth
 from smz_rover.sim.sensors import RangeSensors
 from smz_rover.sim.streams import MessageScheduler
 from smz_rover.sim.truth import TruthRow, write_truth_csv
 from smz_rover.sim.vehicle import SkidSteer
 from smz_rover.sim.world import World
+from smz_rover.world.model import Scenario
 
 if TYPE_CHECKING:
     from smz_rover.sim.faults import FaultSchedule
@@ -269,11 +268,6 @@ class Autopilot:
         self._next_event = 0.0
         self._window_clearance = math.inf  # lowest since take_min_clearance()
         self._footprint = scenario.vehicle.footprint_radius_m
-        self._fast_clearance = (
-            StaticClearance(self.world)
-            if self._footprint > 0.0 and is_static(scenario.world.obstacles)
-            else None
-        )
 
     # ------------------------------------------------------------------ time
 
@@ -365,8 +359,6 @@ class Autopilot:
     def clearance(self) -> float:
         """World clearance of the vehicle's reference point now (``World.clearance``)."""
         v = self.vehicle
-        if self._fast_clearance is not None and not v.collided and self.steps > 0:
-            return self._fast_clearance(v.north, v.east)
         return self.world.clearance(v.north, v.east, self.now)
 
     def _check_collision(self, clearance: float) -> None:

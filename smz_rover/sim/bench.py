@@ -22,9 +22,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from smz_rover.world.model import Scenario, parse_scenario
 from smz_rover.sim.peer import SimPeer
 from smz_rover.sim.run import run_sim
+from smz_rover.world.model import Scenario, parse_scenario
 
 TICK_HZ = 20.0
 POSE_INTERVAL_US = 20_000

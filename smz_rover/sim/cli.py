@@ -19,10 +19,10 @@ from typing import Any
 
 from smz_rover.config import ConfigError
 from smz_rover.mavlink.signing import load_signing_key
-from smz_rover.world.model import load_scenario
 from smz_rover.sim.autopilot import EKF_ORIGIN_DELAY_S
 from smz_rover.sim.faults import KINDS, Fault, FaultError, parse_fault
 from smz_rover.sim.run import DEFAULT_ENDPOINT, run_sim
+from smz_rover.world.model import load_scenario
 
 PROG = "smz-rover sim"
 

@@ -19,10 +19,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from smz_rover.config import ConfigError
 from smz_rover.mavlink.endpoint import Endpoint, parse_endpoint
 from smz_rover.mavlink.link import MavLink, signing_timestamp_now
-from smz_rover.world.model import Scenario
 from smz_rover.sim.autopilot import EKF_ORIGIN_DELAY_S, PHYSICS_DT_S, Autopilot, Outgoing
 from smz_rover.sim.clock import lockstep_physics_dt, run_lockstep, run_realtime
 from smz_rover.sim.faults import Fault, FaultSchedule
+from smz_rover.world.model import Scenario
 
 # The service listens on udpin:127.0.0.1:14550 by default (MAVProxy's usual output),
 # so the simulator sends there, as SITL+MAVProxy would.

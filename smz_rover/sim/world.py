@@ -1,4 +1,5 @@
-"""World geometry of a scenario: circles, polygons and walls, moving or timed.
+"""World geometry of a scenario: circles, polygons and walls, moving or timed, at a
+time; the distances and rays come from the one kernel, ``smz_rover.world.geometry``.
 
 Coordinates are the scenario's ``[north, east]`` metres; ray bearings are absolute,
 clockwise from north (NED), as a sensor on the vehicle would see them. Everything is
@@ -8,15 +9,14 @@ BARN world is a few hundred microseconds.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
-import numpy.typing as npt
 
+from smz_rover.world import geometry
 from smz_rover.world.model import Obstacle
 
-FloatArray = npt.NDArray[np.float64]
+FloatArray = geometry.FloatArray
 
 
 class World:
@@ -58,6 +58,8 @@ class World:
             or np.isfinite(self._circ_t[:, 1]).any()
         )
         self._cache_t: float | None = None
+        self._packed_t: float | None = None
+        self._packed: geometry.Packed | None = None
         self._cache: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None
 
     @property
@@ -81,22 +83,12 @@ class World:
 
     def clearance(self, north: float, east: float, t: float = 0.0) -> float:
         """Distance from a point to the nearest obstacle geometry (0 inside a polygon)."""
-        a, b, c, r = self.geometry_at(t)
-        p = np.array([north, east])
-        best = math.inf
-        if a.shape[0]:
-            ab = b - a
-            denom = np.einsum("ij,ij->i", ab, ab)
-            denom[denom == 0.0] = 1.0
-            u = np.clip(np.einsum("ij,ij->i", p - a, ab) / denom, 0.0, 1.0)
-            closest = a + ab * u[:, None]
-            best = float(np.min(np.hypot(*(closest - p).T)))
-        if c.shape[0]:
-            best = min(best, float(np.min(np.hypot(*(c - p).T) - r)))
-        for pts, vel, (t0, t1) in self._polygons:
-            if t0 <= t < t1 and _inside(pts + vel * t, north, east):
-                return 0.0
-        return max(best, 0.0)
+        if not (self._static and self._packed is not None) and self._packed_t != t:
+            polygons = [pts + vel * t for pts, vel, (t0, t1) in self._polygons if t0 <= t < t1]
+            self._packed = geometry.pack(*self.geometry_at(t), polygons)
+            self._packed_t = t
+        assert self._packed is not None
+        return geometry.packed_clearance(north, east, self._packed)
 
     def raycast(
         self,
@@ -111,34 +103,7 @@ class World:
         Rays that hit nothing within ``max_range`` return ``inf``; a ray starting inside
         a circle returns 0.
         """
-        n_rays = bearings_rad.shape[0]
-        out = np.full(n_rays, np.inf)
-        a, b, c, r = self.geometry_at(t)
-        d = np.stack([np.cos(bearings_rad), np.sin(bearings_rad)], axis=1)  # (north, east)
-        o = np.array([north, east])
-        if a.shape[0]:
-            e = b - a  # (M, 2)
-            w = a - o  # (M, 2)
-            # Solve o + t d = a + s e:  t = cross(w, e)/cross(d, e), s = cross(w, d)/cross(d, e)
-            den = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]  # (N, M)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                tt = (w[None, :, 0] * e[None, :, 1] - w[None, :, 1] * e[None, :, 0]) / den
-                ss = (w[None, :, 0] * d[:, None, 1] - w[None, :, 1] * d[:, None, 0]) / den
-            hit = (np.abs(den) > 1e-12) & (tt >= 0.0) & (ss >= 0.0) & (ss <= 1.0)
-            tt = np.where(hit, tt, np.inf)
-            out = np.minimum(out, tt.min(axis=1))
-        if c.shape[0]:
-            oc = c - o  # (K, 2)
-            proj = d @ oc.T  # (N, K)
-            dist2 = np.einsum("ij,ij->i", oc, oc)[None, :]
-            disc = r[None, :] ** 2 - (dist2 - proj**2)
-            with np.errstate(invalid="ignore"):
-                root = np.sqrt(disc)
-            t_hit = np.where(dist2 <= r[None, :] ** 2, 0.0, proj - root)
-            ok = (disc >= 0.0) & (t_hit >= 0.0)
-            out = np.minimum(out, np.where(ok, t_hit, np.inf).min(axis=1))
-        out[out > max_range] = np.inf
-        return out
+        return geometry.raycast(north, east, bearings_rad, max_range, *self.geometry_at(t))
 
     def sector_min(
         self,
@@ -149,54 +114,7 @@ class World:
         max_range: float,
         t: float = 0.0,
     ) -> FloatArray:
-        """Nearest obstacle point within each sector (absolute bearing, clockwise from
-        north, +- ``half_width_rad`` < pi/2): what a lidar bridge reports per sector.
-
-        Exact, not sampled: the distance to a segment or a disc is convex along it, so
-        its minimum over the part inside a wedge is at the closest point (when that is
-        inside), at an endpoint inside, or where an edge ray crosses it. ``inf`` when
-        nothing lies within ``max_range``.
-        """
-        if half_width_rad <= 0.0:
-            return self.raycast(north, east, centres_rad, max_range, t)
-        edges = self.raycast(
-            north,
-            east,
-            np.concatenate([centres_rad - half_width_rad, centres_rad + half_width_rad]),
-            np.inf,
-            t,
+        """Nearest obstacle point within each sector (``geometry.sector_min``)."""
+        return geometry.sector_min(
+            north, east, centres_rad, half_width_rad, max_range, *self.geometry_at(t)
         )
-        n = centres_rad.shape[0]
-        out = np.minimum(edges[:n], edges[n:])
-        a, b, c, r = self.geometry_at(t)
-        o = np.array([north, east])
-        cand: list[FloatArray] = []
-        if a.shape[0]:
-            ab = b - a
-            den = np.einsum("ij,ij->i", ab, ab)
-            den[den == 0.0] = 1.0
-            k = np.clip(np.einsum("ij,ij->i", o - a, ab) / den, 0.0, 1.0)
-            cand += [a - o, b - o, a + ab * k[:, None] - o]
-        if c.shape[0]:
-            oc = c - o
-            dist = np.hypot(oc[:, 0], oc[:, 1])
-            scale = np.where(dist > 0.0, np.maximum(dist - r, 0.0) / np.where(dist > 0, dist, 1), 0)
-            cand.append(oc * scale[:, None])
-        if cand:
-            pts = np.concatenate(cand)  # (P, 2) candidate nearest points, relative to o
-            rng = np.hypot(pts[:, 0], pts[:, 1])
-            bearing = np.arctan2(pts[:, 1], pts[:, 0])
-            off = (bearing[None, :] - centres_rad[:, None] + np.pi) % (2.0 * np.pi) - np.pi
-            inside = (np.abs(off) <= half_width_rad) | (rng[None, :] == 0.0)
-            out = np.minimum(out, np.where(inside, rng[None, :], np.inf).min(axis=1))
-        out[out > max_range] = np.inf
-        return out
-
-
-def _inside(poly: FloatArray, north: float, east: float) -> bool:
-    """Even-odd point-in-polygon test."""
-    x, y = poly[:, 0], poly[:, 1]
-    xj, yj = np.roll(x, 1), np.roll(y, 1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cross = ((y > east) != (yj > east)) & (north < (xj - x) * (east - y) / (yj - y) + x)
-    return bool(np.count_nonzero(cross) % 2)

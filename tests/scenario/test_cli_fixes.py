@@ -14,9 +14,9 @@ import yaml
 
 from smz_rover.cli import main
 from smz_rover.scenario.batch import progress_line
-from smz_rover.world.model import parse_scenario
 from smz_rover.scenario.plots import obstacle_track
 from smz_rover.scenario.runner import TLOG_FILE
+from smz_rover.world.model import parse_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 BOX = REPO / "sitl" / "scenarios" / "box.yaml"

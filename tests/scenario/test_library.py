@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from smz_rover.world.model import Obstacle, Scenario, load_scenario
 from smz_rover.scenario.runner import run_scenario
+from smz_rover.world.model import Obstacle, Scenario, load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "sitl" / "scenarios"
 Pt = tuple[float, float]

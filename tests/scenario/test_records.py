@@ -26,8 +26,8 @@ from mcap_protobuf.decoder import DecoderFactory
 from pymavlink import mavutil
 
 from smz_rover.cli import main
-from smz_rover.world.model import load_scenario
 from smz_rover.scenario.runner import MCAP_FILE, TLOG_FILE
+from smz_rover.world.model import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "sitl" / "scenarios"
 NAME = "moving-crossing"  # a moving pillar: the world changes, the SMZ engages

@@ -20,8 +20,8 @@ from typing import Any
 import pytest
 
 from smz_rover.cli import main
-from smz_rover.world.model import Scenario, load_scenario
 from smz_rover.scenario.runner import RunResult, run_scenario, write_outputs
+from smz_rover.world.model import Scenario, load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "sitl" / "scenarios"
 LIBRARY = sorted(SCENARIOS.glob("*.yaml"))

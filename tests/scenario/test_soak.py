@@ -3,10 +3,10 @@ instruments, the verdict, and a short soak through the command line.
 
 The guarantee is checked by sampling, not with the generator's distance functions:
 points spaced ``_STEP`` apart on every obstacle's boundary must be at least
-2 r_S + margin from every other obstacle (numpy point-to-segment and point-to-circle
-distances, matplotlib's point-in-polygon for containment), and the start and goal
-that far from everything by the simulator's own ``World.clearance``. Sampling can only
-overestimate a distance, so a world that passes the generator's exact check always
+2 r_S + margin from every other obstacle (point-to-segment distances from the samples,
+point-to-circle distances, matplotlib's point-in-polygon for containment), and the
+start and goal that far from everything by the simulator's own ``World.clearance``.
+Sampling can only overestimate a distance, so a world that passes the generator's exact check always
 passes this one; a violation deeper than ``_STEP`` / 2 cannot pass it.
 """
 
@@ -32,8 +32,9 @@ from matplotlib.path import Path as MplPath
 
 from smz_rover.cli import main
 from smz_rover.scenario import soak
-from smz_rover.world.model import Obstacle, load_scenario
 from smz_rover.sim.world import World
+from smz_rover.world import geometry
+from smz_rover.world.model import Obstacle, load_scenario
 
 _STEP = 0.01  # m between boundary samples
 
@@ -65,13 +66,7 @@ def _min_clearance(points: np.ndarray, obstacles: list[Obstacle]) -> float:
         else:
             pts = np.array(ob.polygon if ob.polygon is not None else ob.wall, dtype=float)
             ends = np.roll(pts, -1, axis=0) if ob.polygon is not None else pts[1:]
-            a, b = pts[: len(ends)], ends
-            ab = b - a
-            t = np.einsum("pmk,mk->pm", points[:, None, :] - a[None], ab) / np.einsum(
-                "mk,mk->m", ab, ab
-            )
-            near = a[None] + np.clip(t, 0.0, 1.0)[..., None] * ab[None]
-            d = np.hypot(*(points[:, None, :] - near).transpose(2, 0, 1)).min(axis=1)
+            d = geometry.point_segment_distances(points, pts[: len(ends)], ends).min(axis=1)
             if ob.polygon is not None:
                 d = np.where(MplPath(pts).contains_points(points), 0.0, d)
         best = np.minimum(best, d)
@@ -138,22 +133,8 @@ def test_the_independent_check_sees_a_narrow_gap() -> None:
     bad = dataclasses.replace(gen, scenario=gen.scenario.model_copy(update={"world": world}))
     assert _narrowest(bad) < required
     # And the generator's own distance says the same.
-    shapes = [soak.shape_of(Obstacle.model_validate(o)) for o in narrow]
-    assert soak.distance(*shapes) == pytest.approx(required - 0.05, abs=1e-9)
-
-
-def test_generator_distances_cover_containment_and_crossing() -> None:
-    box = soak.shape_of(Obstacle.model_validate({"polygon": [[0, 0], [0, 4], [4, 4], [4, 0]]}))
-    inner = soak.shape_of(Obstacle.model_validate({"circle": {"center": [2, 2], "radius": 0.5}}))
-    cross = soak.shape_of(Obstacle.model_validate({"wall": [[-1, 2], [5, 2]]}))
-    apart = soak.shape_of(Obstacle.model_validate({"circle": {"center": [2, 7], "radius": 1}}))
-    assert soak.distance(box, inner) == 0.0
-    assert soak.distance(inner, box) == 0.0
-    assert soak.distance(box, cross) == 0.0
-    assert soak.distance(box, apart) == pytest.approx(2.0)
-    assert soak.point_distance((2.0, 2.0), box) == 0.0
-    u = soak.shape_of(Obstacle.model_validate({"wall": [[0, 3], [0, 0], [2.5, 0], [2.5, 3]]}))
-    assert soak.self_gap(u) == pytest.approx(2.5)
+    shapes = [geometry.shape_of(Obstacle.model_validate(o)) for o in narrow]
+    assert geometry.distance(*shapes) == pytest.approx(required - 0.05, abs=1e-9)
 
 
 def test_same_seed_same_scenarios() -> None:

@@ -30,11 +30,11 @@ import smz_rover.sim.run as sim_run
 from smz_rover.config import Config, load_config
 from smz_rover.core.guidance import Command
 from smz_rover.mavlink.link import MavLink
-from smz_rover.world.model import Scenario, load_scenario
 from smz_rover.service.daemon import Service
 from smz_rover.service.supervisor import Decision
 from smz_rover.sim.autopilot import Autopilot
 from smz_rover.sim.faults import Fault, FaultSchedule
+from smz_rover.world.model import Scenario, load_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "sitl" / "scenarios"

@@ -41,10 +41,10 @@ from smz_rover.core.design import autopilot_terms, cap_turn_rate, design
 from smz_rover.core.params import Vehicle
 from smz_rover.designtool import as_text, report_for, sensor_warnings
 from smz_rover.mavlink.signing import load_signing_passphrase, passphrase_key
-from smz_rover.world.model import Scenario, parse_scenario
 from smz_rover.service.daemon import Service
 from smz_rover.service.mission import MissionDownload
 from smz_rover.sim.autopilot import GUIDED, HOLD, Autopilot
+from smz_rover.world.model import Scenario, parse_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 PARM = REPO / "sitl" / "ardupilot" / "smz-rover.parm"

@@ -28,8 +28,8 @@ from svc_harness import (
     write_config,
 )
 
-from smz_rover.world.model import parse_scenario
 from smz_rover.sim.autopilot import GUIDED, HOLD, Autopilot
+from smz_rover.world.model import parse_scenario
 
 
 def _driving(ap: Autopilot) -> bool:

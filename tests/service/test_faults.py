@@ -36,10 +36,10 @@ from svc_harness import (
     within,
 )
 
-from smz_rover.world.model import Scenario
 from smz_rover.service.supervisor import Action
 from smz_rover.sim.autopilot import GUIDED, GUIDED_TIMEOUT_S, HOLD, Autopilot
 from smz_rover.sim.faults import parse_fault
+from smz_rover.world.model import Scenario
 
 MOTOR_SETTLE_S = 0.4  # several motor time constants (0.05 s) and the deceleration
 

@@ -26,8 +26,8 @@ from svc_harness import (
     write_config,
 )
 
-from smz_rover.world.model import parse_scenario
 from smz_rover.sim.autopilot import GUIDED, GUIDED_TIMEOUT_S, HOLD, Autopilot
+from smz_rover.world.model import parse_scenario
 
 PILLAR = {
     "name": "short-pillar",

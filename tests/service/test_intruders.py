@@ -28,9 +28,9 @@ from svc_harness import (
     within,
 )
 
-from smz_rover.world.model import Scenario, load_scenario
 from smz_rover.service.supervisor import Action
 from smz_rover.sim.autopilot import HOLD
+from smz_rover.world.model import Scenario, load_scenario
 
 OPEN_PATH = """\
 name: open

@@ -49,8 +49,8 @@ from svc_harness import (
 from websockets.typing import Subprotocol
 
 from smz_rover.mavlink.tlog import TlogRecorder, rotated_name
-from smz_rover.world.model import parse_scenario
 from smz_rover.sim.autopilot import HOLD
+from smz_rover.world.model import parse_scenario
 
 MAX_FRAME = 8 + 280  # a stamp and the longest MAVLink 2 frame (signed)
 

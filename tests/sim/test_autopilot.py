@@ -10,10 +10,10 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from smz_rover.config import VehicleConfig
-from smz_rover.world.model import Scenario, parse_scenario
 from smz_rover.sim.autopilot import AUTO, GUIDED, HOLD, MANUAL, Autopilot
 from smz_rover.sim.truth import TRUTH_FIELDS
 from smz_rover.sim.vehicle import SkidSteer, mix_turn_first
+from smz_rover.world.model import Scenario, parse_scenario
 
 GCS = M.MAVLink(None, 255, 190)
 

@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 
-from smz_rover.world.model import Obstacle
 from smz_rover.sim.world import World
+from smz_rover.world.model import Obstacle
 
 
 def _world(rng: np.random.Generator) -> tuple[World, np.ndarray]:

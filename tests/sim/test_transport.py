@@ -19,10 +19,10 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from smz_rover.mavlink.link import MavLink
-from smz_rover.world.model import Scenario, parse_scenario
 from smz_rover.sim.autopilot import GUIDED, HOLD, Autopilot
 from smz_rover.sim.peer import SimPeer
 from smz_rover.sim.run import run_sim
+from smz_rover.world.model import Scenario, parse_scenario
 
 T = 10.0  # generous wall-clock timeout of every wait
 
