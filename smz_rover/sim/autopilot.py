@@ -65,35 +65,37 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from smz_rover.core.angles import wrap
-from smz_rover.core.design import GRAVITY_M_S2, TURN_SPEED_MIN_M_S
+from smz_rover.sim.emitter import Emitter, Outgoing
 from smz_rover.sim.geo import FlatEarth
+from smz_rover.sim.guided import (
+    AttitudeControl,
+    Target,
+    attitude_target,
+    goto,
+    position_target,
+    turn_towards,
+)
+from smz_rover.sim.link import SimLink
+from smz_rover.sim.messages import Messages
+from smz_rover.sim.modes import AUTO, GUIDED, HOLD, MANUAL, MODES, RTL
 from smz_rover.sim.sensors import RangeSensors
-from smz_rover.sim.streams import MessageScheduler
+from smz_rover.sim.servers import MissionServer, ParamServer
 from smz_rover.sim.truth import TruthRow, write_truth_csv
 from smz_rover.sim.vehicle import SkidSteer
 from smz_rover.sim.world import World
 from smz_rover.world.model import Scenario
 
-if TYPE_CHECKING:
-    from smz_rover.sim.faults import FaultSchedule
+__all__ = ["AUTO", "GUIDED", "HOLD", "MANUAL", "MODES", "RTL", "Autopilot", "Outgoing"]
 
 MAVLinkMessage = Any  # pymavlink is untyped
-Outgoing = tuple[int, MAVLinkMessage]  # (source component id, message)
-
-MANUAL, HOLD, AUTO, RTL, GUIDED = 0, 4, 10, 11, 15
-MODES: dict[int, str] = {MANUAL: "MANUAL", HOLD: "HOLD", AUTO: "AUTO", RTL: "RTL", GUIDED: "GUIDED"}
 
 PHYSICS_DT_S = 0.005
 TRUTH_PERIOD_S = 0.02
-LIDAR_HEARTBEAT_PERIOD_S = 1.0
 
 M = mavlink  # short alias for the dialect's constants
 
@@ -125,42 +127,23 @@ ARDUPILOT_DEFAULTS: dict[str, float] = {
     "MAV1_OPTIONS": 0.0,
 }
 
-# SET_POSITION_TARGET_LOCAL_NED type_mask bits (1 = ignore the field)
-_PT_X = M.POSITION_TARGET_TYPEMASK_X_IGNORE
-_PT_Y = M.POSITION_TARGET_TYPEMASK_Y_IGNORE
-_PT_VX = M.POSITION_TARGET_TYPEMASK_VX_IGNORE
-_PT_VY = M.POSITION_TARGET_TYPEMASK_VY_IGNORE
-_PT_YAW = M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
-_PT_YAW_RATE = M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-_AT_YAW_RATE = M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
-_AT_THROTTLE = M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
-_AT_ATTITUDE = M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
-
-_HEADING_GAIN = 2.0  # (rad/s) per rad of heading error, for heading/position targets
-_BRAKE_DECEL = 1.0  # m/s^2 when arriving at a waypoint
-_FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | 255  # 4.5.0 official
 
 log = logging.getLogger(__name__)
 
 
-@dataclass(slots=True)
-class _Target:
-    """A GUIDED target. Speeds in the planar convention (r counter-clockwise)."""
+class FaultPoller(Protocol):
+    """A fault schedule (``faults.FaultSchedule``), polled after every step."""
 
-    received_t: float
-    u: float = 0.0
-    r: float | None = None  # fixed yaw rate, or None to steer to heading / position
-    heading: float | None = None  # NED rad
-    position: tuple[float, float] | None = None
+    def poll(self, ap: Autopilot) -> None: ...
 
 
 class Autopilot:
     """The simulated Rover: vehicle, sensors, world, autopilot logic and truth log.
 
     Time is ``steps * physics_dt`` seconds of simulation since start; ``reboot()``
-    restarts ``time_boot_ms`` but not simulation time. Outgoing messages collect in
-    an outbox, each with the component id it is sent from (the autopilot, or the
-    lidar bridge for OBSTACLE_DISTANCE and its HEARTBEAT).
+    restarts ``time_boot_ms`` but not simulation time. Outgoing messages go through the
+    modelled link (``link``), each with the component id it is sent from (the
+    autopilot, or the lidar bridge for OBSTACLE_DISTANCE and its HEARTBEAT).
     """
 
     def __init__(
@@ -186,7 +169,8 @@ class Autopilot:
         self.lidar_component_id = scenario.sensors.lidar.component_id
         self.rangefinder_component_id = scenario.sensors.rangefinder_component_id
         self.dt = physics_dt
-        self.tx_delay_s = tx_delay_s  # extra latency of every outgoing message (sim seconds)
+        # The modelled link: its delay and its cut are what link faults switch.
+        self.link = SimLink(tx_delay_s)
         self.ekf_origin_delay_s = ekf_origin_delay_s
         self.lidar_frame = lidar_frame  # what the bridge writes into OBSTACLE_DISTANCE.frame
         # Wiring (a): the bridge's messages reach the autopilot (and through it this link);
@@ -216,7 +200,7 @@ class Autopilot:
         self.mission: list[tuple[float, float]] = [self.home] + [
             (float(n), float(e)) for n, e in scenario.path.waypoints
         ]
-        self._unix_epoch = time.time() if unix_epoch_s is None else unix_epoch_s
+        self.unix_epoch = time.time() if unix_epoch_s is None else unix_epoch_s
 
         self.steps = 0
         self.boot_t = 0.0
@@ -234,38 +218,34 @@ class Autopilot:
         # lets a runner or a test wait for an event instead of polling.
         self.on_statustext: Callable[[Autopilot, str], None] | None = None
         # Fault injection (faults.py): the schedule is polled after every step; the
-        # link is "cut" during a link_drop or a silent reboot: nothing in or out.
-        self.faults: FaultSchedule | None = None
-        self.link_cut = False
+        # link is cut during a link_drop or a silent reboot: nothing in or out.
+        self.faults: FaultPoller | None = None
         # Faults: no pose messages at all (an EKF failure), silent rangefinders; the
         # stream intervals are left as they are.
         self.pose_off = False
         self.rangefinders_off = False
-        self.cut_rx = 0  # messages lost to a cut link, each way
-        self.cut_tx = 0
 
-        self._outbox: deque[tuple[float, int, MAVLinkMessage]] = deque()
-        self._target: _Target | None = None
+        self.target: Target | None = None
         self._timed_out = False
         self._wp_index = 1  # next mission waypoint in AUTO (0 is the start)
         self._truth_every = max(1, round(truth_period_s / physics_dt))
-        self.streams = MessageScheduler(self.params["SCHED_LOOP_RATE"])
-        self.streams.options = int(self.params["MAV1_OPTIONS"])
-        self._build = self._make_builders()
-        self._param_transfer_until = -math.inf
-        self._last_proximity_t = -math.inf  # OBSTACLE_DISTANCE that reached the autopilot
-        self._turn_rate = 0.0  # the attitude controller's slewed turn-rate target (CCW)
-        self._speed = 0.0  # the speed controller's accel-limited target
-        self.lidar_outbox: deque[tuple[int, MAVLinkMessage]] = deque()  # wiring (c)
-        # The autopilot's own rangefinders stream in DISTANCE_SENSOR (EXTRA3); another
-        # component's send at their own rates.
-        self._rf_streamed = self.rangefinder_component_id == component_id
-        self._rf_due = [0.0] * self.sensors.rangefinder_count
-        self._rf_interval = [1.0 / rf.rate_hz for rf in scenario.sensors.rangefinders]
-        self._lidar_due = 0.0
-        self._lidar_interval = 1.0 / scenario.sensors.lidar.rate_hz
-        self._lidar_hb_due = 0.0
-        self._next_event = 0.0
+        self.emitter = Emitter(
+            self,
+            scenario.sensors,
+            component_id,
+            self.params["SCHED_LOOP_RATE"],
+            int(self.params["MAV1_OPTIONS"]),
+        )
+        self.messages = Messages(self)
+        self._attitude_control = AttitudeControl()
+        self.mission_server = MissionServer(self.mission, self.geo, self.send, self._for_us)
+        self.param_server = ParamServer(
+            self.params,
+            self.param_transfer_s,
+            self.send,
+            self._for_us,
+            lambda length_s: self.emitter.start_param_download(self.now, length_s),
+        )
         self._window_clearance = math.inf  # lowest since take_min_clearance()
         self._footprint = scenario.vehicle.footprint_radius_m
 
@@ -281,37 +261,35 @@ class Autopilot:
         return round((self.now - self.boot_t) * 1000.0)
 
     @property
-    def time_boot_ns(self) -> int:
-        return round((self.now - self.boot_t) * 1e9)
+    def has_origin(self) -> bool:
+        """The EKF has an origin (a few seconds after boot): position, GUIDED, arming."""
+        return self.now - self.boot_t >= self.ekf_origin_delay_s
 
     # --------------------------------------------------------------- outputs
 
     def drain(self) -> list[Outgoing]:
         """Messages due to go out now, in order, as (source component, message)."""
-        box = self._outbox
-        if not box:
-            return []
-        if self.tx_delay_s <= 0.0:
-            out = [(c, m) for _, c, m in box]
-            box.clear()
-            return out
-        now = self.now + 1e-9
-        out = []
-        while box and box[0][0] <= now:
-            _, c, m = box.popleft()
-            out.append((c, m))
-        return out
+        return self.link.drain(self.now)
 
-    def _send(self, msg: MAVLinkMessage, component: int | None = None) -> None:
-        if self.link_cut:
-            self.cut_tx += 1
-            return
-        self._outbox.append((self.now + self.tx_delay_s, component or self.component_id, msg))
+    def send(self, msg: MAVLinkMessage, component: int | None = None) -> None:
+        self.link.send(self.now, component or self.component_id, msg)
+
+    def send_message(self, msg_id: int) -> bool:
+        """Build and queue one message by id; False if we cannot produce it."""
+        build = self.messages.builders.get(msg_id)
+        if build is None:
+            return False
+        if self.pose_off and msg_id in _POSE_MESSAGES:
+            return True
+        msg = build()
+        if msg is not None:  # e.g. no origin yet: nothing to say
+            self.send(msg)
+        return True
 
     def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> None:
         self.statustexts.append((self.now, text))
         log.info("sim t=%.3f: %s", self.now, text)
-        self._send(M.MAVLink_statustext_message(severity, text.encode()[:50]))
+        self.send(M.MAVLink_statustext_message(severity, text.encode()[:50]))
         if self.on_statustext is not None:
             self.on_statustext(self, text)
 
@@ -326,12 +304,12 @@ class Autopilot:
         if self.faults is not None:
             self.faults.poll(self)  # e.g. latency from t = 0
         self._record_truth()
-        self._emit_due()
+        self.emitter.emit_due()
 
     def step(self) -> None:
         """Advance one physics step, then log truth and emit the messages now due."""
-        u, r = self._attitude_control(*self._control())
         v = self.vehicle
+        u, r = self._attitude_control(*self._control(), self.params, v.speed, self.dt, self.armed)
         v.command(u, r)
         v.step(self.dt)
         self.steps += 1
@@ -347,8 +325,8 @@ class Autopilot:
             self._check_collision(clearance)
         if self.steps % self._truth_every == 0:
             self._record_truth()
-        if now + 1e-9 >= self._next_event:
-            self._emit_due()
+        if now + 1e-9 >= self.emitter.next_event:
+            self.emitter.emit_due()
 
     def take_min_clearance(self) -> float:
         """The lowest clearance over the physics steps since the last call (or since
@@ -404,11 +382,11 @@ class Autopilot:
         mode = self.mode
         if mode == GUIDED:
             return self._guided()
+        v, p = self.vehicle, self.params
         if mode == AUTO:
             while self._wp_index < len(self.mission):
-                cmd = self._goto(
-                    self.mission[self._wp_index], self._wp_index == len(self.mission) - 1
-                )
+                last = self._wp_index == len(self.mission) - 1
+                cmd = goto(v.north, v.east, v.heading, self.mission[self._wp_index], last, p)
                 if cmd is not None:
                     return cmd
                 self._wp_index += 1
@@ -416,53 +394,15 @@ class Autopilot:
             self._set_mode(HOLD)
             return 0.0, 0.0
         if mode == RTL:
-            cmd = self._goto(self.home, True)
+            cmd = goto(v.north, v.east, v.heading, self.home, True, p)
             if cmd is not None:
                 return cmd
             self.statustext("Reached home")
             self._set_mode(HOLD)
         return 0.0, 0.0
 
-    def _attitude_control(self, u: float, r: float) -> tuple[float, float]:
-        """What AR_AttitudeControl makes of a (speed, turn rate) target: the turn rate
-        slewed by ATC_STR_ACC_MAX then clamped to ATC_STR_RAT_MAX and to ATC_TURN_MAX_G's
-        lateral acceleration at the current speed, the speed slewed by
-        ATC_ACCEL_MAX / ATC_DECEL_MAX (0 = ATC_ACCEL_MAX), 0 meaning no limit."""
-        p = self.params
-        if not self.armed:
-            self._turn_rate = self._speed = 0.0
-            return 0.0, 0.0
-        dt = self.dt
-        acc = math.radians(p["ATC_STR_ACC_MAX"])
-        if acc > 0.0:
-            r = min(max(r, self._turn_rate - acc * dt), self._turn_rate + acc * dt)
-        self._turn_rate = r
-        rate_max = math.radians(p["ATC_STR_RAT_MAX"])
-        if rate_max > 0.0:
-            r = min(max(r, -rate_max), rate_max)
-        # ATC_TURN_MAX_G: lateral acceleration limit at the current speed (not below
-        # 1 m/s, and never below 1 deg/s).
-        g_max = max(
-            p["ATC_TURN_MAX_G"] * GRAVITY_M_S2 / max(abs(self.vehicle.speed), TURN_SPEED_MIN_M_S),
-            math.radians(1.0),
-        )
-        r = min(max(r, -g_max), g_max)
-        accel = p["ATC_ACCEL_MAX"]
-        decel = p["ATC_DECEL_MAX"] or accel
-        slowing = abs(u) < abs(self._speed) or u * self._speed < 0.0
-        limit = decel if slowing else accel
-        if limit > 0.0:
-            u = min(max(u, self._speed - limit * dt), self._speed + limit * dt)
-        self._speed = u
-        return u, r
-
-    @property
-    def has_origin(self) -> bool:
-        """The EKF has an origin (a few seconds after boot): position, GUIDED, arming."""
-        return self.now - self.boot_t >= self.ekf_origin_delay_s
-
     def _guided(self) -> tuple[float, float]:
-        tg = self._target
+        tg = self.target
         if tg is None:
             return 0.0, 0.0
         # Rover/mode_guided.cpp times out the heading, turn-rate and steering sub-modes;
@@ -472,30 +412,14 @@ class Autopilot:
                 self._timed_out = True
                 self.statustext("target not received last 3secs, stopping", M.MAV_SEVERITY_WARNING)
             return 0.0, 0.0
+        v = self.vehicle
         if tg.position is not None:
-            return self._goto(tg.position, True) or (0.0, 0.0)
+            return goto(v.north, v.east, v.heading, tg.position, True, self.params) or (0.0, 0.0)
         if tg.r is not None:
             return tg.u, tg.r
         if tg.heading is not None:
-            return tg.u, self._turn_towards(tg.heading)
+            return tg.u, turn_towards(tg.heading, v.heading)
         return tg.u, 0.0
-
-    def _turn_towards(self, heading_ned: float) -> float:
-        """CCW yaw rate that turns the vehicle to a NED heading."""
-        return -_HEADING_GAIN * wrap(heading_ned - self.vehicle.heading)
-
-    def _goto(self, point: tuple[float, float], stop_there: bool) -> tuple[float, float] | None:
-        """Drive to a point at WP_SPEED; None once within WP_RADIUS (arrived)."""
-        v = self.vehicle
-        dn, de = point[0] - v.north, point[1] - v.east
-        dist = math.hypot(dn, de)
-        if dist <= self.params["WP_RADIUS"] * (0.25 if stop_there else 1.0):
-            return None
-        err = wrap(math.atan2(de, dn) - v.heading)
-        u = self.params["WP_SPEED"] * max(0.0, math.cos(err))
-        if stop_there:
-            u = min(u, math.sqrt(2.0 * _BRAKE_DECEL * dist))
-        return u, -_HEADING_GAIN * err
 
     # --------------------------------------------------------- mode / arming
 
@@ -508,7 +432,7 @@ class Autopilot:
             return False
         if mode != self.mode:
             self.mode = mode
-            self._target = None
+            self.target = None
             self._timed_out = False
             if mode == AUTO:
                 self._wp_index = 1
@@ -522,7 +446,7 @@ class Autopilot:
             out.append("PreArm: EKF origin not set (no position estimate)")
         if (
             self.params.get("PRX1_TYPE") == PRX_TYPE_MAVLINK
-            and self.now - self._last_proximity_t > PROXIMITY_TIMEOUT_S
+            and self.now - self.emitter.last_proximity_t > PROXIMITY_TIMEOUT_S
         ):
             out.append("PreArm: PRX1: No Data")
         return out
@@ -545,259 +469,31 @@ class Autopilot:
         self.boot_t = self.now
         self.mode = MANUAL
         self.armed = False
-        self._target = None
+        self.target = None
         self._timed_out = False
-        self._param_transfer_until = -math.inf
-        self.streams.slowdown = 1
-        self.streams.reset(self.now)
-        self._next_event = self.now
+        self.emitter.reset(self.now)
         self.statustext("Rebooted (sim): ArduRover V4.5.0")
 
     def set_lidar(self, enabled: bool) -> None:
         """Start or stop the lidar bridge component (its HEARTBEAT and OBSTACLE_DISTANCE)."""
         if enabled and not self.lidar_enabled:
-            self._lidar_due = self._lidar_hb_due = self.now
-            self._next_event = self.now
+            self.emitter.lidar_on(self.now)
         self.lidar_enabled = enabled
 
     # -------------------------------------------------------------- streams
 
     def set_interval(self, msg_id: int, interval_s: float | None) -> bool:
-        """Set a message's interval directly (None = off), for fault injection and tests.
-        False for a message the vehicle does not stream. A companion-side rangefinder's
-        DISTANCE_SENSOR: one interval for all (0.0 = back to each one's own rate)."""
-        if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR and self._companion_rangefinders:
-            for i, rf in enumerate(self.scenario.sensors.rangefinders):
-                if interval_s is None:
-                    self._rf_interval[i] = self._rf_due[i] = math.inf
-                else:
-                    self._rf_interval[i] = interval_s or 1.0 / rf.rate_hz
-                    self._rf_due[i] = self.now + self._rf_interval[i]
-            self._next_event = min(self._next_event, *self._rf_due)
-            return True
-        ok = self.streams.set_interval_s(msg_id, interval_s, self.now)
-        self._next_event = min(self._next_event, self.streams.next_event())
-        return ok
+        """Set a message's interval directly (None = off), for fault injection and tests
+        (``Emitter.set_interval``)."""
+        return self.emitter.set_interval(msg_id, interval_s, self.now)
 
     def interval_of(self, msg_id: int) -> float | None:
         """The interval (s) a message goes out at now, None if it is not sent."""
-        if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR and self._companion_rangefinders:
-            return self._rf_interval[0] if math.isfinite(self._rf_interval[0]) else None
-        ms = self.streams.interval_ms(msg_id)
-        return ms / 1000.0 if ms else None
-
-    @property
-    def _companion_rangefinders(self) -> bool:
-        return bool(self._rf_interval) and not self._rf_streamed
+        return self.emitter.interval_of(msg_id)
 
     @property
     def param_transfer_active(self) -> bool:
-        return self.now < self._param_transfer_until
-
-    def _emit_due(self) -> None:
-        now = self.now
-        eps = 1e-9
-        slow = 4 if self.param_transfer_active else 1
-        if slow != self.streams.slowdown:
-            self.streams.slowdown = slow
-        v = self.vehicle
-        for msg_id in self.streams.due(now):
-            if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR:
-                if self._rf_streamed and self._rf_due and not self.rangefinders_off:
-                    for msg in self.sensors.distance_sensors(
-                        list(range(len(self._rf_due))), self.time_boot_ms, v.north, v.east,
-                        v.heading, now,
-                    ):  # fmt: skip
-                        self._send(msg)
-                continue
-            self._send_message(msg_id)
-        nxt = self.streams.next_event()
-        if not self._rf_streamed:
-            due = [i for i, t in enumerate(self._rf_due) if t <= now + eps]
-            if due and not self.rangefinders_off:
-                for msg in self.sensors.distance_sensors(
-                    due, self.time_boot_ms, v.north, v.east, v.heading, now
-                ):
-                    self._send(msg, self.rangefinder_component_id)
-                for i in due:
-                    self._rf_due[i] = max(self._rf_due[i] + self._rf_interval[i], now + eps * 2)
-            if self._rf_due:
-                nxt = min(nxt, *self._rf_due)
-        if self.lidar_enabled:
-            if self._lidar_hb_due <= now + eps:
-                self._send_lidar(
-                    M.MAVLink_heartbeat_message(
-                        M.MAV_TYPE_GENERIC, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3
-                    )
-                )
-                self._lidar_hb_due += LIDAR_HEARTBEAT_PERIOD_S
-            if self._lidar_due <= now + eps:
-                msg = self.sensors.obstacle_distance(
-                    int(now * 1e6), v.north, v.east, v.heading, now, self.lidar_frame
-                )
-                if msg is not None:
-                    self._send_lidar(msg)
-                    if self.lidar_routed:
-                        self._last_proximity_t = now  # the autopilot itself is fed
-                self._lidar_due = max(self._lidar_due + self._lidar_interval, now + eps * 2)
-            nxt = min(nxt, self._lidar_due, self._lidar_hb_due)
-        if self.param_transfer_active:
-            nxt = min(nxt, self._param_transfer_until)
-        self._next_event = nxt
-
-    def _send_lidar(self, msg: MAVLinkMessage) -> None:
-        if self.lidar_routed:
-            self._send(msg, self.lidar_component_id)
-        elif self.link_cut:
-            self.cut_tx += 1
-        else:
-            self.lidar_outbox.append((self.lidar_component_id, msg))
-
-    def drain_lidar(self) -> list[Outgoing]:
-        """What the bridge sends on its own link (wiring (c)), in order."""
-        out = list(self.lidar_outbox)
-        self.lidar_outbox.clear()
-        return out
-
-    def _send_message(self, msg_id: int) -> bool:
-        """Build and queue one message by id; False if we cannot produce it."""
-        build = self._build.get(msg_id)
-        if build is None:
-            return False
-        if self.pose_off and msg_id in _POSE_MESSAGES:
-            return True
-        msg = build()
-        if msg is not None:  # e.g. no origin yet: nothing to say
-            self._send(msg)
-        return True
-
-    def _make_builders(self) -> dict[int, Callable[[], MAVLinkMessage | None]]:
-        return {
-            M.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat_message,
-            M.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
-            M.MAVLINK_MSG_ID_SYSTEM_TIME: self._system_time,
-            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._local_position,
-            M.MAVLINK_MSG_ID_ATTITUDE: self._attitude,
-            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._global_position,
-            M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self._origin,
-            M.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
-            M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: self._position_target,
-            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
-        }
-
-    # ------------------------------------------------------------- messages
-
-    def base_mode(self) -> int:
-        bm = int(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-        if self.mode == MANUAL:
-            bm |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-        if self.mode in (AUTO, RTL, GUIDED):
-            bm |= M.MAV_MODE_FLAG_GUIDED_ENABLED
-        if self.armed:
-            bm |= M.MAV_MODE_FLAG_SAFETY_ARMED
-        return bm
-
-    def heartbeat_message(self) -> MAVLinkMessage:
-        return M.MAVLink_heartbeat_message(
-            M.MAV_TYPE_GROUND_ROVER,
-            M.MAV_AUTOPILOT_ARDUPILOTMEGA,
-            self.base_mode(),
-            self.mode,
-            M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY,
-            3,
-        )
-
-    def _sys_status(self) -> MAVLinkMessage:
-        sensors = (
-            M.MAV_SYS_STATUS_SENSOR_3D_GYRO
-            | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            | M.MAV_SYS_STATUS_SENSOR_GPS
-            | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-            | M.MAV_SYS_STATUS_AHRS
-        )
-        if self.sensors.rangefinder_count:
-            sensors |= M.MAV_SYS_STATUS_SENSOR_LASER_POSITION
-        if self.lidar_enabled:
-            sensors |= M.MAV_SYS_STATUS_SENSOR_PROXIMITY
-        # ArduPilot reports the fence healthy whenever it is not breached, present or not
-        # (GCS tools such as MAVProxy announce a breach when that bit is missing).
-        health = sensors | M.MAV_SYS_STATUS_GEOFENCE
-        return M.MAVLink_sys_status_message(
-            sensors, sensors, health, 100, 12600, -1, -1, 0, 0, 0, 0, 0, 0
-        )
-
-    def _system_time(self) -> MAVLinkMessage:
-        return M.MAVLink_system_time_message(
-            int((self._unix_epoch + self.now) * 1e6), self.time_boot_ms
-        )
-
-    def _velocity_ne(self) -> tuple[float, float]:
-        v = self.vehicle
-        u = v.speed
-        return u * math.cos(v.heading), u * math.sin(v.heading)
-
-    def _local_position(self) -> MAVLinkMessage | None:
-        if not self.has_origin:
-            return None  # send_local_position: no position relative to an origin
-        v = self.vehicle
-        vn, ve = self._velocity_ne()
-        return M.MAVLink_local_position_ned_message(
-            self.time_boot_ms, v.north, v.east, 0.0, vn, ve, 0.0
-        )
-
-    def _attitude(self) -> MAVLinkMessage:
-        v = self.vehicle
-        return M.MAVLink_attitude_message(
-            self.time_boot_ms, 0.0, 0.0, wrap(v.heading), 0.0, 0.0, -v.yaw_rate
-        )
-
-    def _global_position(self) -> MAVLinkMessage:
-        v = self.vehicle
-        # Without an origin ArduPilot sends its (zero) stale location anyway.
-        lat, lon = self.geo.to_global_e7(v.north, v.east) if self.has_origin else (0, 0)
-        vn, ve = self._velocity_ne()
-        hdg = round(math.degrees(v.heading) * 100.0) % 36000
-        alt = round(self.geo.alt_m * 1000.0)
-        return M.MAVLink_global_position_int_message(
-            self.time_boot_ms, lat, lon, alt, 0, round(vn * 100.0), round(ve * 100.0), 0, hdg
-        )
-
-    def _origin(self) -> MAVLinkMessage | None:
-        if not self.has_origin:
-            return None
-        lat, lon = self.geo.to_global_e7(0.0, 0.0)
-        return M.MAVLink_gps_global_origin_message(
-            lat, lon, round(self.geo.alt_m * 1000.0), int(self.now * 1e6)
-        )
-
-    def _home_position(self) -> MAVLinkMessage | None:
-        if not self.has_origin:
-            return None
-        lat, lon = self.geo.to_global_e7(*self.home)
-        return M.MAVLink_home_position_message(
-            lat, lon, round(self.geo.alt_m * 1000.0), self.home[0], self.home[1], 0.0,
-            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(self.now * 1e6),
-        )  # fmt: skip
-
-    def _position_target(self) -> MAVLinkMessage:
-        tg = self._target
-        u = tg.u if tg else 0.0
-        yaw_rate = -(tg.r or 0.0) if tg else 0.0
-        return M.MAVLink_position_target_local_ned_message(
-            self.time_boot_ms, M.MAV_FRAME_BODY_NED, 1511, 0, 0, 0, u, 0, 0, 0, 0, 0, 0, yaw_rate
-        )
-
-    def _autopilot_version(self) -> MAVLinkMessage:
-        caps = (
-            M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-            | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-            | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-        )
-        return M.MAVLink_autopilot_version_message(
-            caps, _FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.system_id
-        )
+        return self.now < self.emitter.param_transfer_until
 
     # ------------------------------------------------------------- receive
 
@@ -808,14 +504,12 @@ class Autopilot:
         return not component_too or getattr(msg, "target_component", 0) in (0, self.component_id)
 
     def hears(self, msg: MAVLinkMessage) -> bool:
-        """False for a message lost to a cut link. A lockstep TIMESYNC reply still
-        passes: it is the simulation's clock, not traffic of the modelled link."""
-        return not self.link_cut or (msg.get_type() == "TIMESYNC" and int(msg.tc1) != 0)
+        """False for a message lost to a cut link (``SimLink.hears``)."""
+        return self.link.hears(msg)
 
     def handle(self, msg: MAVLinkMessage) -> None:
         """Apply one received message at the current simulation time."""
-        if not self.hears(msg):
-            self.cut_rx += 1
+        if not self.link.receive(msg):
             return
         if msg.get_srcSystem() == self.system_id and msg.get_srcComponent() in (
             self.component_id,
@@ -826,13 +520,6 @@ class Autopilot:
         handler = _HANDLERS.get(msg.get_type())
         if handler is not None:
             handler(self, msg)
-
-    def _ack(self, msg: MAVLinkMessage, command: int, result: int) -> None:
-        self._send(
-            M.MAVLink_command_ack_message(
-                command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-            )
-        )
 
     def _on_command(self, msg: MAVLinkMessage) -> None:
         if not self._for_us(msg):
@@ -854,51 +541,39 @@ class Autopilot:
             else:
                 result = M.MAV_RESULT_UNSUPPORTED
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            result, text = self._set_message_interval(int(p1), p2, float(msg.param3))
+            result, text = self.emitter.set_message_interval(
+                int(p1), p2, float(msg.param3), self.now
+            )
             if text is not None:
                 self.statustext(text)
         elif cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
             msg_id = int(p1)
             interval = self.interval_of(msg_id)
             us = -1 if interval is None else round(interval * 1e6)
-            after = lambda: self._send(M.MAVLink_message_interval_message(msg_id, us))  # noqa: E731
+            after = lambda: self.send(M.MAVLink_message_interval_message(msg_id, us))  # noqa: E731
         elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
             msg_id = int(p1)
-            if msg_id in self._build:
-                after = lambda: self._send_message(msg_id)  # noqa: E731
+            if msg_id in self.messages.builders:
+                after = lambda: self.send_message(msg_id)  # noqa: E731
             else:
                 result = M.MAV_RESULT_UNSUPPORTED
         elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            after = lambda: self._send_message(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)  # noqa: E731
+            after = lambda: self.send_message(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)  # noqa: E731
         elif cmd == M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and int(p1) == 1:
             after = self.reboot
         else:
             result = M.MAV_RESULT_UNSUPPORTED
-        self._ack(msg, cmd, result)
+        self.send(
+            M.MAVLink_command_ack_message(
+                cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
         if after is not None:
             after()
 
-    def _set_message_interval(
-        self, msg_id: int, interval_us: float, param3: float
-    ) -> tuple[int, str | None]:
-        if msg_id == M.MAVLINK_MSG_ID_DISTANCE_SENSOR and self._companion_rangefinders:
-            # A companion-side rangefinder is not the autopilot's to schedule; accepted
-            # (0 = its own rate), as a set of sensors behind a router might be.
-            if interval_us < -1.0:
-                return M.MAV_RESULT_DENIED, None
-            self.set_interval(msg_id, None if interval_us == -1.0 else interval_us * 1e-6)
-            return M.MAV_RESULT_ACCEPTED, None
-        result = self.streams.set_message_interval(msg_id, interval_us, param3, self.now)
-        self._next_event = min(self._next_event, self.streams.next_event())
-        return result
-
     def _on_request_data_stream(self, msg: MAVLinkMessage) -> None:
-        if not self._for_us(msg):
-            return
-        if self.streams.request_data_stream(
-            int(msg.req_stream_id), int(msg.req_message_rate), int(msg.start_stop), self.now
-        ):
-            self._next_event = min(self._next_event, self.streams.next_event())
+        if self._for_us(msg):
+            self.emitter.request_data_stream(msg, self.now)
 
     def _on_set_mode(self, msg: MAVLinkMessage) -> None:
         # GCS_MAVLINK::handle_set_mode (master) applies the mode and sends no ACK.
@@ -910,183 +585,23 @@ class Autopilot:
     def _on_position_target(self, msg: MAVLinkMessage) -> None:
         if not self._for_us(msg) or self.mode != GUIDED or not self.has_origin:
             return
-        mask = int(msg.type_mask)
-        frame = int(msg.coordinate_frame)
-        heading = self.vehicle.heading
-        tg = _Target(self.now)
-        body = frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED)
-        if not mask & (_PT_X | _PT_Y) and frame == M.MAV_FRAME_LOCAL_NED:
-            tg.position = (float(msg.x), float(msg.y))
-        elif not mask & _PT_VX or not mask & _PT_VY:
-            vx = 0.0 if mask & _PT_VX else float(msg.vx)
-            vy = 0.0 if mask & _PT_VY else float(msg.vy)
-            direction: float | None = None
-            if body:
-                # A skid-steer cannot strafe: forward speed is vx, vy only steers.
-                tg.u = vx
-                if vy:
-                    direction = heading + math.atan2(vy, vx)
-            elif frame == M.MAV_FRAME_LOCAL_NED:
-                tg.u = vx * math.cos(heading) + vy * math.sin(heading)
-                if vx or vy:
-                    direction = math.atan2(vy, vx)
-            else:
-                return  # a frame Rover does not take for velocity
-            if direction is not None:
-                tg.heading = direction
-        elif frame not in (
-            M.MAV_FRAME_LOCAL_NED,
-            M.MAV_FRAME_BODY_NED,
-            M.MAV_FRAME_BODY_OFFSET_NED,
-        ):
-            return
-        if not mask & _PT_YAW_RATE:
-            tg.r = -float(msg.yaw_rate)  # NED clockwise -> planar CCW
-        elif not mask & _PT_YAW:
-            tg.heading = float(msg.yaw) + (heading if body else 0.0)
-        if tg.heading is not None and tg.position is None and tg.u < 0.0:
-            tg.heading = None  # reversing along a direction: just hold the current yaw
-        speed_max = self.params["WP_SPEED"]  # constrained to get_speed_default()
-        tg.u = min(max(tg.u, -speed_max), speed_max)
-        self._accept_target(tg)
+        tg = position_target(msg, self.now, self.vehicle.heading, self.params["WP_SPEED"])
+        if tg is not None:
+            self._timed_out = False
+            self.target = tg
 
     def _on_attitude_target(self, msg: MAVLinkMessage) -> None:
-        if not self._for_us(msg) or self.mode != GUIDED:
-            return
-        mask = int(msg.type_mask)
-        tg = _Target(self.now)
-        if not mask & _AT_THROTTLE:
-            tg.u = max(-1.0, min(1.0, float(msg.thrust))) * self.params["WP_SPEED"]
-        if not mask & _AT_YAW_RATE:
-            tg.r = -float(msg.body_yaw_rate)
-        elif not mask & _AT_ATTITUDE:
-            w, x, y, z = (float(q) for q in msg.q)
-            tg.heading = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        self._accept_target(tg)
-
-    def _accept_target(self, tg: _Target) -> None:
-        self._timed_out = False
-        self._target = tg
+        if self._for_us(msg) and self.mode == GUIDED:
+            self._timed_out = False
+            self.target = attitude_target(msg, self.now, self.params["WP_SPEED"])
 
     def _on_timesync(self, msg: MAVLinkMessage) -> None:
         if int(msg.tc1) == 0:
             # A request: answer as ArduPilot does (tc1 = our time in ns, ts1 echoed).
-            self._send(M.MAVLink_timesync_message(self.time_boot_ns, int(msg.ts1)))
+            time_boot_ns = round((self.now - self.boot_t) * 1e9)
+            self.send(M.MAVLink_timesync_message(time_boot_ns, int(msg.ts1)))
         elif self.on_timesync_reply is not None:
             self.on_timesync_reply(int(msg.ts1), msg)
-
-    # -------------------------------------------------------------- mission
-
-    def _mission_item(self, seq: int) -> tuple[int, int, int, int, float]:
-        """(frame, command, lat_e7, lon_e7, z) of mission item seq (0 = home)."""
-        if seq == 0:  # home: absolute altitude, as ArduPilot sends it
-            lat, lon = self.geo.to_global_e7(*self.home)
-            return M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, lat, lon, self.geo.alt_m
-        lat, lon = self.geo.to_global_e7(*self.mission[seq])
-        return M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT, lat, lon, 0.0
-
-    def _on_mission_request_list(self, msg: MAVLinkMessage) -> None:
-        if (
-            not self._for_us(msg)
-            or int(getattr(msg, "mission_type", 0)) != M.MAV_MISSION_TYPE_MISSION
-        ):
-            return
-        self._send(
-            M.MAVLink_mission_count_message(
-                msg.get_srcSystem(),
-                msg.get_srcComponent(),
-                len(self.mission),
-                M.MAV_MISSION_TYPE_MISSION,
-            )
-        )
-
-    def _on_mission_request(self, msg: MAVLinkMessage) -> None:
-        if (
-            not self._for_us(msg)
-            or int(getattr(msg, "mission_type", 0)) != M.MAV_MISSION_TYPE_MISSION
-        ):
-            return
-        seq = int(msg.seq)
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if not 0 <= seq < len(self.mission):
-            self._send(M.MAVLink_mission_ack_message(*src, M.MAV_MISSION_INVALID_SEQUENCE))
-            return
-        frame, command, lat, lon, z = self._mission_item(seq)
-        current = 1 if seq == 0 else 0
-        if msg.get_type() == "MISSION_REQUEST_INT":
-            item = M.MAVLink_mission_item_int_message(
-                *src, seq, frame, command, current, 1, 0, 0, 0, 0, lat, lon, z
-            )
-        else:
-            # Legacy request: ArduPilot answers with the float MISSION_ITEM.
-            if frame == M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT:
-                frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT
-            item = M.MAVLink_mission_item_message(
-                *src, seq, frame, command, current, 1, 0, 0, 0, 0, lat * 1e-7, lon * 1e-7, z
-            )
-        self._send(item)
-
-    def _on_mission_ack(self, msg: MAVLinkMessage) -> None:
-        pass  # the GCS closing a download; nothing to do
-
-    def _on_mission_write(self, msg: MAVLinkMessage) -> None:
-        if self._for_us(msg):
-            self._send(
-                M.MAVLink_mission_ack_message(
-                    msg.get_srcSystem(), msg.get_srcComponent(), M.MAV_MISSION_DENIED,
-                    int(getattr(msg, "mission_type", 0)),
-                )
-            )  # fmt: skip
-
-    # -------------------------------------------------------------- params
-
-    def _param_value(self, name: str) -> MAVLinkMessage:
-        names = list(self.params)
-        return M.MAVLink_param_value_message(
-            name.encode(), self.params[name], M.MAV_PARAM_TYPE_REAL32, len(names), names.index(name)
-        )
-
-    def _on_param_request_list(self, msg: MAVLinkMessage) -> None:
-        if self._for_us(msg):
-            for name in self.params:
-                self._send(self._param_value(name))
-            # The channel is busy with Rover's whole table for this long: streams x4.
-            self._param_transfer_until = self.now + self.param_transfer_s
-            self._next_event = self.now
-
-    def _on_param_request_read(self, msg: MAVLinkMessage) -> None:
-        if not self._for_us(msg):
-            return
-        name = (
-            msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
-        )
-        name = name.rstrip("\x00")
-        idx = int(msg.param_index)
-        names = list(self.params)
-        if idx >= 0 and idx < len(names):
-            name = names[idx]
-        if name in self.params:
-            self._send(self._param_value(name))
-
-    def _on_param_set(self, msg: MAVLinkMessage) -> None:
-        if not self._for_us(msg):
-            return
-        name = (
-            msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
-        )
-        name = name.rstrip("\x00")
-        settable: tuple[str, ...] = (
-            "WP_SPEED",
-            "WP_RADIUS",
-            "ATC_STR_RAT_MAX",
-            "ATC_STR_ACC_MAX",
-            "ATC_ACCEL_MAX",
-        )
-        settable += ("ATC_DECEL_MAX", "PRX1_TYPE")
-        if name in settable and math.isfinite(msg.param_value):
-            self.params[name] = max(float(msg.param_value), 0.0)
-        if name in self.params:
-            self._send(self._param_value(name))
 
 
 _HANDLERS: dict[str, Callable[[Autopilot, MAVLinkMessage], None]] = {
@@ -1096,14 +611,14 @@ _HANDLERS: dict[str, Callable[[Autopilot, MAVLinkMessage], None]] = {
     "SET_POSITION_TARGET_LOCAL_NED": Autopilot._on_position_target,
     "SET_ATTITUDE_TARGET": Autopilot._on_attitude_target,
     "TIMESYNC": Autopilot._on_timesync,
-    "MISSION_REQUEST_LIST": Autopilot._on_mission_request_list,
-    "MISSION_REQUEST_INT": Autopilot._on_mission_request,
-    "MISSION_REQUEST": Autopilot._on_mission_request,
-    "MISSION_ACK": Autopilot._on_mission_ack,
-    "MISSION_COUNT": Autopilot._on_mission_write,
-    "MISSION_CLEAR_ALL": Autopilot._on_mission_write,
-    "PARAM_REQUEST_LIST": Autopilot._on_param_request_list,
-    "PARAM_REQUEST_READ": Autopilot._on_param_request_read,
-    "PARAM_SET": Autopilot._on_param_set,
+    "MISSION_REQUEST_LIST": lambda ap, msg: ap.mission_server.on_request_list(msg),
+    "MISSION_REQUEST_INT": lambda ap, msg: ap.mission_server.on_request(msg),
+    "MISSION_REQUEST": lambda ap, msg: ap.mission_server.on_request(msg),
+    "MISSION_ACK": lambda ap, msg: ap.mission_server.on_ack(msg),
+    "MISSION_COUNT": lambda ap, msg: ap.mission_server.on_write(msg),
+    "MISSION_CLEAR_ALL": lambda ap, msg: ap.mission_server.on_write(msg),
+    "PARAM_REQUEST_LIST": lambda ap, msg: ap.param_server.on_request_list(msg),
+    "PARAM_REQUEST_READ": lambda ap, msg: ap.param_server.on_request_read(msg),
+    "PARAM_SET": lambda ap, msg: ap.param_server.on_set(msg),
     "REQUEST_DATA_STREAM": Autopilot._on_request_data_stream,
 }

@@ -164,4 +164,4 @@ async def _wait_for_peer(
         try:
             await asyncio.wait_for(stop.wait(), min(_PEER_HEARTBEAT_S, left))
         except TimeoutError:
-            flush([(ap.component_id, ap.heartbeat_message())])
+            flush([(ap.component_id, ap.messages.heartbeat())])

@@ -39,12 +39,12 @@ import math
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-if TYPE_CHECKING:
-    from smz_rover.sim.autopilot import Autopilot
+from smz_rover.sim.link import SimLink
+from smz_rover.sim.vehicle import SkidSteer
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +58,25 @@ _POSE_IDS = (
 _SYNTAX = re.compile(
     r"^(?P<kind>[a-z_]+)(?:=(?P<value>[^@]+))?@(?P<when>(?:moving\+)?[^:]+)(?::(?P<dur>.+))?$"
 )
+
+
+class FaultTarget(Protocol):
+    """What the faults act on: the modelled link (cut, delay), the vehicle's sensors,
+    its reboot, and the state that says when it first drove (the autopilot)."""
+
+    link: SimLink
+    vehicle: SkidSteer
+    armed: bool
+    mode: int
+    pose_off: bool
+    rangefinders_off: bool
+
+    @property
+    def now(self) -> float: ...
+
+    def reboot(self) -> None: ...
+
+    def set_lidar(self, enabled: bool) -> None: ...
 
 
 class FaultError(ValueError):
@@ -141,7 +160,7 @@ class FaultSchedule:
     def ended(self, kind: str) -> float | None:
         return next((t for t, what, f in self.log if what == "end" and _kind(f) == kind), None)
 
-    def poll(self, ap: Autopilot) -> None:
+    def poll(self, ap: FaultTarget) -> None:
         now = ap.now
         if (
             self.moving_t is None
@@ -167,7 +186,7 @@ class FaultSchedule:
                 self.pending.remove(fault)
                 self._start(ap, fault)
 
-    def _start(self, ap: Autopilot, fault: Fault) -> None:
+    def _start(self, ap: FaultTarget, fault: Fault) -> None:
         now = ap.now
         self.log.append((now, "start", str(fault)))
         log.info("sim t=%.3f: fault %s starts", now, fault)
@@ -178,7 +197,7 @@ class FaultSchedule:
             if not fault.duration_s:
                 self.log.append((now, "end", str(fault)))
                 return
-            ap.link_cut = True  # booting: nothing in or out until the end
+            ap.link.cut = True  # booting: nothing in or out until the end
         elif kind == "lidar_off":
             ap.set_lidar(False)
         elif kind == "rangefinders_off":
@@ -188,20 +207,20 @@ class FaultSchedule:
         elif kind == "pose_off":
             ap.pose_off = True  # the EKF gives no pose: nothing to stream
         elif kind == "link_drop":
-            ap.link_cut = True
+            ap.link.cut = True
         elif kind == "latency":
             assert fault.value is not None
-            ap.tx_delay_s = fault.value / 1000.0
+            ap.link.tx_delay_s = fault.value / 1000.0
         self.active.append(act)
 
-    def _end(self, ap: Autopilot, act: _Active) -> None:
+    def _end(self, ap: FaultTarget, act: _Active) -> None:
         now = ap.now
         fault = act.fault
         self.log.append((now, "end", str(fault)))
         log.info("sim t=%.3f: fault %s ends", now, fault)
         kind = fault.kind
         if kind in ("reboot", "link_drop"):
-            ap.link_cut = any(a.fault.kind in ("reboot", "link_drop") for a in self.active)
+            ap.link.cut = any(a.fault.kind in ("reboot", "link_drop") for a in self.active)
         elif kind == "lidar_off":
             ap.set_lidar(True)
         elif kind == "rangefinders_off":
@@ -209,7 +228,7 @@ class FaultSchedule:
         elif kind == "pose_off":
             ap.pose_off = False
         elif kind == "latency":
-            ap.tx_delay_s = 0.0
+            ap.link.tx_delay_s = 0.0
 
 
 def _kind(spec: str) -> str:

@@ -209,7 +209,7 @@ async def run_sim(
 
             def send_both(items: list[Outgoing]) -> None:
                 to_autopilot_link(items)
-                bridge(ap.drain_lidar())
+                bridge(ap.emitter.drain_lidar())
 
             send = send_both  # type: ignore[assignment]
         if lockstep_period_s is None:

@@ -272,7 +272,7 @@ def test_link_drops_for_5_s(tmp_path: Path) -> None:
         cfg = svc.cfg
         t_cut, t_back = sim.schedule.started("link_drop"), sim.schedule.ended("link_drop")
         assert t_cut is not None and t_back is not None
-        assert ap.cut_rx > 0 and ap.cut_tx > 0
+        assert ap.link.cut_rx > 0 and ap.link.cut_tx > 0
 
         # Pose stale: STOP within a tick (sent by the service, lost on the way).
         last_pose = max(

@@ -114,7 +114,7 @@ def test_heartbeat_mode_and_arming() -> None:
     assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     assert hb.system_status == M.MAV_STATE_STANDBY
     guided_armed(ap)
-    hb = ap.heartbeat_message()
+    hb = ap.messages.heartbeat()
     assert hb.custom_mode == GUIDED and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     assert hb.system_status == M.MAV_STATE_ACTIVE
     # A refused mode is FAILED (GCS_Common.cpp _set_mode_common).

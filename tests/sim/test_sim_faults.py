@@ -31,8 +31,8 @@ def test_link_drop_cuts_both_ways_then_returns() -> None:
     ap = _with("link_drop@1:1")
     assert run(ap, 0.99)
     out = run(ap, 1.0, setpoint(1.0, 0.0))
-    assert out == [] and ap.cut_rx > 0 and ap.link_cut
-    assert run(ap, 0.2) and not ap.link_cut
+    assert out == [] and ap.link.cut_rx > 0 and ap.link.cut
+    assert run(ap, 0.2) and not ap.link.cut
     assert ap.faults is not None and [w for _, w, _ in ap.faults.log] == ["start", "end"]
 
 
@@ -43,7 +43,7 @@ def test_silent_reboot_and_moving_trigger() -> None:
     assert ap.faults is not None and ap.faults.moving_t is not None
     t_reboot = ap.faults.started("reboot")
     assert t_reboot is not None and abs(t_reboot - ap.faults.moving_t - 0.5) < 0.01
-    assert (ap.mode, ap.armed, ap.link_cut) == (MANUAL, False, True)
+    assert (ap.mode, ap.armed, ap.link.cut) == (MANUAL, False, True)
     assert run(ap, t_reboot + 1.9 - ap.now) == []
     out = run(ap, 0.5)
     pos = [m for m in out if m.get_type() == "LOCAL_POSITION_NED"]
@@ -55,9 +55,9 @@ def test_latency_pose_off_and_lidar_off() -> None:
     for msg_id in (32, 30, 33):  # a controller's streams (Rover sends 1 Hz until asked)
         ap.set_interval(msg_id, 0.1)
     ap.start()
-    assert ap.drain() == [] and ap.tx_delay_s == 0.2
+    assert ap.drain() == [] and ap.link.tx_delay_s == 0.2
     run(ap, 1.5)
-    assert ap.tx_delay_s == 0.0
+    assert ap.link.tx_delay_s == 0.0
     run(ap, 0.5)
     kinds = {m.get_type() for m in run(ap, 0.45)}
     assert not kinds & {"LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT"}
