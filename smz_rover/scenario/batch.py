@@ -19,7 +19,8 @@ from typing import Any
 
 from smz_rover.config import ConfigError, load_config, read_yaml
 from smz_rover.scenario import barn
-from smz_rover.scenario.runner import run_scenario, write_outputs
+from smz_rover.scenario.outputs import write_fleet_outputs, write_outputs
+from smz_rover.scenario.runner import run_scenario
 from smz_rover.world.model import is_fleet_data, load_scenario, parse_fleet
 
 COLUMNS = (
@@ -102,7 +103,7 @@ def _run_fleet_file(
     plot: bool,
     fleet: str | None,
 ) -> dict[str, Any]:
-    from smz_rover.scenario.fleet import batch_summary, run_fleet_compared, write_fleet_outputs
+    from smz_rover.scenario.fleet import batch_summary, run_fleet_compared
 
     spec = parse_fleet(data, str(path))
     enabled = None if fleet is None else fleet == "on"

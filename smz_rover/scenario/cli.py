@@ -15,7 +15,8 @@ from smz_rover.config import ConfigError, load_config, read_yaml
 from smz_rover.scenario import barn
 from smz_rover.scenario.batch import default_jobs, run_batch, scenario_files, totals
 from smz_rover.scenario.outdir import ensure_out_dir
-from smz_rover.scenario.runner import MCAP_FILE, TLOG_FILE, run_scenario, write_outputs
+from smz_rover.scenario.outputs import write_fleet_outputs, write_outputs
+from smz_rover.scenario.runner import MCAP_FILE, TLOG_FILE, run_scenario
 from smz_rover.world.model import is_fleet_data, load_fleet, load_scenario
 
 
@@ -47,7 +48,7 @@ def _delays(items: list[str]) -> dict[str, float]:
 
 
 def _run_fleet(args: argparse.Namespace, path: FsPath) -> int:
-    from smz_rover.scenario.fleet import one_line, run_fleet_compared, write_fleet_outputs
+    from smz_rover.scenario.fleet import one_line, run_fleet_compared
 
     fleet = load_fleet(path)
     base = load_config(args.config) if args.config else None

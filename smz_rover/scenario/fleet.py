@@ -30,41 +30,39 @@ returns until the next barrier (in id order). A state released at tick k is used
 tick k+1, exactly, on any machine under any load: runs are repeatable, and ages are
 those of a network delivering within one tick. ``max_real_time_factor`` optionally
 caps simulated seconds per wall second (off by default; docs/fleet.md).
+
+The clock is ``fleet_clock``, the network ``fleet_network``, the referee (outcomes,
+separations, the result) ``fleet_referee``; the records are ``results``' and the
+files ``outputs``'.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import csv
 import itertools
 import json
 import logging
 import math
-import socket
-import statistics
 import time
-from collections.abc import Awaitable, Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
 from pathlib import Path as FsPath
 from typing import Any
 
 from smz_rover.config import Config, ConfigError, foxglove_available, parse_config
 from smz_rover.core.guidance import Command
 from smz_rover.mavlink.link import MavLink
-from smz_rover.scenario.fleet_security import FleetSecurity
-from smz_rover.scenario.runner import (
-    STILL_FOR_S,
-    STILL_SPEED_M_S,
-    TRAJECTORY_FIELDS,
-    RunResult,
-    TickRow,
-    _cell,
-    _finite,
-    _result,
-    record_tick,
-    run_config,
+from smz_rover.scenario.fleet_clock import Pacing, TickBarrier
+from smz_rover.scenario.fleet_network import FleetView, open_router, rover_config
+from smz_rover.scenario.fleet_referee import (
+    RoverRun,
+    closest_approach,
+    fleet_result,
+    update_outcome,
 )
+from smz_rover.scenario.fleet_security import FleetSecurity
+from smz_rover.scenario.results import FleetResult
+from smz_rover.scenario.runner import STILL_SPEED_M_S, record_tick
 from smz_rover.service.cli import make_telemetry
 from smz_rover.service.daemon import Service
 from smz_rover.service.supervisor import Action, Decision
@@ -72,7 +70,7 @@ from smz_rover.sim.autopilot import Autopilot
 from smz_rover.sim.run import run_sim
 from smz_rover.telemetry.fanout import TelemetryFanout
 from smz_rover.telemetry.publisher import TelemetryPublisher
-from smz_rover.world.model import FleetScenario, Scenario
+from smz_rover.world.model import FleetScenario
 
 log = logging.getLogger(__name__)
 
@@ -81,268 +79,6 @@ log = logging.getLogger(__name__)
 # way costs little (it is not waited for again; ``late_deliveries`` counts it).
 DEFAULT_DELIVERY_WAIT_S = 0.25
 POLL_S = 0.002
-ROUTER_OPEN_ATTEMPTS = 3
-SEPARATION_FIELDS = ("t", "min_distance_m", "min_gap_m", "pair")
-
-
-class FleetAbort(Exception):
-    """The barrier was broken (a simulator failed): the others stop waiting."""
-
-
-class TickBarrier:
-    """A cyclic barrier for ``parties`` simulators; the last to arrive at a tick runs
-    ``on_tick(t)`` (awaited) before anyone is released, so it sees every simulator at
-    the same instant, paused."""
-
-    def __init__(self, parties: int, on_tick: Callable[[float], Awaitable[None]]) -> None:
-        self.parties = parties
-        self._on_tick = on_tick
-        self._arrived = 0
-        self._release: asyncio.Future[None] | None = None
-        self._broken = False
-        self.ticks = 0
-
-    async def wait(self, t: float) -> None:
-        if self._broken:
-            return
-        if self._release is None:
-            self._release = asyncio.get_running_loop().create_future()
-        release = self._release
-        self._arrived += 1
-        if self._arrived < self.parties:
-            await release
-            return
-        try:
-            await self._on_tick(t)
-        except BaseException:
-            self.abort()
-            raise
-        self._arrived = 0
-        self._release = None
-        self.ticks += 1
-        if not release.done():
-            release.set_result(None)
-
-    def abort(self) -> None:
-        """Release everyone now and forever (a simulator ended early or failed)."""
-        self._broken = True
-        if self._release is not None and not self._release.done():
-            self._release.set_result(None)
-
-
-class FleetView:
-    """A service's telemetry as the fleet runner hands it over: everything goes to the
-    real publisher, except that ``neighbours()`` is the snapshot the runner took at the
-    last barrier, once every state released until then had been delivered.
-
-    So the states a service uses at tick k+1 are exactly those its neighbours released
-    up to tick k, whatever zenoh's threads did meanwhile: a run is repeatable, and the
-    age a service sees is that of a network delivering within a tick.
-
-    Which states the publisher has released is its own ``released_stamp``.
-    """
-
-    def __init__(self, inner: TelemetryPublisher) -> None:
-        self.inner = inner
-        self.snapshot: list[dict[str, Any]] = []
-
-    @property
-    def released_stamp(self) -> float:
-        return self.inner.released_stamp
-
-    def start(self) -> bool:
-        return self.inner.start()
-
-    def offer_state(self, state: dict[str, Any]) -> None:
-        self.inner.offer_state(state)
-
-    def offer_ranges(self, points_ne: Any) -> None:
-        self.inner.offer_ranges(points_ne)
-
-    def publish_path(self, polyline_ne: list[tuple[float, float]], closed: bool) -> None:
-        self.inner.publish_path(polyline_ne, closed)
-
-    def event(self, kind: str, text: str, **fields: Any) -> None:
-        self.inner.event(kind, text, **fields)
-
-    def set_status_provider(self, fn: Callable[[], dict[str, Any]]) -> None:
-        self.inner.set_status_provider(fn)
-
-    def neighbours(self) -> list[dict[str, Any]]:
-        return self.snapshot
-
-    def fleet_counters(self) -> dict[str, int]:
-        return self.inner.fleet_counters()
-
-    def close(self) -> None:
-        self.inner.close()
-
-
-@dataclass(frozen=True)
-class Pacing:
-    max_real_time_factor: float | None  # sim s per wall s at most (None: as fast as it goes)
-    delivery_wait_s: float  # wall time a barrier may wait for a due state (0: never)
-
-
-@dataclass
-class RoverRun:
-    """What the runner tracks of one rover while the fleet runs."""
-
-    rover_id: str
-    scenario: Scenario
-    cfg: Config
-    footprint_m: float
-    safety_margin_m: float
-    ap: Autopilot | None = None
-    service: Service | None = None
-    view: FleetView | None = None
-    rows: list[TickRow] = field(default_factory=list)
-    engagements: list[dict[str, float]] = field(default_factory=list)
-    outcome: str | None = None
-    still_since: float = math.inf
-    ages: list[float] = field(default_factory=list)  # telemetry age at arrival (sim s)
-    delay_s: float = 0.0
-    sink: Any = None  # record_dir: this rover's MCAP sink (telemetry/foxglove_sink.py)
-    moving_world: bool = False
-
-
-@dataclass
-class FleetResult:
-    name: str
-    outcome: str  # reached (all) | collision (any) | timeout | stopped
-    fleet_enabled: bool
-    ids: list[str]
-    duration_s: float
-    min_distance_m: float  # centre to centre, over every pair and every instant
-    min_gap_m: float  # minus the pair's footprints: < 0 is a collision
-    min_pair: list[str]
-    min_t: float
-    required_gap_m: float  # B_S of that pair: gap >= this is the fleet's certificate
-    respected: bool  # every pair kept its footprints + B_S
-    collision: dict[str, Any] | None  # between rovers: {t, pair, distance_m}
-    pairs: dict[str, dict[str, float]]  # "a-b" -> min distance, gap, required gap, t
-    telemetry_age_s: dict[str, dict[str, float]]  # per rover: median, p95, max, count
-    inject_delay_s: dict[str, float]
-    sim_time_s: float
-    wall_time_s: float
-    real_time_factor: float
-    max_real_time_factor: float | None
-    delivery_wait_s: float
-    late_deliveries: int  # barriers where a rover's state was still missing after the wait
-    router: str
-    delay: dict[str, Any] | None = None  # degradation vs the same fleet without delay
-    secure: bool = False  # mutual TLS and access control on (fleet_security.py)
-    rovers: list[RunResult] = field(default_factory=list, repr=False)
-    separation: list[tuple[float, float, float, str]] = field(default_factory=list, repr=False)
-
-    def summary(self) -> dict[str, Any]:
-        out: dict[str, Any] = {
-            k: getattr(self, k)
-            for k in self.__dataclass_fields__
-            if k not in ("rovers", "separation")
-        }
-        out["kind"] = "fleet"
-        out["rovers"] = [
-            {"id": rid, **r.summary()} for rid, r in zip(self.ids, self.rovers, strict=True)
-        ]
-        return out
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def open_router(
-    listen: Sequence[str] | None = None,
-    connect: Sequence[str] = (),
-    security: FleetSecurity | None = None,
-) -> tuple[Any, str]:
-    """A zenoh session in router mode, scouting off; returns it and its loopback endpoint.
-
-    With no ``listen`` a free loopback port is picked (and re-picked if another process
-    takes it between the pick and the bind). With ``security``: TLS only, client
-    certificates required, the fleet's access control (scenario/fleet_security.py)."""
-    import zenoh
-
-    last: Exception | None = None
-    for _ in range(ROUTER_OPEN_ATTEMPTS):
-        endpoints = list(listen) if listen else [f"tcp/127.0.0.1:{free_port()}"]
-        conf = zenoh.Config()
-        if security is not None:
-            settings = security.router_settings(endpoints, connect)
-            endpoints = settings["listen/endpoints"]
-            for key, value in settings.items():
-                conf.insert_json5(key, json.dumps(value))
-        else:
-            conf.insert_json5("mode", json.dumps("router"))
-            conf.insert_json5("listen/endpoints", json.dumps(endpoints))
-            if connect:
-                conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-            conf.insert_json5("scouting/multicast/enabled", "false")
-        try:
-            return zenoh.open(conf), endpoints[0]
-        except Exception as exc:  # zenoh.ZError: the port was taken meanwhile
-            last = exc
-            if listen:
-                break
-    raise ConfigError(f"fleet: cannot open the zenoh router: {last}")
-
-
-def rover_config(
-    fleet: FleetScenario,
-    index: int,
-    scenario: Scenario,
-    router: str,
-    *,
-    base: Config | None = None,
-    fleet_enabled: bool | None = None,
-    inject_delay_s: float | None = None,
-    rate_hz: float | None = None,
-    security: FleetSecurity | None = None,
-) -> Config:
-    """Rover ``index``'s service config: the scenario runner's (engaged at once), its
-    id, telemetry as a client of the runner's router (over mutual TLS, with access
-    control, given ``security``), and the fleet switch."""
-    cfg = run_config(scenario, rate_hz, base)
-    data = cfg.model_dump()
-    extras = fleet.rover_extras(index)
-    data["vehicle_id"] = fleet.rovers[index].id
-    data["telemetry"].update(
-        enabled=True,
-        mode="client",
-        connect=[router],
-        listen=[],
-        scouting=False,
-        config_file=None,
-        **extras["telemetry"],
-    )
-    if security is not None:
-        data["telemetry"].update(security.telemetry(fleet.rovers[index].id))
-    if inject_delay_s is not None:
-        data["telemetry"]["inject_delay_s"] = inject_delay_s
-    data["fleet"].update(extras["fleet"])
-    if fleet_enabled is not None:
-        data["fleet"]["enabled"] = fleet_enabled
-    return parse_config(data, f"fleet {fleet.name}: {fleet.rovers[index].id}")
-
-
-def _closest_approach(
-    a0: tuple[float, float],
-    a1: tuple[float, float],
-    b0: tuple[float, float],
-    b1: tuple[float, float],
-) -> tuple[float, float]:
-    """Minimum distance between two points moving linearly from *0 to *1 over one tick,
-    and the fraction of the tick where it occurs: a head-on pair closes 0.2 m per
-    20 Hz tick, too coarse for a separation measured in centimetres."""
-    d0n, d0e = a0[0] - b0[0], a0[1] - b0[1]
-    d1n, d1e = a1[0] - b1[0], a1[1] - b1[1]
-    vn, ve = d1n - d0n, d1e - d0e
-    vv = vn * vn + ve * ve
-    s = 0.0 if vv <= 1e-18 else min(1.0, max(0.0, -(d0n * vn + d0e * ve) / vv))
-    return math.hypot(d0n + s * vn, d0e + s * ve), s
 
 
 async def run_fleet(
@@ -554,7 +290,7 @@ async def _run(
         for p in pairs:
             i, j = p
             if last_pos:
-                d, s = _closest_approach(last_pos[i], pos[i], last_pos[j], pos[j])
+                d, s = closest_approach(last_pos[i], pos[i], last_pos[j], pos[j])
                 when = t - period * (1.0 - s)
             else:
                 d, when = math.dist(pos[i], pos[j]), t
@@ -570,7 +306,7 @@ async def _run(
         last_pos[:] = pos
         separation.append((t, best[0], best[1], best[2]))
         for run in runs:
-            _update_outcome(run, t, timeout)
+            update_outcome(run, t, timeout)
         if collision:
             for rid in collision[0]["pair"]:
                 by_id[rid].outcome = "collision"
@@ -672,7 +408,7 @@ async def _run(
         with contextlib.suppress(Exception):
             subscriber.undeclare()
     wall = time.perf_counter() - wall0
-    return _fleet_result(
+    return fleet_result(
         fleet,
         runs,
         pairs,
@@ -718,167 +454,7 @@ def _recorder(run: RoverRun) -> Callable[[float, Decision, Command | None], None
     return on_tick
 
 
-def _update_outcome(run: RoverRun, t: float, timeout: float) -> None:
-    if run.outcome is not None:
-        return
-    assert run.ap is not None and run.service is not None
-    if run.ap.collision is not None:
-        run.outcome = "collision"
-    elif run.service.reached:
-        run.outcome = "reached"
-    elif t >= timeout:
-        run.outcome = "stopped" if t - run.still_since >= STILL_FOR_S else "timeout"
-
-
-def _age_stats(ages: list[float]) -> dict[str, float]:
-    if not ages:
-        return {"count": 0}
-    ordered = sorted(ages)
-    return {
-        "count": len(ordered),
-        "median": statistics.median(ordered),
-        "p95": ordered[min(len(ordered) - 1, int(0.95 * len(ordered)))],
-        "max": ordered[-1],
-    }
-
-
-def _fleet_result(
-    fleet: FleetScenario,
-    runs: list[RoverRun],
-    pairs: list[tuple[int, int]],
-    pair_min: dict[tuple[int, int], tuple[float, float]],
-    separation: list[tuple[float, float, float, str]],
-    collision: list[dict[str, Any]],
-    t_end: float,
-    wall: float,
-    pacing: Pacing,
-    late_deliveries: int,
-    endpoint: str,
-    baseline: FleetResult | None,
-) -> FleetResult:
-    results = []
-    for run in runs:
-        assert run.ap is not None and run.service is not None
-        # A rover whose run was cut short by a collision between two others: aborted.
-        outcome = run.outcome or ("aborted" if collision else "timeout")
-        run.outcome = outcome
-        results.append(
-            _result(
-                run.scenario,
-                run.cfg,
-                run.service,
-                run.ap,
-                run.rows,
-                run.engagements,
-                outcome,
-                wall,
-                None,
-            )
-        )
-    table: dict[str, dict[str, float]] = {}
-    worst: tuple[float, tuple[int, int]] = (math.inf, pairs[0])
-    respected = True
-    for p in pairs:
-        d, when = pair_min[p]
-        a, b = runs[p[0]], runs[p[1]]
-        footprints = a.footprint_m + b.footprint_m
-        # Each service keeps its own B_S from the other's grown footprint: the pair's
-        # certificate is the smaller of the two.
-        b_s = min(a.safety_margin_m, b.safety_margin_m)
-        table[f"{a.rover_id}-{b.rover_id}"] = {
-            "min_distance_m": d,
-            "min_gap_m": d - footprints,
-            "footprints_m": footprints,
-            "required_gap_m": b_s,
-            "t": when,
-        }
-        respected = respected and d - footprints >= b_s
-        if d - footprints < worst[0]:
-            worst = (d - footprints, p)
-    wp = worst[1]
-    w = table[f"{runs[wp[0]].rover_id}-{runs[wp[1]].rover_id}"]
-    outcomes = [r.outcome for r in runs]
-    if "collision" in outcomes:
-        outcome = "collision"
-    elif all(o == "reached" for o in outcomes):
-        outcome = "reached"
-    elif "timeout" in outcomes:
-        outcome = "timeout"
-    else:
-        outcome = "stopped"
-    sim_time = t_end
-    result = FleetResult(
-        name=fleet.name,
-        outcome=outcome,
-        fleet_enabled=all(r.cfg.fleet.enabled for r in runs),
-        ids=[r.rover_id for r in runs],
-        duration_s=max((r.duration_s for r in results), default=0.0),
-        min_distance_m=w["min_distance_m"],
-        min_gap_m=w["min_gap_m"],
-        min_pair=[runs[wp[0]].rover_id, runs[wp[1]].rover_id],
-        min_t=w["t"],
-        required_gap_m=w["required_gap_m"],
-        respected=respected,
-        collision=collision[0] if collision else None,
-        pairs=table,
-        telemetry_age_s={r.rover_id: _age_stats(r.ages) for r in runs},
-        inject_delay_s={r.rover_id: r.delay_s for r in runs if r.delay_s > 0.0},
-        sim_time_s=sim_time,
-        wall_time_s=wall,
-        real_time_factor=sim_time / wall if wall > 0 else math.inf,
-        max_real_time_factor=pacing.max_real_time_factor,
-        delivery_wait_s=pacing.delivery_wait_s,
-        late_deliveries=late_deliveries,
-        router=endpoint,
-        rovers=results,
-        separation=separation,
-    )
-    if baseline is not None:
-        result.delay = delay_report(result, baseline)
-    return result
-
-
-def delay_report(result: FleetResult, baseline: FleetResult) -> dict[str, Any]:
-    """How much the minimum gap lost to the injected delay (positive = closer)."""
-    return {
-        "injected_s": dict(result.inject_delay_s),
-        "baseline_min_gap_m": baseline.min_gap_m,
-        "min_gap_m": result.min_gap_m,
-        "degradation_m": baseline.min_gap_m - result.min_gap_m,
-        "baseline_min_distance_m": baseline.min_distance_m,
-        "min_distance_m": result.min_distance_m,
-        "baseline_outcome": baseline.outcome,
-        "outcome": result.outcome,
-    }
-
-
 # -- outputs -----------------------------------------------------------------------------
-
-
-def write_fleet_outputs(
-    result: FleetResult, fleet: FleetScenario, out_dir: FsPath, plot: bool = True
-) -> None:
-    """summary.json (the fleet's and each rover's), trajectory-<id>.csv per rover,
-    separation.csv (the closest pair at every tick) and trajectory.png (all rovers)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "summary.json").write_text(
-        json.dumps(_finite(result.summary()), indent=2) + "\n", encoding="utf-8"
-    )
-    for rid, run in zip(result.ids, result.rovers, strict=True):
-        with open(out_dir / f"trajectory-{rid}.csv", "w", newline="", encoding="utf-8") as fh:
-            out = csv.writer(fh)
-            out.writerow(TRAJECTORY_FIELDS)
-            for row in run.rows:
-                out.writerow([_cell(getattr(row, name)) for name in TRAJECTORY_FIELDS])
-    with open(out_dir / "separation.csv", "w", newline="", encoding="utf-8") as fh:
-        out = csv.writer(fh)
-        out.writerow(SEPARATION_FIELDS)
-        for sep in result.separation:
-            out.writerow([_cell(v) for v in sep])
-    if plot:
-        from smz_rover.scenario.plots import plot_fleet
-
-        plot_fleet(fleet, result, out_dir / "trajectory.png")
 
 
 def one_line(result: FleetResult) -> str:

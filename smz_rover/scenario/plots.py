@@ -19,8 +19,7 @@ from smz_rover.world.model import FleetScenario, Obstacle, Scenario
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-    from smz_rover.scenario.fleet import FleetResult
-    from smz_rover.scenario.runner import RunResult
+    from smz_rover.scenario.results import FleetResult, RunResult
 
 FOLLOW = "#1f77b4"
 AVOID = "#d62728"

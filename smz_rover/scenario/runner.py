@@ -10,20 +10,18 @@ guidance tick (the simulator is paused, waiting for the tick's TIMESYNC reply).
 from __future__ import annotations
 
 import asyncio
-import csv
 import itertools
-import json
 import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
 
 from smz_rover.config import Config, foxglove_available, parse_config
 from smz_rover.core.guidance import TARGET_NONE, Command
 from smz_rover.mavlink.protocol import mode_name
+from smz_rover.scenario.results import RunResult, TickRow
 from smz_rover.service.daemon import Service
 from smz_rover.service.supervisor import Action, Decision
 from smz_rover.sim.autopilot import Autopilot
@@ -32,90 +30,10 @@ from smz_rover.world.model import Scenario
 
 log = logging.getLogger(__name__)
 
-TRAJECTORY_FIELDS = (
-    "t",
-    "north",
-    "east",
-    "heading_deg",
-    "u",
-    "r",
-    "w_left",
-    "w_right",
-    "avoiding",
-    "clearance",
-    "action",
-    "mode",
-    "target",
-    "side",
-    "c_oa_north",
-    "c_oa_east",
-    "smz_distance",
-    "cross_track",
-    "s",
-)
 STILL_SPEED_M_S = 0.02
 STILL_FOR_S = 10.0
 TLOG_FILE = "mavlink.tlog"  # every MAVLink frame of the run (mavlogdump.py, MAVExplorer)
 MCAP_FILE = "telemetry.mcap"  # the telemetry in Foxglove's schemas (foxglove-sdk)
-
-
-@dataclass
-class TickRow:
-    t: float
-    north: float
-    east: float
-    heading_deg: float
-    u: float  # actual forward speed from the wheels (simulator)
-    r: float  # actual yaw rate, rad/s, counter-clockwise positive
-    w_left: float  # actual wheel speeds (simulator)
-    w_right: float
-    avoiding: bool
-    clearance: float
-    action: str
-    mode: str
-    target: str
-    side: int
-    c_oa_north: float | None
-    c_oa_east: float | None
-    smz_distance: float | None
-    cross_track: float | None
-    s: float | None
-
-
-@dataclass
-class RunResult:
-    name: str
-    outcome: str  # reached | collision | timeout | stopped
-    duration_s: float
-    min_clearance_m: float
-    max_wheel_ratio: float
-    r_s_m: float
-    y_max_m: float
-    intrusion_bound_m: float
-    max_intrusion_m: float
-    path_length_m: float  # travelled
-    avoid_fraction: float
-    ticks: int
-    late_ticks: int
-    setpoints: int
-    seed: int
-    sim_time_s: float
-    wall_time_s: float
-    real_time_factor: float
-    # Contacts (the simulator latches at the first: 0 or 1 each), told apart by the
-    # rover's own speed then: a moving obstacle driving into a stopped rover is not
-    # the rover's doing (issue 15, passive safety).
-    contacts_moving: int = 0
-    contacts_stopped: int = 0
-    engagements: list[dict[str, float]] = field(default_factory=list)
-    barn: dict[str, Any] | None = None
-    safety_margin_m: float = math.nan  # B_S the service used (the scenario's or --config's)
-    rows: list[TickRow] = field(default_factory=list, repr=False)
-
-    def summary(self) -> dict[str, Any]:
-        data = asdict(self)
-        data.pop("rows")
-        return data
 
 
 Progress = Callable[[float, float], None]  # (sim time, timeout)
@@ -226,7 +144,7 @@ async def run_scenario(
         await svc_task
     wall = time.perf_counter() - wall0
     outcome = ended[0] if ended else ("collision" if ap.collision else "timeout")
-    return _result(scenario, cfg, service, ap, rows, engagements, outcome, wall, seed)
+    return run_result(scenario, cfg, service, ap, rows, engagements, outcome, wall, seed)
 
 
 def _recording(cfg: Config, record_dir: FsPath, max_bytes: int) -> tuple[Config, Any]:
@@ -297,7 +215,7 @@ def record_tick(
     )
 
 
-def _result(
+def run_result(
     scenario: Scenario,
     cfg: Config,
     service: Service,
@@ -342,43 +260,3 @@ def _result(
         safety_margin_m=cfg.guidance.safety_margin_m,
         rows=rows,
     )
-
-
-def write_outputs(
-    result: RunResult, scenario: Scenario, out_dir: FsPath, plot: bool = True
-) -> None:
-    """summary.json, trajectory.csv and (with matplotlib) trajectory.png."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "summary.json").write_text(
-        json.dumps(_finite(result.summary()), indent=2) + "\n", encoding="utf-8"
-    )
-    with open(out_dir / "trajectory.csv", "w", newline="", encoding="utf-8") as fh:
-        out = csv.writer(fh)
-        out.writerow(TRAJECTORY_FIELDS)
-        for row in result.rows:
-            out.writerow([_cell(getattr(row, name)) for name in TRAJECTORY_FIELDS])
-    if plot:
-        from smz_rover.scenario.plots import plot_run
-
-        plot_run(scenario, result, out_dir / "trajectory.png")
-
-
-def _cell(value: object) -> object:
-    if value is None:
-        return ""
-    if isinstance(value, bool):
-        return int(value)
-    if isinstance(value, float):
-        return repr(value)  # full precision: the summary's minimum must match the column
-    return value
-
-
-def _finite(value: Any) -> Any:
-    """JSON has no infinity: non-finite numbers become null."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_finite(v) for v in value]
-    return value

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from smz_rover.scenario.runner import RunResult, run_scenario
+from smz_rover.scenario.results import RunResult
+from smz_rover.scenario.runner import run_scenario
 from smz_rover.world.model import Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2] / "sitl"

@@ -21,7 +21,8 @@ import pytest
 
 from smz_rover.cli import main
 from smz_rover.config import ConfigError
-from smz_rover.scenario.fleet import FleetResult, TickBarrier, run_fleet
+from smz_rover.scenario.fleet import TickBarrier, run_fleet
+from smz_rover.scenario.results import FleetResult
 from smz_rover.world.model import (
     FleetScenario,
     Scenario,
@@ -301,7 +302,7 @@ def test_a_delayed_rover_degrades_the_separation_gracefully(tmp_path: Path) -> N
             f"(without {base.min_gap_m:.3f} m, degraded {d['degradation_m']:.3f} m)"
         )
         if delay == 0.6:
-            from smz_rover.scenario.fleet import write_fleet_outputs
+            from smz_rover.scenario.outputs import write_fleet_outputs
 
             write_fleet_outputs(result, fleet, tmp_path, plot=False)
             summary = json.loads((tmp_path / "summary.json").read_text(encoding="utf-8"))

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from smz_rover.scenario.fleet import FleetResult, run_fleet
+from smz_rover.scenario.fleet import run_fleet
+from smz_rover.scenario.results import FleetResult
 from smz_rover.world.model import load_fleet
 
 FLEET = Path(__file__).resolve().parents[2] / "sitl" / "fleet"

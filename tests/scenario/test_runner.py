@@ -20,7 +20,9 @@ from typing import Any
 import pytest
 
 from smz_rover.cli import main
-from smz_rover.scenario.runner import RunResult, run_scenario, write_outputs
+from smz_rover.scenario.outputs import write_outputs
+from smz_rover.scenario.results import RunResult
+from smz_rover.scenario.runner import run_scenario
 from smz_rover.world.model import Scenario, load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "sitl" / "scenarios"
