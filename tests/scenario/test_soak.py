@@ -31,7 +31,7 @@ from hypothesis import strategies as st
 from matplotlib.path import Path as MplPath
 
 from smz_rover.cli import main
-from smz_rover.scenario import soak
+from smz_rover.scenario import soak, soak_pool
 from smz_rover.sim.world import World
 from smz_rover.world import geometry
 from smz_rover.world.model import Obstacle, load_scenario
@@ -247,7 +247,7 @@ def test_a_failing_run_is_a_crash_with_its_scenario(
     async def broken(*_args: Any, **_kwargs: Any) -> Any:
         raise RuntimeError("service exploded")
 
-    monkeypatch.setattr(soak, "run_scenario", broken)
+    monkeypatch.setattr(soak_pool, "run_scenario", broken)
     row = soak.run_one(5, 2, tmp_path)
     assert row["outcome"] == "crash"
     assert "service exploded" in row["error"]
@@ -257,13 +257,13 @@ def test_a_failing_run_is_a_crash_with_its_scenario(
 def test_an_error_logged_during_a_run_is_a_crash(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    real = soak.run_scenario
+    real = soak_pool.run_scenario
 
     async def noisy(*args: Any, **kwargs: Any) -> Any:
         logging.getLogger("smz_rover.service.test").error("guidance fault")
         return await real(*args, **kwargs)
 
-    monkeypatch.setattr(soak, "run_scenario", noisy)
+    monkeypatch.setattr(soak_pool, "run_scenario", noisy)
     gen = soak.generate(5, 1, timeout_s=2.0)
     row = soak.run_one(5, 1, tmp_path, gen=gen)
     assert row["outcome"] == "crash"
