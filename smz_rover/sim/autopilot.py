@@ -58,6 +58,12 @@ What it mimics of ArduPilot Rover (master), each with the source that shows it:
 - Not simulated: mission upload (denied), RC input, SET_POSITION_TARGET_GLOBAL_INT,
   routing between several autopilot ports (the bridge is either routed through this
   link, wiring (a), or talks to the service on its own link, wiring (c)).
+
+This module holds the modes, arming, the physics step and the message dispatch; the
+rest is in its own module: GUIDED targets, navigation and the attitude controller
+(``guided``), what is sent unasked and when (``emitter``, ``streams``), the messages
+about the vehicle (``messages``), the mission and parameter servers (``servers``) and
+the modelled link that faults cut and delay (``link``).
 """
 
 from __future__ import annotations
@@ -70,7 +76,7 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from smz_rover.sim.emitter import Emitter, Outgoing
+from smz_rover.sim.emitter import Emitter
 from smz_rover.sim.geo import FlatEarth
 from smz_rover.sim.guided import (
     AttitudeControl,
@@ -80,7 +86,7 @@ from smz_rover.sim.guided import (
     position_target,
     turn_towards,
 )
-from smz_rover.sim.link import SimLink
+from smz_rover.sim.link import Outgoing, SimLink
 from smz_rover.sim.messages import Messages
 from smz_rover.sim.modes import AUTO, GUIDED, HOLD, MANUAL, MODES, RTL
 from smz_rover.sim.sensors import RangeSensors

@@ -14,13 +14,12 @@ from typing import Any, Protocol
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from smz_rover.config import SensorsConfig
-from smz_rover.sim.link import SimLink
+from smz_rover.sim.link import Outgoing, SimLink
 from smz_rover.sim.sensors import RangeSensors
 from smz_rover.sim.streams import MessageScheduler
 from smz_rover.sim.vehicle import SkidSteer
 
 MAVLinkMessage = Any  # pymavlink is untyped
-Outgoing = tuple[int, MAVLinkMessage]  # (source component id, message)
 LIDAR_HEARTBEAT_PERIOD_S = 1.0
 _EPS = 1e-9
 
