@@ -254,6 +254,8 @@ class Autopilot:
         )
         self._window_clearance = math.inf  # lowest since take_min_clearance()
         self._footprint = scenario.vehicle.footprint_radius_m
+        self._clearance_key: tuple[int, float, float] | None = None
+        self._clearance = math.inf
 
     # ------------------------------------------------------------------ time
 
@@ -343,7 +345,11 @@ class Autopilot:
     def clearance(self) -> float:
         """World clearance of the vehicle's reference point now (``World.clearance``)."""
         v = self.vehicle
-        return self.world.clearance(v.north, v.east, self.now)
+        key = (self.steps, v.north, v.east)
+        if key != self._clearance_key:  # a truth row's step asks twice
+            self._clearance_key = key
+            self._clearance = self.world.clearance(v.north, v.east, self.now)
+        return self._clearance
 
     def _check_collision(self, clearance: float) -> None:
         v = self.vehicle
