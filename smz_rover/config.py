@@ -2,7 +2,7 @@
 
 Validation uses pydantic (typed fields, ranges, unknown keys refused); every error
 is reported as one line naming the key, the value and the rule. The guidance's own
-admissibility conditions (10) and (18) are checked here too, with their numbers.
+admissibility conditions (10) and (18) (core.admissible) are checked here too.
 """
 
 from __future__ import annotations
@@ -23,15 +23,17 @@ from pydantic import (
     model_validator,
 )
 
+from smz_rover.core.admissible import violation
+from smz_rover.core.autopilot import AutopilotLimits, autopilot_terms
 from smz_rover.core.design import (
     GRAVITY_M_S2,
     DesignReport,
     SensingResponse,
-    autopilot_terms,
     design,
+    lag,
     turn_accel_needed,
 )
-from smz_rover.core.params import AutopilotLimits, Gains, GuidanceParams, Vehicle
+from smz_rover.core.params import Gains, GuidanceParams, Limits, Vehicle
 from smz_rover.core.safety import AutopilotResponse
 
 
@@ -462,7 +464,7 @@ class Config(_Strict):
         g = self.guidance
         if g.lag_s is not None:
             return g.lag_s
-        return self.sensors.period_s + 1.0 / g.rate_hz + g.link_latency_s
+        return lag(self.sensors.period_s, 1.0 / g.rate_hz, g.link_latency_s)
 
     def gains(self) -> Gains:
         g = self.guidance
@@ -472,14 +474,19 @@ class Config(_Strict):
             k_delta=g.k_delta,
             theta_a=math.radians(g.theta_a_deg),
             k2=g.k2,
+            hysteresis_rad=math.radians(g.hysteresis_deg),
+            impact_expiry_s=g.impact_expiry_s,
+        )
+
+    def limits(self) -> Limits:
+        g = self.guidance
+        return Limits(
             cruise_speed_m_s=g.cruise_speed_m_s,
             safety_margin_m=g.safety_margin_m,
             lag_s=self.lag_s,
-            hysteresis_rad=math.radians(g.hysteresis_deg),
             brake_decel_m_s2=g.brake_decel_m_s2,
             goal_tolerance_m=g.goal_tolerance_m,
-            impact_expiry_s=g.impact_expiry_s,
-            limits=self.autopilot.limits(),
+            autopilot=self.autopilot.limits(),
         )
 
     def autopilot_response(self) -> AutopilotResponse:
@@ -510,18 +517,25 @@ class Config(_Strict):
     def design_report(self) -> DesignReport:
         """r_S and the terms behind it for this config (``smz-rover design``)."""
         return design(
-            self.vehicle.core(), self.gains(), self.guidance.y_max_source, self.sensing_response()
+            self.vehicle.core(),
+            self.gains(),
+            self.limits(),
+            self.guidance.y_max_source,
+            self.sensing_response(),
         )
 
     def design_report_with_terms(self) -> DesignReport:
         """The report with the sector and response terms in r_S, whatever the config."""
         sensing = replace(self.sensing_response(), in_r_s=True)
-        return design(self.vehicle.core(), self.gains(), self.guidance.y_max_source, sensing)
+        return design(
+            self.vehicle.core(), self.gains(), self.limits(), self.guidance.y_max_source, sensing
+        )
 
     def guidance_params(self, r_s_m: float) -> GuidanceParams:
         return GuidanceParams(
             self.vehicle.core(),
             self.gains(),
+            self.limits(),
             r_s_m,
             self.autopilot_response(),
             # Off every reading: 3 sigma of noise, and a centimetre, the resolution of
@@ -550,30 +564,11 @@ def foxglove_available() -> bool:
     return True
 
 
-def check_admissible(vehicle: Vehicle, gains: Gains) -> None:
-    """Conditions (10) and (18), with the numbers, as one-line ConfigErrors."""
-    rad, lt, w = vehicle.wheel_radius_m, vehicle.half_track_m, vehicle.wheel_speed_max_rad_s
-    if w <= lt / (4.0 * rad):
-        raise ConfigError(
-            f"vehicle.wheel_speed_max_rad_s = {w:g}: (10) needs w_max > L/(4R) = {lt / (4 * rad):g}"
-        )
-    if gains.cruise_speed_m_s > vehicle.u_max:
-        raise ConfigError(
-            f"guidance.cruise_speed_m_s = {gains.cruise_speed_m_s:g}: (10) needs "
-            f"u_d <= u_max = (R w_max - L/4)/(1 + L/4) = {vehicle.u_max:.4g} m/s"
-        )
-    yaw_max = vehicle.yaw_rate_max
-    if gains.k3 + gains.k_k / 2.0 >= yaw_max:
-        raise ConfigError(
-            f"guidance.k3 = {gains.k3:g}: (10) needs k3 + k_k/2 = {gains.k3 + gains.k_k / 2:g} "
-            f"< (R/L) w_max = {yaw_max:.4g}"
-        )
-    k3_min = gains.k2 * (1.0 + math.pi**2 / 4.0)
-    if not k3_min < gains.k3 < yaw_max:
-        raise ConfigError(
-            f"guidance.k3 = {gains.k3:g}: (18) needs (R/L) w_max = {yaw_max:.4g} > k3 > "
-            f"K_2 (1 + pi^2/4) = {k3_min:.4g} (K_2 = guidance.k2 = {gains.k2:g})"
-        )
+def check_admissible(vehicle: Vehicle, gains: Gains, limits: Limits) -> None:
+    """Conditions (10) and (18) (core.admissible) as a one-line ConfigError."""
+    bad = violation(vehicle, gains.k3, gains.k_k, gains.k2, limits.cruise_speed_m_s)
+    if bad is not None:
+        raise ConfigError(f"{bad.owner}.{bad.parameter} = {bad.value:g}: {bad.rule}")
 
 
 def format_validation_error(err: ValidationError) -> str:
@@ -632,7 +627,7 @@ def parse_config(data: Any, source: str = "config") -> Config:
     except ValidationError as exc:
         raise ConfigError(f"{source}: {format_validation_error(exc)}") from None
     try:
-        check_admissible(cfg.vehicle.core(), cfg.gains())
+        check_admissible(cfg.vehicle.core(), cfg.gains(), cfg.limits())
         check_autopilot(cfg)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None

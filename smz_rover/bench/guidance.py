@@ -10,13 +10,14 @@ import time
 import numpy as np
 
 from smz_rover.core.design import guidance_params
-from smz_rover.core.guidance import Pose, initial_state, step
-from smz_rover.core.params import Gains, Vehicle
+from smz_rover.core.guidance import initial_state, step
+from smz_rover.core.params import Gains, Limits, Vehicle
 from smz_rover.core.path import Path
+from smz_rover.core.records import Pose
 
 
 def run(iterations: int = 50_000) -> dict[str, float]:
-    params = guidance_params(Vehicle(), Gains())
+    params = guidance_params(Vehicle(), Gains(), Limits())
     path = Path([[0, 0], [0, 20], [10, 30], [10, 60]], fillet_radius_m=3.0)
     rng = np.random.default_rng(7)
     bearings = np.concatenate(

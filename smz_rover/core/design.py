@@ -10,7 +10,10 @@ the sensors' angular resolution (``sector_factor``) and the wheels' response
 (``response_margin``); and the safety filter's horizon (``filter_horizon``) sets how
 far the sensors must see:
 
-    r_S = (Y_max + B_S + u_d T_lag + u_d tau) / (1 - 4 sin(h / 2))
+    r_S = (Y_max + B_S + u_d T_lag + u_d tau) / (1 - 4 sin(h / 2))      (``smz_radius``)
+
+T_lag is ``lag``; the service grows r_S and T_lag with the link latency it measures
+(``latency_growth``).
 """
 
 from __future__ import annotations
@@ -19,38 +22,15 @@ import functools
 import math
 from dataclasses import asdict, dataclass
 
+from smz_rover.core.admissible import k3_min, u_max
 from smz_rover.core.angles import wrap
+from smz_rover.core.autopilot import autopilot_terms, cap_turn_rate
 from smz_rover.core.law import saturated_law
-from smz_rover.core.params import AutopilotLimits, Gains, GuidanceParams, Vehicle
+from smz_rover.core.params import Gains, GuidanceParams, Limits
+from smz_rover.core.records import Vehicle
 
 _SIM_DT = 1e-3
 _INCIDENCES = 19  # 0, 5, ..., 90 deg
-
-
-@dataclass(frozen=True, slots=True)
-class AutopilotTerms:
-    """What the autopilot's turn-rate limits add to the design."""
-
-    turn_rate_cap_rad_s: float  # the law's yaw rate is executed up to this
-    turn_response_s: float  # a lag in r_S: reaching a turn rate takes this long
-
-
-def autopilot_terms(vehicle: Vehicle, limits: AutopilotLimits) -> AutopilotTerms:
-    """The yaw-rate cap and the turn-response lag the autopilot imposes.
-
-    The cap: the smaller of (R/L) w_max (both wheels at the limit, opposite ways) and
-    ATC_STR_RAT_MAX. The lag: ATC_STR_ACC_MAX slews the turn rate it is asked for, so a
-    reversal from -cap to +cap takes 2 cap / a; the heading it loses against an instant
-    reversal, 2 cap^2 / a, is that of a pure delay of cap / a at the rate difference
-    2 cap. That delay is driven on old data like the sensing lag: it enters r_S as
-    u_d x cap / a (SPEC 4.5's T_lag term).
-    """
-    cap = vehicle.yaw_rate_max
-    if limits.turn_rate_max_rad_s > 0.0:
-        cap = min(cap, limits.turn_rate_max_rad_s)
-    accel = limits.turn_accel_max_rad_s2
-    response = cap / accel if accel > 0.0 else 0.0
-    return AutopilotTerms(cap, response)
 
 
 GRAVITY_M_S2 = 9.80665  # ArduPilot's GRAVITY_MSS
@@ -79,16 +59,6 @@ def turn_accel_needed(vehicle: Vehicle, cap: float, speed_max: float) -> float:
         if TURN_SPEED_MIN_M_S <= u <= u_top:
             best = max(best, r_at(u) * u)
     return best
-
-
-def cap_turn_rate(u: float, r: float, cap: float) -> tuple[float, float, bool]:
-    """(u, r) with |r| <= cap, scaled along the same curvature r/u (the turn the law
-    wants, driven slower) rather than clipping r alone (a wider turn). Returns
-    (u, r, capped)."""
-    if abs(r) <= cap or not math.isfinite(r):
-        return u, r, False
-    k = cap / abs(r)
-    return u * k, r * k, True
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,6 +114,33 @@ def filter_horizon(
     return seconds, reach
 
 
+def lag(sensor_period_s: float, control_period_s: float, link_latency_s: float) -> float:
+    """T_lag = sensor period + control period + link latency (SPEC 4.5)."""
+    return sensor_period_s + control_period_s + link_latency_s
+
+
+def smz_radius(
+    y_max_m: float, safety_margin_m: float, lag_margin_m: float, response_m: float, factor: float
+) -> float:
+    """r_S = (Y_max + B_S + u_d (T_lag + T_turn) + u_d tau) / (1 - 4 sin(h/2)) (SPEC 4.5,
+    with the turn response, the wheels' lag and the sector width of issue 15)."""
+    return (y_max_m + safety_margin_m + lag_margin_m + response_m) / (1.0 - factor)
+
+
+LATENCY_STEPS_PER_S = 100.0  # the latency excess counts in 10 ms steps: no chatter
+
+
+def latency_growth(
+    r_s_m: float, lag_s: float, cruise_m_s: float, latency_s: float, budget_s: float
+) -> tuple[float, float]:
+    """(r_S, T_lag) for a measured link latency over the ``budget_s`` the design's T_lag
+    counts. More latency is more distance driven on old data: both grow by the excess,
+    rounded up to 10 ms, r_S by u_d x the excess, so the clearance certificate holds
+    for the link there is."""
+    excess = math.ceil(max(latency_s - budget_s, 0.0) * LATENCY_STEPS_PER_S) / LATENCY_STEPS_PER_S
+    return r_s_m + cruise_m_s * excess, lag_s + excess
+
+
 @dataclass(frozen=True, slots=True)
 class DesignReport:
     u_max_m_s: float
@@ -180,20 +177,22 @@ class DesignReport:
         return asdict(self)
 
 
-def intrusion(vehicle: Vehicle, gains: Gains, r_s: float, incidence: float) -> float:
+def intrusion(
+    vehicle: Vehicle, gains: Gains, limits: Limits, r_s: float, incidence: float
+) -> float:
     """Deepest intrusion into a circle of radius r_s, entered at ``incidence`` rad.
 
     The robot starts on the circle (y1 = 0) heading ``incidence`` inwards from the
     tangent, with the obstacle kept on its left (side +1); the law runs with the
     SMZ target (s1 = 0, c = 1/r_S) in continuous time (fine Euler steps).
     """
-    u_d = gains.cruise_speed_m_s
+    u_d = limits.cruise_speed_m_s
     # Centre at the origin, robot at (r_s, 0): the CCW tangent is +y (psi = pi/2).
     x, y = r_s, 0.0
     psi = 0.5 * math.pi + incidence
     c = 1.0 / r_s
     deepest = 0.0
-    cap = autopilot_terms(vehicle, gains.limits).turn_rate_cap_rad_s
+    cap = autopilot_terms(vehicle, limits.autopilot).turn_rate_cap_rad_s
     horizon = 4.0 * math.pi * r_s / max(u_d, 1e-6) + 2.0
     steps = int(horizon / _SIM_DT)
     for _ in range(steps):
@@ -212,9 +211,10 @@ def intrusion(vehicle: Vehicle, gains: Gains, r_s: float, incidence: float) -> f
     return deepest
 
 
-def paper_bound(gains: Gains) -> float:
-    """Eq (21) solved numerically at the worst incidence pi/2 (paper Fig. 4's method)."""
-    u_d, k2, kd = gains.cruise_speed_m_s, gains.k2, gains.k_delta
+def paper_bound(gains: Gains, u_d: float) -> float:
+    """Eq (21) solved numerically at the worst incidence pi/2 (paper Fig. 4's method),
+    at the cruise speed u_d."""
+    k2, kd = gains.k2, gains.k_delta
     y1, deepest, t = 0.0, 0.0, 0.0
     dt = 1e-4
     th0 = 0.5 * math.pi
@@ -232,51 +232,52 @@ def paper_bound(gains: Gains) -> float:
 def design(
     vehicle: Vehicle,
     gains: Gains,
+    limits: Limits,
     y_max_source: str = "closed_loop",
     sensing: SensingResponse = SensingResponse(),
 ) -> DesignReport:
     """r_S = (Y_max + B_S + u_d (T_lag + T_turn) + u_d tau) / (1 - 4 sin(h/2)), with Y_max
     at the r_S it produces (a fixed point) under the autopilot's yaw-rate cap, T_turn its
     turn response."""
-    u_d = gains.cruise_speed_m_s
-    terms = autopilot_terms(vehicle, gains.limits)
+    u_d, b_s = limits.cruise_speed_m_s, limits.safety_margin_m
+    terms = autopilot_terms(vehicle, limits.autopilot)
     turn_margin = u_d * terms.turn_response_s
-    lag_margin = u_d * gains.lag_s + turn_margin
+    lag_margin = u_d * limits.lag_s + turn_margin
     resp = response_margin(u_d, sensing.motor_time_constant_s) if sensing.in_r_s else 0.0
     factor = sector_factor(sensing.sector_half_width_rad) if sensing.in_r_s else 0.0
-    y_paper = paper_bound(gains)
-    r_s = (y_paper + gains.safety_margin_m + lag_margin + resp) / (1.0 - factor)
+    y_paper = paper_bound(gains, u_d)
+    radius = smz_radius(y_paper, b_s, lag_margin, resp, factor)
     y_loop, worst = 0.0, 0.0
     for _ in range(8):  # the circle's curvature 1/r_S feeds back into the intrusion
         y_loop, worst = 0.0, 0.0
         for i in range(_INCIDENCES):
             inc = 0.5 * math.pi * i / (_INCIDENCES - 1)
-            y = intrusion(vehicle, gains, r_s, inc)
+            y = intrusion(vehicle, gains, limits, radius, inc)
             if y > y_loop:
                 y_loop, worst = y, inc
         y_used = y_loop if y_max_source == "closed_loop" else y_paper
-        new_r_s = (y_used + gains.safety_margin_m + lag_margin + resp) / (1.0 - factor)
-        converged = abs(new_r_s - r_s) < 1e-4
-        r_s = new_r_s
+        new_r_s = smz_radius(y_used, b_s, lag_margin, resp, factor)
+        converged = abs(new_r_s - radius) < 1e-4
+        radius = new_r_s
         if converged or y_max_source != "closed_loop":
             break
     y_used = y_loop if y_max_source == "closed_loop" else y_paper
     horizon_s, reach = filter_horizon(
-        u_d, gains.lag_s, sensing.period_s, sensing.decel_m_s2, sensing.motor_time_constant_s
+        u_d, limits.lag_s, sensing.period_s, sensing.decel_m_s2, sensing.motor_time_constant_s
     )
     return DesignReport(
-        u_max_m_s=vehicle.u_max,
+        u_max_m_s=u_max(vehicle),
         k2=gains.k2,
         k3=gains.k3,
-        k3_min=gains.k2 * (1.0 + math.pi**2 / 4.0),
+        k3_min=k3_min(gains.k2),
         k3_max=vehicle.yaw_rate_max,
         y_max_m=y_used,
         y_max_source=y_max_source,
         y_max_closed_loop_m=y_loop,
         y_max_paper_m=y_paper,
         worst_incidence_deg=math.degrees(worst),
-        safety_margin_m=gains.safety_margin_m,
-        lag_s=gains.lag_s,
+        safety_margin_m=b_s,
+        lag_s=limits.lag_s,
         lag_margin_m=lag_margin - turn_margin,
         turn_rate_cap_rad_s=terms.turn_rate_cap_rad_s,
         turn_response_s=terms.turn_response_s,
@@ -284,20 +285,22 @@ def design(
         intrusion_bound_m=y_used + lag_margin + resp,
         sector_half_width_deg=math.degrees(sensing.sector_half_width_rad),
         sector_factor=factor,
-        sector_margin_m=r_s * factor,
+        sector_margin_m=radius * factor,
         motor_time_constant_s=sensing.motor_time_constant_s,
         response_margin_m=resp,
         filter_horizon_s=horizon_s,
         filter_reach_m=reach,
         decel_m_s2=sensing.decel_m_s2,
-        r_s_m=r_s,
-        sensor_range_needed_m=max(2.0 * r_s, reach + gains.safety_margin_m),
-        min_corridor_m=2.0 * r_s,
+        r_s_m=radius,
+        sensor_range_needed_m=max(2.0 * radius, reach + b_s),
+        min_corridor_m=2.0 * radius,
         cruise_speed_m_s=u_d,
     )
 
 
 def guidance_params(
-    vehicle: Vehicle, gains: Gains, y_max_source: str = "closed_loop"
+    vehicle: Vehicle, gains: Gains, limits: Limits, y_max_source: str = "closed_loop"
 ) -> GuidanceParams:
-    return GuidanceParams(vehicle, gains, design(vehicle, gains, y_max_source).r_s_m)
+    return GuidanceParams(
+        vehicle, gains, limits, design(vehicle, gains, limits, y_max_source).r_s_m
+    )

@@ -22,9 +22,8 @@ FloatArray = npt.NDArray[np.float64]
 _EMPTY: FloatArray = np.zeros((0, 2))
 ARC_SPACING_M = 0.05  # between impacts on a neighbour's disc
 MAX_EXTRAPOLATION_S = 2.0  # never dead-reckon further than this, whatever max_age says
-# Review fix: no rover is this big; a larger footprint (a bug or a hostile state) made
-# _disc_arc build ~r/ARC_SPACING_M points in the tick (1e6 m: 1e8 points; 1e308: an
-# OverflowError in math.ceil).
+# No rover is this big: a larger footprint (a bug or a hostile state) would make
+# _disc_arc build ~r/ARC_SPACING_M points in the tick, or overflow math.ceil.
 MAX_FOOTPRINT_M = 100.0
 
 # Following (our addition): behind a rover going the same way, slower.
@@ -115,6 +114,12 @@ def _disc_arc(cx: float, cy: float, radius: float, dx: float, dy: float, dist: f
     return np.stack([cx + radius * np.cos(ang), cy + radius * np.sin(ang)], axis=1)
 
 
+def follow_gap(r_s_m: float, safety_margin_m: float) -> float:
+    """The gap kept behind a rover followed, edge to edge: 2 r_S + B_S, beyond the
+    SMZ's reach (it engages within 2 r_S) by the clearance B_S."""
+    return 2.0 * r_s_m + safety_margin_m
+
+
 def follow_speed(
     x: float,
     y: float,
@@ -131,7 +136,7 @@ def follow_speed(
     the same path it would engage, go round, rejoin the path in front of it... or,
     as on a line, loop behind it again and again. So a rover ahead (within
     FOLLOW_CONE of our heading) moving our way keeps us at ``gap_m`` from its disc
-    (edge to edge; the caller uses 2 r_S + B_S, beyond the SMZ's reach):
+    (edge to edge; the caller uses ``follow_gap``, beyond the SMZ's reach):
     u <= v_along + FOLLOW_GAIN_PER_S (gap - gap_m), never below 0. A rover that
     stops (slower than FOLLOW_MIN_SPEED_M_S) is not followed: the SMZ goes round it.
     A lower u_d only shrinks the SMZ's intrusion, so the certificate still holds.

@@ -3,6 +3,13 @@
 Pure: no I/O, no clocks. Poses and readings are in the planar frame of SPEC
 section 1 (x east, y north, psi counter-clockwise from east; reading bearings
 relative to the heading, positive to the left). The service converts at its boundary.
+
+The step is a pipeline of pure stages, after Nav2's controller server (one
+``computeVelocityCommands(pose, velocity)``, the goal checker apart, a collision
+monitor downstream): path errors and the goal check (core.goal), the speed limit
+(core.speed), the law (core.law), the SMZ target (core.smz), the autopilot's turn-rate
+cap (core.autopilot) and, last, the safety filter (core.safety), which so certifies
+what the autopilot will execute.
 """
 
 from __future__ import annotations
@@ -13,31 +20,28 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
-from smz_rover.core.angles import wrap
-from smz_rover.core.law import saturated_law, wheel_speeds
+from smz_rover.core.autopilot import cap_turn_rate
+from smz_rover.core.goal import PathErrors, goal_check, path_errors
+from smz_rover.core.law import LawOutput, saturated_law, wheel_speeds
 from smz_rover.core.params import GuidanceParams
 from smz_rover.core.path import Path
-from smz_rover.core.safety import SafetyState, Shadows, filter_command, shadows
+from smz_rover.core.records import Pose as Pose
+from smz_rover.core.safety import Filtered, SafetyState, Shadows, filter_command, shadows
 from smz_rover.core.smz import (
+    AvoidanceTarget,
     SmzState,
     avoidance_target,
     confirm_impact,
     engagement,
     update_impact,
 )
+from smz_rover.core.speed import brake_speed, speed_limit
 
 FloatArray = npt.NDArray[np.float64]
 
 TARGET_PATH = "path"
 TARGET_AVOID = "avoid"
 TARGET_NONE = "none"
-
-
-@dataclass(frozen=True, slots=True)
-class Pose:
-    x: float  # east, m
-    y: float  # north, m
-    psi: float  # rad, counter-clockwise from east
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,6 +78,7 @@ class Command:
     filtered: bool = False  # the safety filter changed the request (core.safety)
     certified: bool = True  # False: no command was admissible, the backup went out
     predicted_clearance: float = math.inf  # of the issued command's trajectory
+    turn_capped: bool = False  # the request was slowed to the autopilot's turn-rate cap
 
 
 def initial_state(path: Path, pose: Pose) -> GuidanceState:
@@ -81,81 +86,21 @@ def initial_state(path: Path, pose: Pose) -> GuidanceState:
     return GuidanceState(s=path.closest_s(pose.x, pose.y))
 
 
-def step(
+def smz_target(
     params: GuidanceParams,
-    path: Path,
-    state: GuidanceState,
+    smz: SmzState,
     pose: Pose,
     bearings: FloatArray,
     distances: FloatArray,
     dt: float,
-    rover_from: int | None = None,
-    *,
-    sectors: Shadows | None = None,
-    velocity: tuple[float, float] | None = None,
-    dead_time_s: float | None = None,
-) -> tuple[GuidanceState, Command]:
-    """Advance the guidance by dt seconds. ``bearings``/``distances`` are the readings;
-    those from index ``rover_from`` on are points of other rovers (core.fleet).
-
-    ``sectors``: the readings' shadows for the safety filter (each sector at its own
-    scan's origin and width); without them the filter takes the readings as rays from
-    the current pose. ``velocity``: the rover's (u, r); without it, the last command.
-    ``dead_time_s``: from the pose's instant to the command acting (pose age + link
-    delay); without it, T_lag."""
-    vehicle, gains, r_s = params.vehicle, params.gains, params.r_s_m
+    rover_from: int | None,
+    psi_pf: float,
+    psi_f: float,
+) -> tuple[SmzState, float, AvoidanceTarget | None]:
+    """The SMZ stage: closest impact (4.1), then the engagement test and side (4.2-4.4).
+    Returns the SMZ state, |P - C_OA| and the avoidance target when engaged."""
     x, y, psi = pose.x, pose.y, pose.psi
-
-    # Frenet errors w.r.t. the path target p(s) (SPEC 2).
-    p = path.point(state.s)
-    ct, st = math.cos(p.psi_f), math.sin(p.psi_f)
-    ex, ey = x - p.x, y - p.y
-    s1 = ex * ct + ey * st
-    y1 = -ex * st + ey * ct
-    theta = wrap(psi - p.psi_f)
-
-    # End of an open path: slow down to stop at the last waypoint (SPEC 3).
-    cruise = gains.cruise_speed_m_s
-    smz = state.smz
-    law_s1, law_y1, law_theta, law_psi_f = s1, y1, theta, p.psi_f
-    past_end = False
-    if not path.closed:
-        end = path.point(path.length)
-        tol = gains.goal_tolerance_m
-        # Reached: at the last waypoint, or level with it and within r_S of it once the
-        # virtual target is there (beside it, e.g. after avoiding something at the goal:
-        # the brake below would otherwise hold the rover still for ever, never "reached").
-        # (Within r_S of the end itself: |y1| <= r_S alone took a rover 5 m past the goal,
-        # on the far side of a wall, for "reached" in corridor-narrow.)
-        level = state.s >= path.length and s1 >= -tol and math.hypot(x - end.x, y - end.y) <= r_s
-        reached = state.reached or level or math.hypot(x - end.x, y - end.y) <= tol
-        # Not only the projection on the path: beside the end (avoiding), s + s1 reaches
-        # the length with the rover metres off the path, and a zero cruise froze it there
-        # for ever; so the cross-track error counts too (refines SPEC 3, end of path).
-        # Not the distance to the end: past the end that would drive on, away from it.
-        to_go = max(path.length - (state.s + s1), abs(y1))
-        if state.s >= path.length and s1 > tol:
-            # Past the end (an avoidance carried the rover beyond the goal): the target
-            # cannot move back, and the law only ever drives along the path's direction,
-            # so the rover would creep away. Follow the end's tangent reversed instead
-            # (the same Frenet errors in a frame turned by pi), back to the last waypoint.
-            past_end = True
-            law_s1, law_y1, law_theta, law_psi_f = (
-                -s1,
-                -y1,
-                wrap(theta - math.pi),
-                p.psi_f + math.pi,
-            )
-            to_go = math.hypot(s1, y1)
-        cruise = min(cruise, math.sqrt(2.0 * gains.brake_decel_m_s2 * max(to_go, 0.0)))
-    else:
-        reached = False
-
-    curvature = 0.0 if past_end else p.curvature  # the end's tangent is straight
-    pf = saturated_law(law_s1, law_y1, law_theta, curvature, cruise, vehicle, gains)
-    psi_pf = law_psi_f + pf.delta  # (6)
-
-    # SMZ: closest impact (4.1), then the engagement test and side (4.2-4.4).
+    r_s = params.r_s_m
     if distances.size:
         k = int(np.argmin(distances))
         rover = rover_from is not None and k >= rover_from
@@ -168,49 +113,142 @@ def step(
             smz = update_impact(smz, x, y, psi, float(bearings[k]), float(distances[k]), rover)
     elif smz.c_rover:
         smz = SmzState()  # the rover it was is out of range or stale: nothing is there
+    gains = params.gains
     smz = confirm_impact(
         smz, x, y, psi, bearings, distances, dt, r_s, gains.impact_expiry_s, rover_from
     )
-    smz, dist, phi = engagement(smz, x, y, psi_pf, law_psi_f, r_s, gains.hysteresis_rad)
+    smz, dist, phi = engagement(smz, x, y, psi_pf, psi_f, r_s, gains.hysteresis_rad)
+    if not smz.engaged:
+        return smz, dist, None
+    return smz, dist, avoidance_target(smz, x, y, psi, dist, phi, r_s)
 
-    if smz.engaged:
-        tgt = avoidance_target(smz, x, y, psi, dist, phi, r_s)
-        oa = saturated_law(0.0, tgt.y1, tgt.theta, tgt.curvature, cruise, vehicle, gains)
+
+def certify(
+    params: GuidanceParams,
+    u: float,
+    r: float,
+    pose: Pose,
+    velocity: tuple[float, float],
+    last: SafetyState,
+    sectors: Shadows,
+    dead_time_s: float,
+    dt: float,
+) -> tuple[SafetyState, Filtered, bool]:
+    """The last stages: the autopilot's turn-rate cap, then the safety filter, so that
+    the filter certifies the command the autopilot executes. Returns the filter's state
+    and verdict, and whether the cap slowed the request."""
+    vehicle, cap = params.vehicle, params.turn_rate_cap_rad_s
+    u, r, capped = cap_turn_rate(u, r, cap)
+    safety, filt = filter_command(
+        u,
+        r,
+        (pose.x, pose.y, pose.psi),
+        velocity,
+        last,
+        sectors,
+        params.limits.safety_margin_m,
+        dead_time_s,
+        dt,
+        params.response,
+        # Other yaw rates, when the requested one is blocked: up to the law's turn in
+        # place, k3 tanh(1), and the cap, within the wheel limit |u| + L |r| <= R w_max, (7).
+        (
+            min(params.gains.k3 * math.tanh(1.0), cap),
+            vehicle.wheel_radius_m * vehicle.wheel_speed_max_rad_s,
+            vehicle.half_track_m,
+        ),
+    )
+    return safety, filt, capped
+
+
+def _law(errors: PathErrors, cruise: float, params: GuidanceParams) -> LawOutput:
+    return saturated_law(
+        errors.s1,
+        errors.y1,
+        errors.theta,
+        errors.curvature,
+        cruise,
+        params.vehicle,
+        params.gains,
+    )
+
+
+def step(
+    params: GuidanceParams,
+    path: Path,
+    state: GuidanceState,
+    pose: Pose,
+    bearings: FloatArray,
+    distances: FloatArray,
+    dt: float,
+    rover_from: int | None = None,
+    *,
+    cruise_m_s: float | None = None,
+    follow_m_s: float = math.inf,
+    sectors: Shadows | None = None,
+    velocity: tuple[float, float] | None = None,
+    dead_time_s: float | None = None,
+) -> tuple[GuidanceState, Command]:
+    """Advance the guidance by dt seconds. ``bearings``/``distances`` are the readings;
+    those from index ``rover_from`` on are points of other rovers (core.fleet).
+
+    ``cruise_m_s``: the speed wanted; without it, the design speed u_d of
+    ``params.limits``. ``follow_m_s``: a cap behind another rover (core.fleet).
+    ``sectors``: the readings' shadows for the safety filter (each sector at its own
+    scan's origin and width); without them the filter takes the readings as rays from
+    the current pose. ``velocity``: the rover's (u, r); without it, the last command.
+    ``dead_time_s``: from the pose's instant to the command acting (pose age + link
+    delay); without it, T_lag."""
+    limits, r_s = params.limits, params.r_s_m
+    p = path.point(state.s)
+    errors = path_errors(p, pose)
+    goal = goal_check(path, state.s, pose, errors, state.reached, r_s, limits.goal_tolerance_m)
+    cruise = speed_limit(
+        limits.cruise_speed_m_s if cruise_m_s is None else cruise_m_s,
+        brake_speed(goal.to_go_m, limits.brake_decel_m_s2),
+        follow_m_s,
+    )
+    law = goal.law
+    pf = _law(law, cruise, params)
+    psi_pf = law.psi_f + pf.delta  # (6)
+
+    smz, dist, tgt = smz_target(
+        params, state.smz, pose, bearings, distances, dt, rover_from, psi_pf, law.psi_f
+    )
+    if tgt is not None:
+        oa = saturated_law(
+            0.0, tgt.y1, tgt.theta, tgt.curvature, cruise, params.vehicle, params.gains
+        )
         u, r = oa.u, oa.r
         target, tx, ty = TARGET_AVOID, tgt.x, tgt.y
     else:
         u, r = pf.u, pf.r
         target, tx, ty = TARGET_PATH, p.x, p.y
-    # The certificate (core.safety): the admissible command nearest to the request.
+
     if sectors is None:
         n = distances.shape[0]
-        sectors = shadows(np.full(n, x), np.full(n, y), bearings + psi, np.zeros(n), distances)
-    safety, filt = filter_command(
+        sectors = shadows(
+            np.full(n, pose.x), np.full(n, pose.y), bearings + pose.psi, np.zeros(n), distances
+        )
+    safety, filt, capped = certify(
+        params,
         u,
         r,
-        (x, y, psi),
+        pose,
         velocity if velocity is not None else (state.safety.u, state.safety.r),
         state.safety,
         sectors,
-        gains.safety_margin_m,
-        gains.lag_s if dead_time_s is None else dead_time_s,
+        limits.lag_s if dead_time_s is None else dead_time_s,
         dt,
-        params.response,
-        # Other yaw rates, when the requested one is blocked: up to the law's turn in
-        # place, k3 tanh(1), within the wheel limit |u| + L |r| <= R w_max, (7).
-        (
-            gains.k3 * math.tanh(1.0),
-            vehicle.wheel_radius_m * vehicle.wheel_speed_max_rad_s,
-            vehicle.half_track_m,
-        ),
     )
     u, r = filt.u, filt.r
 
     # The path's virtual target keeps moving meanwhile (paper Fig. 8c), eq (11).
+    s1, theta = errors.s1, errors.theta
     s_next = state.s + (u * math.cos(theta) + pf.k4 * s1) * dt
     if not path.closed:
         s_next = min(max(s_next, 0.0), path.length)
-    w_left, w_right = wheel_speeds(u, r, vehicle)
+    w_left, w_right = wheel_speeds(u, r, params.vehicle)
     command = Command(
         u=u,
         r=r,
@@ -221,7 +259,7 @@ def step(
         target_y=ty,
         s=state.s,
         s1=s1,
-        y1=y1,
+        y1=errors.y1,
         theta=theta,
         delta=pf.delta,
         psi_pf=psi_pf,
@@ -234,8 +272,9 @@ def step(
         filtered=filt.changed,
         certified=filt.certified,
         predicted_clearance=filt.clearance_m,
+        turn_capped=capped,
     )
-    if reached:
+    if goal.reached:
         # Stopped at the end: zero, and the state stays as it was (the target too).
         return GuidanceState(state.s, state.smz, True, SafetyState()), replace(
             command,
@@ -252,5 +291,6 @@ def step(
             smz_distance=math.inf,
             reached=True,
             filtered=False,
+            turn_capped=False,
         )
     return GuidanceState(s_next, smz, False, safety), command

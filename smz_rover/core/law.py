@@ -9,8 +9,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from smz_rover.core.admissible import u_max
 from smz_rover.core.angles import wrap
-from smz_rover.core.params import Gains, Vehicle
+from smz_rover.core.params import Gains
+from smz_rover.core.records import Vehicle
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,7 +48,7 @@ def saturated_law(
     g_r = curvature * math.cos(theta) * one_minus + d_delta * math.sin(theta)  # (9)
     lt = vehicle.half_track_m
     # (9) speed law, clamped at 0: below it the law would ask for reverse (SPEC 3).
-    u = (cruise_speed / vehicle.u_max) * (
+    u = (cruise_speed / u_max(vehicle)) * (
         (vehicle.wheel_radius_m * vehicle.wheel_speed_max_rad_s - lt * (0.25 + f_r * f_r))
         / (1.0 + lt * (0.25 + g_r * g_r))
     )

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from smz_rover.core.guidance import Pose
+from smz_rover.core.records import Pose
 
 FloatArray = npt.NDArray[np.float64]
 

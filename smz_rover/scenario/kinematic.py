@@ -14,9 +14,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from smz_rover.core.angles import heading_ned_to_psi, psi_to_heading_ned
-from smz_rover.core.guidance import GuidanceState, Pose, initial_state, step
+from smz_rover.core.guidance import GuidanceState, initial_state, step
 from smz_rover.core.params import GuidanceParams
 from smz_rover.core.readings import relative, to_world
+from smz_rover.core.records import Pose
 from smz_rover.scenario.model import Scenario
 from smz_rover.sim.world import World
 
@@ -56,10 +57,10 @@ def run_kinematic(
     keep_trajectory: bool = False,
 ) -> KinematicResult:
     cfg = scenario.config()
-    vehicle, gains = cfg.vehicle.core(), cfg.gains()
+    vehicle = cfg.vehicle.core()
     report = cfg.design_report()
     if params is None:
-        params = GuidanceParams(vehicle, gains, report.r_s_m)
+        params = GuidanceParams(vehicle, cfg.gains(), cfg.limits(), report.r_s_m)
     world = World(scenario.world.obstacles)
     path = scenario.build_path()
     max_range = sensor_range_m if sensor_range_m is not None else max(cfg.sensors.max_range_m, 0.0)

@@ -168,7 +168,7 @@ def parse_scenario(
     try:
         sc.build_path()
         cfg = sc.config()
-        check_admissible(cfg.vehicle.core(), cfg.gains())
+        check_admissible(cfg.vehicle.core(), cfg.gains(), cfg.limits())
     except (ValueError, ConfigError) as exc:
         raise ConfigError(f"{source}: {exc}") from None
     return sc

@@ -32,8 +32,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from smz_rover import __version__
 from smz_rover.config import Config, ConfigError, check_admissible, record_path
 from smz_rover.core.angles import psi_to_heading_ned
-from smz_rover.core.design import DesignReport, cap_turn_rate
-from smz_rover.core.fleet import FleetParams, follow_speed, neighbour_impacts
+from smz_rover.core.design import DesignReport, latency_growth
+from smz_rover.core.fleet import FleetParams, follow_gap, follow_speed, neighbour_impacts
 from smz_rover.core.guidance import (
     Command,
     GuidanceState,
@@ -139,7 +139,7 @@ class Service:
         self._hang_after = hang_after_ticks
         self._on_tick = on_tick  # an observer (the scenario runner records each tick)
         vehicle, gains = cfg.vehicle.core(), cfg.gains()
-        check_admissible(vehicle, gains)  # (10) and (18), whoever built the config
+        check_admissible(vehicle, gains, cfg.limits())  # (10) and (18), whoever built the config
         self.design: DesignReport = cfg.design_report()
         self.params = cfg.guidance_params(self.design.r_s_m)
         self.period = 1.0 / cfg.guidance.rate_hz
@@ -616,13 +616,18 @@ class Service:
         # latency is more distance driven on old data: grow r_S by u_d x the excess, in
         # 10 ms steps (no chatter), so the clearance certificate holds for the link we
         # have; passages narrower than the new 2 r_S then stop the rover, as they should.
-        excess = math.ceil(max(self.link_latency_s - budget, 0.0) * 100.0) / 100.0
-        r_s = self.design.r_s_m + self.cfg.guidance.cruise_speed_m_s * excess
+        r_s, lag_s = latency_growth(
+            self.design.r_s_m,
+            self.cfg.lag_s,
+            self.cfg.guidance.cruise_speed_m_s,
+            self.link_latency_s,
+            budget,
+        )
         if r_s != self.params.r_s_m:
             # The SMZ state carries over: C_OA, side and winding do not depend on r_S.
             # The safety filter's dead time grows by the same excess (core.safety).
-            gains = replace(self.params.gains, lag_s=self.cfg.lag_s + excess)
-            self.params = replace(self.params, r_s_m=r_s, gains=gains)
+            limits = replace(self.params.limits, lag_s=lag_s)
+            self.params = replace(self.params, r_s_m=r_s, limits=limits)
             # The sensors must now see 2 r_S of the grown circle ahead, or the rover stops.
             self.blind_ahead = self.cfg.sensors.blind_ahead(2.0 * r_s)
             self.sensors_reach = not self.blind_ahead
@@ -1001,6 +1006,7 @@ class Service:
         pose = self.pose.planar(now)
         points = self.ranges.world_points(now, range_timeout)
         rover_from = None
+        follow = math.inf  # no rover to follow
         params = self.params
         # Review fix: the fleet block is inside the guidance's try, so that a fault in it
         # (e.g. a neighbour's state that overflows core.fleet) stops the rover like any
@@ -1017,14 +1023,11 @@ class Service:
                     rover_from = len(points)
                     points = np.concatenate([points, rovers])
                     # Behind a slower rover going our way: follow it, beyond the SMZ's reach.
-                    cruise = params.gains.cruise_speed_m_s
-                    gap = 2.0 * params.r_s_m + params.gains.safety_margin_m
-                    cap = follow_speed(
+                    cruise = params.limits.cruise_speed_m_s
+                    gap = follow_gap(params.r_s_m, params.limits.safety_margin_m)
+                    follow = follow_speed(
                         pose.x, pose.y, pose.psi, others, stamp, self.fleet, gap, cruise
                     )
-                    if cap < cruise:
-                        gains = replace(params.gains, cruise_speed_m_s=cap)
-                        params = replace(params, gains=gains)
             if self.gstate is None:
                 self.gstate = initial_state(self.path, pose)
             bearings, distances = relative(points, pose)
@@ -1037,6 +1040,7 @@ class Service:
                 distances,
                 self.period,
                 rover_from,
+                follow_m_s=follow,
                 sectors=self._shadows(now, range_timeout, pose, bearings, distances, rover_from),
                 velocity=self.pose.body_velocity(),
                 # The pose is this old, and the command takes up to a round trip to act.
@@ -1055,8 +1059,7 @@ class Service:
         u, r, clipped = within_wheel_limits(cmd.u, cmd.r, self.params.vehicle)
         if clipped:
             self.counters.clipped_setpoints += 1
-        u, r, capped = cap_turn_rate(u, r, self.design.turn_rate_cap_rad_s)
-        if capped:
+        if cmd.turn_capped:
             self.counters.turn_rate_capped += 1
         if cmd.reached:
             self.reached = True  # the core already commands zero

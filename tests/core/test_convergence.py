@@ -10,7 +10,7 @@ import pytest
 from smz_rover.core.angles import wrap
 from smz_rover.core.design import guidance_params
 from smz_rover.core.guidance import Pose, initial_state, step
-from smz_rover.core.params import Gains, Vehicle
+from smz_rover.core.params import Gains, Limits, Vehicle
 from smz_rover.core.path import Path
 
 NO_READINGS = np.zeros(0)
@@ -32,7 +32,7 @@ PATHS = {
 
 
 def _run(path: Path, pose: Pose, seconds: float) -> tuple[list[float], list[float]]:
-    params = guidance_params(Vehicle(), Gains())
+    params = guidance_params(Vehicle(), Gains(), Limits())
     state = initial_state(path, pose)
     x, y, psi = pose.x, pose.y, pose.psi
     dt = 1.0 / RATE_HZ
@@ -73,7 +73,7 @@ def test_beside_the_end_is_reached_not_a_stall() -> None:
     """Level with the last waypoint but off to its side (after avoiding something at
     the goal, say): the end-of-path brake must not hold the rover still for ever."""
     path = Path([[0, 0], [0, 10]])
-    params = guidance_params(Vehicle(), Gains())
+    params = guidance_params(Vehicle(), Gains(), Limits())
     x, y, psi = 9.8, 0.6, 0.0
     state = initial_state(path, Pose(x, y, psi))
     dt = 1.0 / RATE_HZ

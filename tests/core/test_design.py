@@ -7,11 +7,11 @@ import math
 import pytest
 
 from smz_rover.core.design import design, intrusion
-from smz_rover.core.params import Gains, Vehicle
+from smz_rover.core.params import Gains, Limits, Vehicle
 
 
 def test_paper_table1_reference_figures() -> None:
-    report = design(Vehicle(), Gains())
+    report = design(Vehicle(), Gains(), Limits())
     assert report.u_max_m_s == pytest.approx(2.90, abs=0.005)
     assert report.k3_min == pytest.approx(1 + math.pi**2 / 4)
     assert report.k3_max == pytest.approx(0.1 / 0.25 * 10 * math.pi)
@@ -33,20 +33,20 @@ def test_paper_table1_reference_figures() -> None:
 
 def test_certified_bound_covers_every_incidence() -> None:
     """A finer sweep than the design's own never intrudes beyond the certified Y_max."""
-    vehicle, gains = Vehicle(), Gains()
-    report = design(vehicle, gains)
+    vehicle, gains, limits = Vehicle(), Gains(), Limits()
+    report = design(vehicle, gains, limits)
     for i in range(91):
         inc = math.radians(i)
-        assert intrusion(vehicle, gains, report.r_s_m, inc) <= report.y_max_m + 1e-3
+        assert intrusion(vehicle, gains, limits, report.r_s_m, inc) <= report.y_max_m + 1e-3
 
 
 def test_paper_source_uses_eq21() -> None:
-    report = design(Vehicle(), Gains(), "paper")
+    report = design(Vehicle(), Gains(), Limits(), "paper")
     assert report.y_max_m == report.y_max_paper_m
     assert report.r_s_m == pytest.approx(report.y_max_paper_m + 0.5 + 0.32)
 
 
 def test_faster_cruise_needs_a_bigger_zone() -> None:
-    slow = design(Vehicle(), Gains(cruise_speed_m_s=1.0))
-    fast = design(Vehicle(), Gains(cruise_speed_m_s=2.5))
+    slow = design(Vehicle(), Gains(), Limits(cruise_speed_m_s=1.0))
+    fast = design(Vehicle(), Gains(), Limits(cruise_speed_m_s=2.5))
     assert slow.y_max_m < fast.y_max_m and slow.r_s_m < fast.r_s_m

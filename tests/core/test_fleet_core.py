@@ -8,7 +8,7 @@ their age (as the service does over zenoh): no MAVLink, no simulator.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from hypothesis import given, settings
@@ -20,6 +20,7 @@ from smz_rover.core.fleet import (
     ARC_SPACING_M,
     FleetParams,
     Neighbour,
+    follow_gap,
     follow_speed,
     neighbour_impacts,
     predicted_centre,
@@ -149,8 +150,9 @@ def run_fleet(
 ) -> FleetRun:
     """Each leg ([north, east] start, goal) is one rover driving a straight path."""
     cfg = parse_config({"guidance": {"cruise_speed_m_s": u_d}})
-    vehicle, gains = cfg.vehicle.core(), cfg.gains()
-    params = GuidanceParams(vehicle, gains, design(vehicle, gains, "closed_loop").r_s_m)
+    vehicle, gains, limits = cfg.vehicle.core(), cfg.gains(), cfg.limits()
+    r_s = design(vehicle, gains, limits, "closed_loop").r_s_m
+    params = GuidanceParams(vehicle, gains, limits, r_s)
     fp = vehicle.footprint_radius_m
     rovers = []
     for k, (start, goal) in enumerate(legs):
@@ -184,10 +186,11 @@ def run_fleet(
             rover_from = 0 if rule_of_the_road else None  # None: as if seen by a lidar
             cruise = r.u_d
             if follow:
-                gap = 2.0 * params.r_s_m + gains.safety_margin_m
+                gap = follow_gap(params.r_s_m, limits.safety_margin_m)
                 cruise = follow_speed(r.x, r.y, r.psi, others, t, fparams, gap, r.u_d)
-            own = replace(params, gains=replace(gains, cruise_speed_m_s=cruise))
-            r.state, cmd = step(own, r.path, r.state, pose, b, d, dt, rover_from)
+            r.state, cmd = step(
+                params, r.path, r.state, pose, b, d, dt, rover_from, cruise_m_s=cruise
+            )
             r.done = r.done or cmd.reached
             commands.append((0.0, 0.0) if r.done else (cmd.u, cmd.r))
         for r, (u, w) in zip(rovers, commands, strict=True):
@@ -201,7 +204,7 @@ def run_fleet(
                 min_d = min(min_d, math.hypot(a.x - b_.x, a.y - b_.y))
         if all(r.done for r in rovers):
             break
-    needed = 2 * fp + gains.safety_margin_m
+    needed = 2 * fp + limits.safety_margin_m
     return FleetRun([r.done for r in rovers], min_d, needed, [r.loops for r in rovers])
 
 

@@ -7,15 +7,16 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from smz_rover.core.admissible import u_max
 from smz_rover.core.law import saturated_law, wheel_speeds
-from smz_rover.core.params import Gains, Vehicle
+from smz_rover.core.params import Gains, Limits, Vehicle
 
 finite = {"allow_nan": False, "allow_infinity": False}
 
 
 @st.composite
-def admissible(draw: st.DrawFn) -> tuple[Vehicle, Gains]:
-    """Random vehicles and gains satisfying (10) and (18)."""
+def admissible(draw: st.DrawFn) -> tuple[Vehicle, Gains, float]:
+    """Random vehicles, gains and cruise speeds satisfying (10) and (18)."""
     radius = draw(st.floats(0.03, 0.5))
     half_track = draw(st.floats(0.05, 1.0))
     w_max = draw(st.floats(1.05, 40.0)) * max(half_track / (4 * radius), 1.0)
@@ -23,15 +24,14 @@ def admissible(draw: st.DrawFn) -> tuple[Vehicle, Gains]:
     yaw_max = vehicle.yaw_rate_max
     k_k = draw(st.floats(0.01, 2.0)) * yaw_max / 4
     k3 = draw(st.floats(0.01, 0.99)) * (yaw_max - k_k / 2)
-    u_d = draw(st.floats(0.0, 1.0)) * vehicle.u_max
+    u_d = draw(st.floats(0.0, 1.0)) * u_max(vehicle)
     gains = Gains(
         k3=k3,
         k_k=k_k,
         k_delta=draw(st.floats(0.05, 10.0)),
         theta_a=draw(st.floats(0.05, math.pi / 2)),
-        cruise_speed_m_s=u_d,
     )
-    return vehicle, gains
+    return vehicle, gains, u_d
 
 
 @settings(max_examples=3000, deadline=None)
@@ -43,10 +43,10 @@ def admissible(draw: st.DrawFn) -> tuple[Vehicle, Gains]:
     curvature=st.floats(-10.0, 10.0, **finite),
 )
 def test_wheels_never_exceed_w_max(
-    params: tuple[Vehicle, Gains], s1: float, y1: float, theta: float, curvature: float
+    params: tuple[Vehicle, Gains, float], s1: float, y1: float, theta: float, curvature: float
 ) -> None:
-    vehicle, gains = params
-    out = saturated_law(s1, y1, theta, curvature, gains.cruise_speed_m_s, vehicle, gains)
+    vehicle, gains, u_d = params
+    out = saturated_law(s1, y1, theta, curvature, u_d, vehicle, gains)
     w_left, w_right = wheel_speeds(out.u, out.r, vehicle)
     tol = 1e-9 * vehicle.wheel_speed_max_rad_s
     assert abs(w_left) <= vehicle.wheel_speed_max_rad_s + tol
@@ -58,9 +58,9 @@ def test_wheels_never_exceed_w_max(
 
 def test_on_the_path_drives_at_cruise_speed() -> None:
     """Zero error on a straight path: u = u_d and no turn (paper, after eq 11)."""
-    vehicle, gains = Vehicle(), Gains()
-    out = saturated_law(0.0, 0.0, 0.0, 0.0, gains.cruise_speed_m_s, vehicle, gains)
-    assert math.isclose(out.u, gains.cruise_speed_m_s, rel_tol=1e-12)
+    vehicle, gains, u_d = Vehicle(), Gains(), Limits().cruise_speed_m_s
+    out = saturated_law(0.0, 0.0, 0.0, 0.0, u_d, vehicle, gains)
+    assert math.isclose(out.u, u_d, rel_tol=1e-12)
     assert out.r == 0.0
     assert out.s_dot == out.u
 

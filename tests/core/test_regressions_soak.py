@@ -17,7 +17,7 @@ import numpy as np
 
 from smz_rover.core.design import guidance_params
 from smz_rover.core.guidance import GuidanceState, Pose, step
-from smz_rover.core.params import Gains, GuidanceParams, Vehicle
+from smz_rover.core.params import Gains, GuidanceParams, Limits, Vehicle
 from smz_rover.core.path import Path
 from smz_rover.core.smz import SmzState, engagement
 from smz_rover.scenario.kinematic import run_kinematic
@@ -76,7 +76,7 @@ def test_wind_gate_lets_go_when_psi_pf_is_near_psi_f_minus_theta_a() -> None:
 
 def test_beside_the_end_of_the_path_the_rover_still_moves_and_reaches_it() -> None:
     """Level with the last waypoint, 3 m to its side, the target at the end: not stopped."""
-    params = guidance_params(Vehicle(), Gains())
+    params = guidance_params(Vehicle(), Gains(), Limits())
     path = Path([[0.0, 0.0], [0.0, 20.0]])  # [north, east]: due east, 20 m
     x, y, psi = 20.0, -3.0, 0.0
     state = GuidanceState(s=path.length)
@@ -91,7 +91,7 @@ def test_beside_the_end_of_the_path_the_rover_still_moves_and_reaches_it() -> No
         psi += cmd.r * dt
         state, cmd = step(params, path, state, Pose(x, y, psi), NO_READINGS, NO_READINGS, dt)
     assert cmd.reached
-    assert math.hypot(x - 20.0, y) <= params.r_s_m + params.gains.goal_tolerance_m
+    assert math.hypot(x - 20.0, y) <= params.r_s_m + params.limits.goal_tolerance_m
 
 
 def _drive(
@@ -114,7 +114,7 @@ def test_past_the_end_of_the_path_the_rover_comes_back_to_it() -> None:
     """4 m beyond the last waypoint, heading on, away from it (an avoidance carried it
     there): it turns back and reaches the goal, rather than creep away along the
     path's extension, and "reached" is never claimed metres past the goal."""
-    params = guidance_params(Vehicle(), Gains())
+    params = guidance_params(Vehicle(), Gains(), Limits())
     path = Path([[0.0, 0.0], [0.0, 20.0]])  # due east, 20 m
     for y0, psi0 in ((0.0, 0.0), (-1.0, 0.3), (1.5, -0.5)):
         x, y, reached = _drive(params, path, 24.0, y0, psi0, 40.0)

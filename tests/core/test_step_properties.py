@@ -11,11 +11,11 @@ from hypothesis import strategies as st
 
 from smz_rover.core.design import guidance_params
 from smz_rover.core.guidance import GuidanceState, Pose, step
-from smz_rover.core.params import Gains, Vehicle
+from smz_rover.core.params import Gains, Limits, Vehicle
 from smz_rover.core.path import Path
 from smz_rover.core.smz import SmzState
 
-PARAMS = guidance_params(Vehicle(), Gains())
+PARAMS = guidance_params(Vehicle(), Gains(), Limits())
 PATHS = [
     Path([[0, 0], [0, 30]]),
     Path([[0, 0], [0, 10], [10, 10], [10, 0]], fillet_radius_m=0.5, closed=True),

@@ -37,7 +37,8 @@ from svc_harness import (
 )
 
 from smz_rover.config import ConfigError, parse_config
-from smz_rover.core.design import autopilot_terms, cap_turn_rate, design
+from smz_rover.core.autopilot import autopilot_terms, cap_turn_rate
+from smz_rover.core.design import design
 from smz_rover.core.params import Vehicle
 from smz_rover.designtool import as_text, report_for, sensor_warnings
 from smz_rover.mavlink.signing import load_signing_passphrase, passphrase_key
@@ -255,9 +256,9 @@ def test_design_with_ardupilot_defaults_grows_r_s() -> None:
     file's values (720 deg/s = (R/L) w_max, no slew) nothing is added."""
     parm = parse_config({})
     defaults = parse_config({"autopilot": ARDUPILOT_LIMITS})
-    r_parm = design(parm.vehicle.core(), parm.gains()).r_s_m
-    rep = design(defaults.vehicle.core(), defaults.gains())
-    terms = autopilot_terms(Vehicle(), defaults.gains().limits)
+    r_parm = design(parm.vehicle.core(), parm.gains(), parm.limits()).r_s_m
+    rep = design(defaults.vehicle.core(), defaults.gains(), defaults.limits())
+    terms = autopilot_terms(Vehicle(), defaults.limits().autopilot)
     assert terms.turn_rate_cap_rad_s == pytest.approx(math.radians(120.0))
     assert rep.turn_response_s == pytest.approx(1.0)
     assert rep.turn_response_margin_m == pytest.approx(2.0)
