@@ -17,10 +17,11 @@ from smz_rover.core.autopilot import AutopilotLimits
 from smz_rover.core.design import design, lag, latency_growth, smz_radius
 from smz_rover.core.fleet import FleetParams, Neighbour, follow_gap, follow_speed
 from smz_rover.core.goal import GoalStatus, goal_check, path_errors
-from smz_rover.core.guidance import Command, GuidanceState, initial_state, step
+from smz_rover.core.guidance import Command, certify, initial_state, step
 from smz_rover.core.params import Gains, GuidanceParams, Limits, Vehicle
 from smz_rover.core.path import Path
 from smz_rover.core.records import Pose
+from smz_rover.core.safety import SafetyState, point_shadows
 from smz_rover.core.speed import brake_speed, speed_limit
 
 EMPTY = np.zeros(0)
@@ -134,13 +135,24 @@ def test_turn_rate_cap_applies_before_the_filter() -> None:
     assert not uncapped.turn_capped
     # Scaled along the law's curvature: the same turn, slower.
     assert free.u / free.r == pytest.approx(uncapped.u / uncapped.r)
-    # A wall ahead makes the filter search other rates: those stay within the cap too.
-    bearings = np.radians(np.arange(-30.0, 31.0, 5.0))
-    distances = np.full(bearings.shape, 0.9)
-    state = GuidanceState(s=5.0)
-    for _ in range(10):
-        state, cmd = step(params, LINE, state, across, bearings, distances, 0.05)
-        assert abs(cmd.r) <= cap + 1e-12
+    # The filter certifies the capped command: the request goes in capped.
+    wall = point_shadows(5.0, -2.0, np.array([-0.5 * math.pi]), np.array([1.2]))
+    _, filt, capped = certify(params, 2.0, 2.0, across, (0.0, 0.0), SafetyState(), wall, 0.16, 0.05)
+    assert capped
+    assert abs(filt.r) <= cap
+
+
+def test_the_filter_tries_other_turn_rates_only_within_the_cap() -> None:
+    """A rover at 1.5 m/s, a reading 1.2 m dead ahead: the straight request is refused
+    and the filter tries other yaw rates; uncapped it takes a hard one, capped never."""
+    reading = point_shadows(0.0, 0.0, np.array([0.0]), np.array([1.2]))
+    pose, moving = Pose(0.0, 0.0, 0.0), SafetyState(1.5, 0.0)
+    _, free, _ = certify(_params(), 2.0, 0.0, pose, (1.5, 0.0), moving, reading, 0.16, 0.05)
+    assert free.changed and abs(free.r) > 1.0  # another rate: turning past the reading
+    cap = 0.5
+    params = _params(autopilot=AutopilotLimits(turn_rate_max_rad_s=cap))
+    _, held, _ = certify(params, 2.0, 0.0, pose, (1.5, 0.0), moving, reading, 0.16, 0.05)
+    assert held.changed and abs(held.r) <= cap
 
 
 # ---- admissibility (10) and (18) ----------------------------------------------------
