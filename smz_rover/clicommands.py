@@ -10,6 +10,7 @@ import argparse
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from smz_rover.app import run_command
     from smz_rover.scenario.cli import add_scenario_parser
     from smz_rover.scenario.demo import add_demo_parser
     from smz_rover.scenario.soak import add_soak_parser
@@ -20,7 +21,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from smz_rover.telemetry.router import add_fleet_router_parser
 
     add_demo_parser(sub)
-    add_run_parser(sub)
+    add_run_parser(sub).set_defaults(handler=run_command)
     add_sim_parser(sub).set_defaults(handler=sim_command)
     add_scenario_parser(sub)
     add_dashboard_parser(sub)

@@ -11,7 +11,7 @@ publishes to a dashboard in a third process (``smz-rover dashboard``, zenoh over
 message is really encoded, routed and sent.
 
 Measured over ``--seconds`` once the service drives: the tick interval jitter
-|interval - T| (p50, p99, max), the tick's own execution time (``Service._tick``:
+|interval - T| (p50, p99, max), the tick's own execution time (``Service.tick``:
 decision, guidance step, setpoint, telemetry hand-over), the pose-to-setpoint
 latency (``loop_stats.latency_s``), CPU of the service process (the publisher's
 thread included) and the publisher's counters.
@@ -170,7 +170,7 @@ async def _measure(
             driving.set()
 
     service = Service(cfg, telemetry=telemetry, on_tick=on_tick)
-    tick = service._tick
+    tick = service.tick
     tick_ns: list[int] = []
     clock = time.perf_counter_ns
 
@@ -180,7 +180,7 @@ async def _measure(
         if measuring[0]:
             tick_ns.append(clock() - t0)
 
-    service._tick = timed_tick  # type: ignore[method-assign]  # the bench's probe
+    service.tick = timed_tick  # type: ignore[method-assign]  # the bench's probe
     task = asyncio.create_task(service.run())
     try:
         await asyncio.wait_for(driving.wait(), START_TIMEOUT_S)

@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
 
+from smz_rover.app import make_telemetry
 from smz_rover.config import Config, ConfigError, foxglove_available, parse_config
 from smz_rover.core.guidance import Command
 from smz_rover.mavlink.link import MavLink
@@ -66,7 +67,6 @@ from smz_rover.scenario.runner import (
     record_tick,
     run_config,
 )
-from smz_rover.service.cli import make_telemetry
 from smz_rover.service.daemon import Service
 from smz_rover.service.supervisor import Action, Decision
 from smz_rover.sim.autopilot import Autopilot

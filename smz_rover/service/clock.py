@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import heapq
 import itertools
+import logging
 import math
 from collections.abc import Callable
 from typing import Protocol
@@ -113,3 +114,16 @@ class LockstepClock:
             self._now = max(self._now, when)
             callback()
         self._now = t
+
+
+def every(clock: Clock, period: float, fn: Callable[[], None], log: logging.Logger) -> None:
+    """Run ``fn`` every ``period`` s on ``clock``; a failure is logged, never raised."""
+
+    def fire() -> None:
+        try:
+            fn()
+        except Exception:  # a periodic chore must never kill the service
+            log.exception("periodic task %s failed", fn.__name__)
+        clock.call_at(clock.now() + period, fire)
+
+    clock.call_at(clock.now() + period, fire)

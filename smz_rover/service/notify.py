@@ -6,8 +6,10 @@ WATCHDOG=1 from the guidance loop, STATUS= text, STOPPING=1 on the way out.
 
 from __future__ import annotations
 
+import math
 import os
 import socket
+import time
 
 
 class Notifier:
@@ -29,6 +31,7 @@ class Notifier:
         if usec.isdigit() and int(usec) > 0 and (not pid or pid == str(os.getpid())):
             self.watchdog_s = int(usec) / 1e6
         self.sent = 0
+        self._last_watchdog_t = -math.inf
 
     @property
     def enabled(self) -> bool:
@@ -43,6 +46,20 @@ class Notifier:
             return False  # systemd gone or the queue full: never fatal for guidance
         self.sent += 1
         return True
+
+    def watchdog(self, tick_period_s: float) -> None:
+        """Called every tick: WATCHDOG=1 when it is due (systemd's watchdog is on)."""
+        wd = self.watchdog_s
+        if wd is None:
+            return
+        wall = time.monotonic()
+        # Aim at a ping every wd/4, and never more than wd/4 + T/2 apart: with a plain
+        # ">= wd/4" and wd/4 close to the tick period T, a tick that comes a little
+        # early skips a whole period (2T apart), and one jittery tick more crosses
+        # systemd's own "ping at least every WATCHDOG_USEC/2" advice.
+        if wall - self._last_watchdog_t >= max(wd / 4 - tick_period_s / 2, 0.0):
+            self.notify("WATCHDOG=1")
+            self._last_watchdog_t = wall
 
     def close(self) -> None:
         if self._sock is not None:

@@ -202,6 +202,20 @@ class PoseTracker:
         self._attitude_ms: int | None = None
         self._on_reacquired = on_reacquired
 
+    @property
+    def local_gate(self) -> JumpGate:
+        """The jump gate of LOCAL_POSITION_NED (GLOBAL_POSITION_INT has its own)."""
+        return self._local_gate
+
+    @property
+    def global_gate(self) -> JumpGate:
+        return self._global_gate
+
+    @property
+    def local_ms(self) -> int | None:
+        """time_boot_ms of the last position taken."""
+        return self._local_ms
+
     def new_boot(self) -> None:
         """The autopilot restarted: its time_boot_ms starts again; the old one is no
         reference for "time going backwards" any more."""

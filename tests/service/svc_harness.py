@@ -642,7 +642,7 @@ class ServiceRun:
             self.cfg,
             lockstep=self.lockstep,
             telemetry=self.telemetry,
-            on_tick=lambda t, d, c: self.ticks.append(Tick(t, d, c, service.ap_heartbeat_t)),
+            on_tick=lambda t, d, c: self.ticks.append(Tick(t, d, c, service.ap.heartbeat_t)),
         )
         send = service._send_setpoint
 

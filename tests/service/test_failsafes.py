@@ -175,7 +175,7 @@ def test_link_loss_stops_and_restarted_simulator_recovers(tmp_path: Path) -> Non
         assert [sp for sp in sim1.setpoints if sp.t > t_stop], "no stop setpoint sent"
         assert ap1.vehicle.speed < 0.05
         await wait_until(
-            lambda: not service.link_up and svc.ticks[-1].decision.reason == "autopilot link down",
+            lambda: not service.ap.up and svc.ticks[-1].decision.reason == "autopilot link down",
             5.0,
             "the service declaring link loss",
         )
@@ -188,7 +188,7 @@ def test_link_loss_stops_and_restarted_simulator_recovers(tmp_path: Path) -> Non
         )
         await sim2.close()
         await svc.close()
-        assert service.link_up
+        assert service.ap.up
         assert any(sp.motion for sp in sim2.setpoints)
         bad = [sp for sp in sim2.setpoints if not (sp.mode == GUIDED and sp.armed)]
         # Only stops may reach a vehicle that is not GUIDED: the one sent when the new

@@ -29,7 +29,7 @@ from svc_harness import (
     within,
 )
 
-from smz_rover.service.daemon import Service
+from smz_rover.service.latency import LatencyMonitor
 from smz_rover.service.supervisor import Action
 from smz_rover.sim.autopilot import HOLD
 from smz_rover.sim.faults import parse_fault
@@ -59,7 +59,7 @@ async def _run(
 def _measured_latency(svc: ServiceRun) -> float:
     assert svc.service is not None
     period = 1.0 / svc.cfg.guidance.rate_hz
-    latency = svc.service.link_latency_s
+    latency = svc.service.latency.link_latency_s
     assert LATENCY_S - period - EPS <= latency <= LATENCY_S + EPS, latency
     return latency
 
@@ -175,12 +175,12 @@ def test_the_latency_figures_are_what_docs_service_md_says(
         sim, _ = await _run(tmp_path, "u-trap", {}, {}, 90.0)
         return min_clearance(sim)
 
-    def measure_only(self: Service, rtt: float) -> None:
-        self._rtts.append(rtt)
-        self.link_latency_s = min(self._rtts)
+    def measure_only(self: LatencyMonitor, rtt: float) -> None:
+        self.rtts.append(rtt)
+        self.link_latency_s = min(self.rtts)
 
     async def kept() -> float:
-        monkeypatch.setattr(Service, "_on_round_trip", measure_only)
+        monkeypatch.setattr(LatencyMonitor, "on_round_trip", measure_only)
         sim, svc = await _run(tmp_path, "u-trap", {}, {}, 90.0)
         assert svc.service is not None
         assert svc.service.params.r_s_m == svc.service.design.r_s_m  # not grown

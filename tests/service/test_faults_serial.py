@@ -57,13 +57,13 @@ def test_serial_device_disappears_and_reappears(tmp_path: Path) -> None:
         svc = ServiceRun(cfg, lockstep=False)
         service = svc.start()
         transport: list[tuple[float, bool]] = []  # (service time, up)
-        on_state = service._on_transport_state
+        on_state = service.on_transport_state
 
         def record(up: bool) -> None:
             transport.append((service.clock.now(), up))
             on_state(up)
 
-        service._on_transport_state = record  # type: ignore[method-assign]
+        service.on_transport_state = record  # type: ignore[method-assign]
 
         t_unplug = await within(sim.when(_driving, lambda ap: cable.unplug()), 30.0, "driving")
         await wait_until(lambda: any(not up for _, up in transport), 5.0, "the hang-up seen")

@@ -127,17 +127,17 @@ def test_hostile_messages_never_raise_nor_leave_a_bad_setpoint(
 ) -> None:
     service = Service(CFG, lockstep=True)
     link = FakeLink()
-    service.link = link  # type: ignore[assignment]
-    service._load_configured_path()
-    service._schedule_from(0.05)
+    service.ap.link = link  # type: ignore[assignment]
+    service.load_configured_path()
+    service.scheduler.start(service.clock, 0.05)
     # A good start: GUIDED, armed, a pose and a scan, so the service does drive.
     t = 0.0
-    service._on_message(_from_autopilot(_heartbeat(True, 15)))
+    service.on_message(_from_autopilot(_heartbeat(True, 15)))
     for msg, component in stream:
         t += 0.01
         # Time moves on in lockstep only through TIMESYNC: interleave one at times.
-        service._on_message(_from_autopilot(M.MAVLink_timesync_message(0, int(t * 1e9))))
-        service._on_message(_from_autopilot(msg, component))
+        service.on_message(_from_autopilot(M.MAVLink_timesync_message(0, int(t * 1e9))))
+        service.on_message(_from_autopilot(msg, component))
     w_max = CFG.vehicle.wheel_speed_max_rad_s
     radius, half_track = CFG.vehicle.wheel_radius_m, CFG.vehicle.half_track_m
     for msg in link.sent:
@@ -155,10 +155,10 @@ def test_the_harness_drives_on_good_input() -> None:
     """The same harness with sane messages does drive: the property above is not empty."""
     service = Service(CFG, lockstep=True)
     link = FakeLink()
-    service.link = link  # type: ignore[assignment]
-    service._load_configured_path()
-    service._schedule_from(0.05)
-    service._on_message(_from_autopilot(_heartbeat(True, 15)))
+    service.ap.link = link  # type: ignore[assignment]
+    service.load_configured_path()
+    service.scheduler.start(service.clock, 0.05)
+    service.on_message(_from_autopilot(_heartbeat(True, 15)))
     for k in range(1, 41):
         _feed_tick(service, k, 0.0, 0.1 * k)
     moving = [
@@ -201,7 +201,7 @@ def _feed_tick(service: Service, k: int, north: float, east: float) -> None:
     t_ms = 50 * k
     free = [UINT16_MAX - 1] * 72  # > max_distance: nothing seen, in every sector
     if k % 20 == 0:
-        service._on_message(_from_autopilot(_heartbeat(True, 15)))  # the link stays up
+        service.on_message(_from_autopilot(_heartbeat(True, 15)))  # the link stays up
     for msg, comp in (
         (M.MAVLink_local_position_ned_message(t_ms, north, east, 0, 0, 2.0, 0), 1),
         (M.MAVLink_attitude_message(t_ms, 0, 0, math.pi / 2, 0, 0, 0), 1),
@@ -210,7 +210,7 @@ def _feed_tick(service: Service, k: int, north: float, east: float) -> None:
         (M.MAVLink_distance_sensor_message(t_ms, 20, 700, 800, 0, 0, 2, 0), 1),
         (M.MAVLink_timesync_message(0, t_ms * 1_000_000), 1),
     ):
-        service._on_message(_from_autopilot(msg, comp))
+        service.on_message(_from_autopilot(msg, comp))
 
 
 def test_a_genuine_jump_is_reacquired_and_the_rover_stops_meanwhile() -> None:
@@ -220,17 +220,18 @@ def test_a_genuine_jump_is_reacquired_and_the_rover_stops_meanwhile() -> None:
     frame forgotten, the guidance restarted) and it drives again."""
     service = Service(CFG, lockstep=True)
     link = FakeLink()
-    service.link = link  # type: ignore[assignment]
-    service._load_configured_path()
-    service._schedule_from(0.05)
-    service._on_message(_from_autopilot(_heartbeat(True, 15)))
+    service.ap.link = link  # type: ignore[assignment]
+    service.load_configured_path()
+    service.scheduler.start(service.clock, 0.05)
+    service.on_message(_from_autopilot(_heartbeat(True, 15)))
     decisions: list[tuple[int, str, str]] = []
     during: list[Any] = []  # setpoints sent while the jump was being re-acquired
     for k in range(1, 61):
         east = 0.1 * k if k <= 30 else 0.1 * k - 30.0  # the jump at k = 31
         sent = len(link.sent)
         _feed_tick(service, k, 0.0, east)
-        decisions.append((k, service._decision.action.value, service._decision.reason))
+        st = service.status()
+        decisions.append((k, st["decision"], st["reason"]))
         if 31 <= k < 31 + REACQUIRE_MESSAGES - 1:
             assert service.pose.jump_pending, k
             during += [
@@ -293,12 +294,12 @@ def test_a_reboot_during_a_silence_is_a_new_boot_even_if_quicker_than_1_s() -> N
     for silence_s, rebooted in ((0.05, False), (2.5, True)):
         service = Service(CFG, lockstep=True)
         link = FakeLink()
-        service.link = link  # type: ignore[assignment]
+        service.ap.link = link  # type: ignore[assignment]
         service.clock.observe_timesync(1.0)
-        service._on_message(_from_autopilot(_heartbeat(True, 15)))
-        service._observe_boot_time(900)
+        service.on_message(_from_autopilot(_heartbeat(True, 15)))
+        service.observe_boot_time(900)
         service.clock.observe_timesync(1.0 + silence_s)
-        service._observe_boot_time(400)  # 0.5 s "back"
-        assert (service.ap_mode is None) == rebooted, silence_s
+        service.observe_boot_time(400)  # 0.5 s "back"
+        assert (service.ap.mode is None) == rebooted, silence_s
         stops = [m for m in link.sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
         assert (len(stops) == 1 and stops[0].vx == 0.0) == rebooted, silence_s

@@ -357,7 +357,7 @@ def test_record_mcap_without_the_foxglove_sdk_is_one_config_error(tmp_path: Path
     tlog_only = write_config(doc, tmp_path / "tlog.yaml")
     proc = _cli(["check-config", str(tlog_only)], env=hidden)
     assert proc.returncode == 0, proc.stderr
-    imports = "import smz_rover.service.cli, smz_rover.service.daemon"
+    imports = "import smz_rover.app, smz_rover.service.cli, smz_rover.service.daemon"
     code = f"{imports}\nprint('ok')"
     proc = subprocess.run(
         [PY, "-c", code], capture_output=True, text=True, timeout=60, check=False, env=hidden

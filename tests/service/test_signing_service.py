@@ -167,7 +167,7 @@ def test_required_signing_rejects_an_unsigned_or_wrongly_signed_autopilot(
         stats = service.link.stats
         assert stats.rx_msgs == 0, "a frame got through"
         assert set(stats.rx_bad) == {reason}
-        assert not service.link_up and service.counters.setpoints == 0
+        assert not service.ap.up and service.counters.setpoints == 0
         assert service.counters.stops == 0
         assert sim.setpoints == [], "a setpoint reached the autopilot"
         assert all(k.decision.reason == "autopilot link down" for k in svc.ticks)
