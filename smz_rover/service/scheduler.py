@@ -98,7 +98,16 @@ class TickScheduler:
             self._complete_t = now
             self._complete_perf = time.perf_counter()
             self._lock_phase(now)
+            if self._between_windows(now) and self.pose_period() < self.period:
+                # One of the m - 1 poses between the ticks: it moved the phase lock, but
+                # the tick takes the next complete pose, both halves of it anew (not a
+                # new position with this attitude, a pose period old).
+                self._new_position = self._new_attitude = False
+                self._complete_t = self._complete_perf = None
         self.maybe_tick()
+
+    def _between_windows(self, now: float) -> bool:
+        return self.next_tick is not None and now < self.next_tick - self.period / 4
 
     def pose_period(self) -> float:
         """The period the phase error is taken modulo: the pose's, T / m."""

@@ -95,3 +95,21 @@ def test_the_phase_lock_settles_on_one_pose(pose_hz: float, offset: float) -> No
     for t in [poses[-1] + k * period for k in range(1, 41)]:
         _pose(sched, clock, t)
     assert sched.counters.deadline_ticks == deadlines
+
+
+def test_between_the_ticks_a_pose_is_not_kept_for_the_next_one() -> None:
+    """With the pose at twice the tick rate, the tick runs on a pose whose position and
+    attitude both came in its window: a new position with the attitude of the pose
+    between the ticks (25 ms old) does not run it. (Broken on purpose by keeping the
+    flags of the pose between the ticks: the tick runs on the position alone.)"""
+    ticks: list[float] = []
+    sched, clock = _scheduler(40.0, ticks)
+    _pose(sched, clock, T)
+    assert len(ticks) == 1
+    _pose(sched, clock, 1.5 * T)  # between the ticks' windows
+    assert len(ticks) == 1
+    clock.advance_to(2 * T)
+    sched.pose_arrived(2 * T, position=True)
+    assert len(ticks) == 1  # waits for this pose's attitude
+    sched.pose_arrived(2 * T, attitude=True)
+    assert ticks[-1] == pytest.approx(2 * T)
