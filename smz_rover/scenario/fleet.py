@@ -49,6 +49,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path as FsPath
 from typing import Any
 
+from smz_rover.app import make_telemetry
 from smz_rover.config import Config, ConfigError, foxglove_available, parse_config
 from smz_rover.core.guidance import Command
 from smz_rover.mavlink.link import MavLink
@@ -63,7 +64,6 @@ from smz_rover.scenario.fleet_referee import (
 from smz_rover.scenario.fleet_security import FleetSecurity
 from smz_rover.scenario.results import FleetResult
 from smz_rover.scenario.runner import STILL_SPEED_M_S, record_tick
-from smz_rover.service.cli import make_telemetry
 from smz_rover.service.daemon import Service
 from smz_rover.service.supervisor import Action, Decision
 from smz_rover.sim.autopilot import Autopilot

@@ -324,7 +324,7 @@ def test_denied_rate_falls_back_to_one_the_autopilot_takes(tmp_path: Path) -> No
         await sim.close()
         await svc.close()
         assert any("too fast. Increase SCHED_LOOP_RATE" in t for _, t in ap.statustexts)
-        assert service.stream_monitor.denied >= 2
+        assert service.ap.streams.denied >= 2
         assert ap.interval_of(32) == pytest.approx(0.1)  # 10 Hz, accepted
         assert rates["LOCAL_POSITION_NED"] >= 8.0, rates
 
