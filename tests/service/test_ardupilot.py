@@ -580,10 +580,16 @@ def test_end_to_end_as_on_a_real_rover(name: str, limits: str, tmp_path: Path) -
 
     async def main() -> float:
         sim, svc = await _start(sc, tmp_path)
-        for k in range(1, int(sc.timeout_s // 15) + 1):
-            sim.at(15.0 * k, gcs_stream_reset)
+        resets = [15.0 * k for k in range(1, int(sc.timeout_s // 15) + 1)]
+        for t in resets:
+            sim.at(t, gcs_stream_reset)
         ap = await _to_the_end(sim, svc, timeout=sc.timeout_s + 60.0)
-        assert ap.interval_of(132) == pytest.approx(_range_interval_us() * 1e-6)
+        # The rangefinder asked at its rate, and again within a second of each reset
+        # (one at the very end may not have been answered yet).
+        asked = [(t, us) for t, msg_id, us in sim.intervals if msg_id == 132]
+        assert asked and {us for _t, us in asked} == {_range_interval_us()}, asked
+        for t_reset in (t for t in resets if t + 1.0 <= ap.now):
+            assert any(t_reset - EPS <= t <= t_reset + 1.0 for t, _us in asked), t_reset
         return at_goal(ap, sc)
 
     clearance = run_async(main, 300.0)
