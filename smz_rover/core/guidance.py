@@ -33,6 +33,7 @@ from smz_rover.core.smz import (
     avoidance_target,
     confirm_impact,
     engagement,
+    kept_side,
     update_impact,
 )
 from smz_rover.core.speed import brake_speed, speed_limit
@@ -102,14 +103,15 @@ def smz_target(
     x, y, psi = pose.x, pose.y, pose.psi
     r_s = params.r_s_m
     if distances.size:
-        k = int(np.argmin(distances))
+        near = kept_side(smz, x, y, psi, bearings, distances, rover_from)
+        k = int(np.argmin(near))
         rover = rover_from is not None and k >= rover_from
         # Only a reading within 2 r_S becomes C_OA (refines SPEC 4.1, issue 15): a
         # sector's reading sits at the sector's centre, off the obstacle by up to
         # 2 rho sin(h/2), and a far one, kept because later readings are not nearer
         # than it, put a phantom C_OA 0.25 m inside a corridor 2 r_S + 0.3 m wide.
         # Beyond 2 r_S a C_OA cannot engage anyway, (12).
-        if rover or distances[k] < 2.0 * r_s:
+        if rover or near[k] < 2.0 * r_s:
             smz = update_impact(smz, x, y, psi, float(bearings[k]), float(distances[k]), rover)
     elif smz.c_rover:
         smz = SmzState()  # the rover it was is out of range or stale: nothing is there

@@ -18,6 +18,7 @@ from smz_rover.core.angles import unwrap_towards, wrap
 FloatArray = npt.NDArray[np.float64]
 
 HALF_PI = 0.5 * math.pi
+ACROSS_RAD = 0.75 * math.pi  # a reading this far round from C_OA is across the robot
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,6 +71,35 @@ def update_impact(
     ):
         return state
     return _stored(state, x, y, psi, bearing, distance, rover)
+
+
+def kept_side(
+    state: SmzState,
+    x: float,
+    y: float,
+    psi: float,
+    bearings: FloatArray,
+    distances: FloatArray,
+    rover_from: int | None = None,
+) -> FloatArray:
+    """The distances 4.1 may take C_OA from while engaged: a sensor's reading across
+    the robot from C_OA (more than ACROSS_RAD round from it) is inf.
+
+    This is our addition to the paper. The rover keeps the obstacle on one side (4.3)
+    and the wind gate counts its turns (4.4), which holds only while it follows one
+    wall. Between two walls about 2 r_S apart (u-trap with r_S 3.79 m in its 8 m),
+    or at a trap's mouth, both are about r_S away: taking whichever is nearer, C_OA
+    swaps walls, the kept side turns psi_OA round by pi and the wind gate lets go,
+    and the path leads back in. A concave corner turns C_OA by about pi/2 only. The
+    wall across is not needed for safety: the safety filter checks every reading.
+    """
+    if not state.engaged or not state.has_impact or state.c_rover or not distances.size:
+        return distances
+    c = math.atan2(state.c_y - y, state.c_x - x)
+    across = np.abs(np.angle(np.exp(1j * (bearings + psi - c)))) > ACROSS_RAD
+    if rover_from is not None:
+        across[rover_from:] = False  # other rovers: as before (core.fleet)
+    return np.where(across, np.inf, distances)
 
 
 def confirm_impact(

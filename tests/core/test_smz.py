@@ -7,6 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from smz_rover.core.guidance import smz_target
+from smz_rover.core.params import Gains, GuidanceParams, Limits, Vehicle
+from smz_rover.core.records import Pose
 from smz_rover.core.smz import (
     SmzState,
     avoidance_target,
@@ -115,3 +118,39 @@ def test_vanished_impact_expires_and_is_replaced_or_dropped() -> None:
     # A reading within r_S of C_OA confirms it.
     seen = confirm_impact(s, 0.0, 0.0, 0.0, np.array([0.0]), np.array([3.2]), 0.2, R_S, 1.0)
     assert seen.unconfirmed_s == 0.0 and (seen.c_x, seen.c_y) == (3.0, 0.0)
+
+
+def test_engaged_rover_keeps_the_wall_it_follows_between_two_walls() -> None:
+    """Between two walls about 2 r_S apart (u-trap with ArduPilot's limits: 8 m for
+    r_S 3.79 m) a reading of the wall across the robot, a little nearer than the
+    followed one, must not take C_OA while engaged: with the kept side psi_OA would
+    turn round by pi, the wind gate let go, and the path lead back into the trap
+    (test_end_to_end_as_on_a_real_rover[u-trap-ardupilot] circled there). A reading
+    round a concave corner (pi/2 from C_OA) and one of another rover still do.
+    (Broken on purpose, kept_side returning the distances as they are: C_OA moves to
+    the wall across, the rover disengages.)"""
+    vehicle, gains = Vehicle(), Gains()
+    r_s = 3.79
+    params = GuidanceParams(vehicle, gains, Limits(), r_s)
+    # Heading west (pi) along a wall 3.95 m to its right (north), the path east (0):
+    # engaged, side -1, psi_OA west, wound pi away from the path.
+    pose = Pose(7.6, 0.05, math.pi)
+    smz = SmzState(
+        has_impact=True, c_x=7.6, c_y=4.0, c_bearing=-math.pi / 2, engaged=True, side=-1,
+        phi_u=math.pi / 2, psi_oa_u=math.pi,
+    )  # fmt: skip
+    north, south = -math.pi / 2, math.pi / 2  # bearings, heading west
+    bearings = np.array([north, south])
+    distances = np.array([3.95, 3.93])  # the wall across is 2 cm nearer
+    out, _dist, tgt = smz_target(params, smz, pose, bearings, distances, 0.05, None, 0.0, 0.0)
+    assert (out.c_x, out.c_y) == pytest.approx((7.6, 4.0), abs=0.01)
+    assert out.engaged and out.side == -1 and tgt is not None
+    assert tgt.psi_oa == pytest.approx(math.pi, abs=0.05)  # still west, out of the trap
+    # A wall ahead (a concave corner) is taken as before.
+    ahead = smz_target(
+        params, smz, pose, np.array([north, 0.0]), np.array([3.95, 3.0]), 0.05, None, 0.0, 0.0
+    )[0]
+    assert (ahead.c_x, ahead.c_y) == pytest.approx((4.6, 0.05), abs=0.01)
+    # Another rover across is taken as before (core.fleet replaces it every step).
+    rover = smz_target(params, smz, pose, bearings, distances, 0.05, 1, 0.0, 0.0)[0]
+    assert rover.c_rover and rover.c_y == pytest.approx(0.05 - 3.93, abs=0.01)
