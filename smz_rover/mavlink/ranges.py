@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Generic, Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -109,6 +109,37 @@ def decode_obstacle_distance(
 
     Raises ValueError only for a bad ``frame_override`` (a configuration bug).
     """
+    sectors = decode_obstacle_sectors(msg, vehicle_yaw_ned_rad, frame_override, stats)
+    if sectors is None:
+        return _EMPTY, _EMPTY
+    return sectors.bearings, sectors.distances
+
+
+@dataclass(frozen=True, slots=True)
+class Sectors:
+    """One OBSTACLE_DISTANCE decoded: its obstacle sectors, its "nothing seen" sectors
+    (max_distance + 1: free up to max_distance, for a map), each ``half_width_rad``
+    wide (|step| / 2), bearings CCW relative to the heading as everywhere here.
+    ``key``: the message's coverage (angle_offset deg, step deg, sectors read), which
+    tells the parts of a multi-message scan apart (``ScanMerger``)."""
+
+    bearings: FloatArray
+    distances: FloatArray
+    free_bearings: FloatArray
+    half_width_rad: float
+    max_range_m: float
+    time_usec: int
+    key: tuple[float, float, int]
+
+
+def decode_obstacle_sectors(
+    msg: Any,
+    vehicle_yaw_ned_rad: float,
+    frame_override: FrameOverride = None,
+    stats: DecodeStats | None = None,
+) -> Sectors | None:
+    """One OBSTACLE_DISTANCE -> ``Sectors``, or None when the message is unusable
+    (counted in ``stats``); the reading rules of ``decode_obstacle_distance``."""
     if frame_override not in (None, "body", "north"):
         raise ValueError(f"frame_override must be None, 'body' or 'north', not {frame_override!r}")
     try:
@@ -119,16 +150,17 @@ def decode_obstacle_distance(
         lo = float(msg.min_distance)
         hi = float(msg.max_distance)
         frame = msg.frame
+        time_usec = int(getattr(msg, "time_usec", 0))
     except Exception:  # hostile field types of any kind: count, never raise
         _drop(stats, "malformed")
-        return _EMPTY, _EMPTY
+        return None
     if not all(math.isfinite(v) for v in (increment_f, increment, offset, lo, hi)):
         _drop(stats, "non_finite")
-        return _EMPTY, _EMPTY
+        return None
     step = increment_f if increment_f != 0.0 else increment
     if step == 0.0:
         _drop(stats, "increment_zero")
-        return _EMPTY, _EMPTY
+        return None
 
     if frame_override is not None:
         north_aligned = frame_override == "north"
@@ -143,7 +175,7 @@ def decode_obstacle_distance(
         if not math.isfinite(yaw):
             # Without a heading a north-aligned scan cannot be placed around the vehicle.
             _drop(stats, "non_finite")
-            return _EMPTY, _EMPTY
+            return None
 
     # As AP_Proximity_MAV reads it: only the first 360/|step| sectors (rounded, at most
     # the 72 the message has) and never a sector of 0 (no reading), so that a bridge
@@ -159,6 +191,92 @@ def decode_obstacle_distance(
         bearings = _wrap_array(yaw - np.radians(offset + index * step))
         distances = raw[index] / 100.0
         finite = np.isfinite(bearings) & np.isfinite(distances)
+        free_index = np.flatnonzero(np.isfinite(raw) & (raw == hi + 1.0) & (raw != UINT16_MAX))
+        free = _wrap_array(yaw - np.radians(offset + free_index * step))
     if not finite.all():  # only reachable with absurd offsets/steps; stay finite anyway
         bearings, distances = bearings[finite], distances[finite]
-    return bearings.astype(np.float64, copy=False), distances.astype(np.float64, copy=False)
+    free = free[np.isfinite(free)]
+    return Sectors(
+        bearings=bearings.astype(np.float64, copy=False),
+        distances=distances.astype(np.float64, copy=False),
+        free_bearings=free.astype(np.float64, copy=False),
+        half_width_rad=abs(math.radians(step)) / 2.0,
+        max_range_m=hi / 100.0,
+        time_usec=time_usec,
+        key=(round(offset, 3), round(step, 4), sectors),
+    )
+
+
+P = TypeVar("P")
+
+
+@dataclass(frozen=True, slots=True)
+class ScanPart(Generic[P]):
+    """One message of a scan, with what its receiver attached (e.g. the pose it was
+    placed with) and its arrival time."""
+
+    sectors: Sectors
+    payload: P
+    arrival_s: float
+
+
+class ScanMerger(Generic[P]):
+    """The messages of one lidar scan merged into one set of readings.
+
+    OBSTACLE_DISTANCE carries at most 72 sectors; a finer scan (e.g. 360 one-degree
+    sectors) comes as several messages with different ``angle_offset`` and the same
+    ``time_usec``. ArduPilot does not merge them: ``AP_Proximity_MAV``
+    (libraries/AP_Proximity/AP_Proximity_MAV.cpp) resets its whole boundary on every
+    OBSTACLE_DISTANCE (``boundary.reset()`` in ``handle_obstacle_distance_msg``; older
+    versions set every sector back to MAX_DISTANCE), so only the last message's
+    sectors are in its boundary (each sector still goes into its object database); it
+    groups by timestamp only DISTANCE_SENSOR and OBSTACLE_DISTANCE_3D (equal
+    ``time_boot_ms`` arriving within PROXIMITY_TIMESTAMP_MSG_TIMEOUT_MS = 50 ms go into
+    one temporary boundary).
+
+    Here each message is one part of the scan, keyed by its coverage (``Sectors.key``):
+    a message replaces the part of the same coverage at once (no waiting for the rest
+    of its scan: each part keeps its own pose and age), and ``parts`` is the union of
+    the latest part of every coverage no older than ``max_age_s``. A scan is
+    ``complete`` when every part carries the newest ``time_usec``. At most
+    ``max_parts`` coverages are kept (a hostile stream of offsets cannot grow it).
+    """
+
+    def __init__(self, max_parts: int = 16) -> None:
+        self.max_parts = max_parts
+        self._parts: dict[tuple[float, float, int], ScanPart[P]] = {}
+
+    def add(self, sectors: Sectors, payload: P, now: float) -> None:
+        self._parts.pop(sectors.key, None)
+        self._parts[sectors.key] = ScanPart(sectors, payload, now)
+        while len(self._parts) > self.max_parts:
+            oldest = min(self._parts, key=lambda k: self._parts[k].arrival_s)
+            del self._parts[oldest]
+
+    def parts(self, now: float, max_age_s: float) -> list[ScanPart[P]]:
+        """The latest part of each coverage that arrived within ``max_age_s``."""
+        for key in [k for k, p in self._parts.items() if now - p.arrival_s > max_age_s]:
+            del self._parts[key]
+        return list(self._parts.values())
+
+    @property
+    def complete(self) -> bool:
+        """Every part kept belongs to the newest scan (the same ``time_usec``)."""
+        stamps = {p.sectors.time_usec for p in self._parts.values()}
+        return len(stamps) == 1
+
+    def clear(self) -> None:
+        self._parts.clear()
+
+
+def merged(parts: list[ScanPart[P]]) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(bearings, distances, half widths) of the obstacle sectors of every part, in the
+    body frame of each part's own arrival (for readers that need no pose)."""
+    if not parts:
+        return _EMPTY, _EMPTY, _EMPTY
+    b = np.concatenate([p.sectors.bearings for p in parts])
+    d = np.concatenate([p.sectors.distances for p in parts])
+    h = np.concatenate(
+        [np.full(p.sectors.bearings.shape[0], p.sectors.half_width_rad) for p in parts]
+    )
+    return b, d, h

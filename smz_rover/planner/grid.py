@@ -80,11 +80,12 @@ class LocalGrid:
 
     def center_of(self, cells: npt.NDArray[np.int64]) -> FloatArray:
         """(N, 2) array indices -> (N, 2) [north, east] of the cell centres."""
-        return (np.asarray(cells, dtype=np.float64) + np.asarray(self.origin) + 0.5) * self.res
+        c = np.asarray(cells, dtype=np.float64) + np.asarray(self.origin) + 0.5
+        return np.asarray(c * self.res, dtype=np.float64)
 
     def inside(self, cells: npt.NDArray[np.int64]) -> BoolArray:
         c = np.asarray(cells).reshape(-1, 2)
-        return np.all((c >= 0) & (c < self.size), axis=1)
+        return np.asarray(np.all((c >= 0) & (c < self.size), axis=1), dtype=np.bool_)
 
     def recenter(self, center_ne: tuple[float, float], hysteresis_m: float = 0.5) -> bool:
         """Move the window so that it is centred on ``center_ne`` (whole cells); cells

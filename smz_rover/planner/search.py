@@ -8,7 +8,8 @@ and v of length L costs
     L (1 + gain (p(u) + p(v)) / 2),   p = ((prefer - c) / (prefer - block))^2 on [block, prefer]
 
 so that the path is short where there is room and keeps to the middle of a narrow
-passage. Unknown cells are free (optimistic). The graph's structure depends only on
+passage. Unknown cells are free (optimistic). The route is then pulled straight where a
+straight leg costs no more (``_pull``). The graph's structure depends only on
 the grid's size and is built once; each search only fills in the weights and runs
 Dijkstra in compiled code.
 
@@ -44,7 +45,6 @@ class SearchParams:
     prefer_m: float  # no penalty at or above this clearance
     gain: float = 4.0  # weight of the clearance penalty against length
     coarsen: int = 1  # search cells per map cell side
-    simplify_m: float = 0.5  # polyline tolerance, in search cells
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.block_m < self.prefer_m) or not math.isfinite(self.prefer_m):
@@ -52,10 +52,10 @@ class SearchParams:
                 f"planner: block_m = {self.block_m}, prefer_m = {self.prefer_m}: "
                 "need 0 <= block_m < prefer_m"
             )
-        if self.coarsen < 1 or self.gain < 0.0 or self.simplify_m < 0.0:
+        if self.coarsen < 1 or self.gain < 0.0:
             raise ValueError(
-                f"planner: coarsen = {self.coarsen}, gain = {self.gain}, "
-                f"simplify_m = {self.simplify_m}: need coarsen >= 1, gain >= 0, simplify >= 0"
+                f"planner: coarsen = {self.coarsen}, gain = {self.gain}: "
+                "need coarsen >= 1 and gain >= 0"
             )
 
 
@@ -88,9 +88,9 @@ class Plan:
 
 
 @functools.lru_cache(maxsize=4)
-def _structure(n: int) -> tuple[IntArray, IntArray, FloatArray]:
-    """(source, target, length in cells) of every edge of an n x n 8-connected grid,
-    sorted by source (CSR order)."""
+def _structure(n: int) -> tuple[IntArray, IntArray, FloatArray, IntArray]:
+    """(source, target, length in cells, CSR row pointers) of every edge of an n x n
+    8-connected grid, sorted by source (CSR order)."""
     idx = np.arange(n * n, dtype=np.int64).reshape(n, n)
     src, dst, length = [], [], []
     for di, dj in _MOVES:
@@ -101,7 +101,8 @@ def _structure(n: int) -> tuple[IntArray, IntArray, FloatArray]:
         length.append(np.full(a.size, math.hypot(di, dj)))
     s, d, ln = np.concatenate(src), np.concatenate(dst), np.concatenate(length)
     order = np.argsort(s, kind="stable")
-    return s[order], d[order], ln[order]
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(s, minlength=n * n))])
+    return s[order], d[order], ln[order], indptr.astype(np.int64)
 
 
 def coarse_clearance(clearance: FloatArray, k: int) -> FloatArray:
@@ -148,11 +149,14 @@ def plan(
         blocked[start] = False
     span = params.prefer_m - params.block_m
     pen = np.clip((params.prefer_m - flat) / span, 0.0, 1.0) ** 2
-    src, dst, length = _structure(n)
-    weight = length * res * (1.0 + params.gain * 0.5 * (pen[src] + pen[dst]))
-    weight[blocked[src] | blocked[dst]] = np.inf
-    graph = csr_matrix((weight, (src, dst)), shape=(n * n, n * n))
-    dist, pred = dijkstra(graph, directed=True, indices=start, return_predecessors=True)
+    src, dst, length, indptr = _structure(n)
+    node = 1.0 + params.gain * pen
+    node[blocked] = np.inf  # an edge into or out of a forbidden cell costs inf: no edge
+    weight = length * (0.5 * res) * (node[src] + node[dst])
+    graph = csr_matrix((weight, dst, indptr), shape=(n * n, n * n))
+    dist, pred, _ = dijkstra(
+        graph, directed=True, indices=start, return_predecessors=True, min_only=True
+    )
 
     status: Status = "ok"
     target = goal
@@ -169,15 +173,16 @@ def plan(
     while nodes[-1] != start:
         nodes.append(int(pred[nodes[-1]]))
     nodes.reverse()
-    cells = np.array(divmod(np.array(nodes), n)).T
-    pts = corner + (cells + 0.5) * res
+    path_nodes = np.asarray(nodes, dtype=np.int64)
+    cells = np.stack(np.divmod(path_nodes, n), axis=1)
+    kept = cells[_pull(cells, dist[path_nodes], node.reshape(n, n), res)]
+    pts = corner + (kept + 0.5) * res
     pts[0] = start_ne
     if status == "ok":
         pts[-1] = goal_ne
     elif status == "at_goal":
         pts = np.array([start_ne, goal_ne], dtype=np.float64)
-    kept = simplify(pts, params.simplify_m * res)
-    kept = _dedup(kept)
+    kept = _dedup(pts)
     s, cl = clearance_along(clearance, corner_ne, resolution_m, kept, resolution_m)
     return Plan(
         status=status,
@@ -194,35 +199,37 @@ def _dedup(pts: FloatArray) -> FloatArray:
         return pts
     step = np.hypot(*np.diff(pts, axis=0).T)
     keep = np.concatenate([[True], step > 1e-6])
-    return pts[keep]
+    return np.asarray(pts[keep], dtype=np.float64)
 
 
-def simplify(pts: FloatArray, tolerance_m: float) -> FloatArray:
-    """Ramer-Douglas-Peucker: the fewest points whose polyline stays within
-    ``tolerance_m`` of ``pts`` (each split's distances in numpy)."""
-    n = pts.shape[0]
-    if n <= 2:
-        return pts
-    keep = np.zeros(n, dtype=bool)
-    keep[0] = keep[-1] = True
-    stack = [(0, n - 1)]
-    while stack:
-        a, b = stack.pop()
-        if b - a < 2:
-            continue
-        seg = pts[b] - pts[a]
-        rel = pts[a + 1 : b] - pts[a]
-        norm = math.hypot(seg[0], seg[1])
-        if norm > 1e-12:
-            d = np.abs(rel[:, 0] * seg[1] - rel[:, 1] * seg[0]) / norm
-        else:
-            d = np.hypot(rel[:, 0], rel[:, 1])
-        i = int(np.argmax(d))
-        if d[i] > tolerance_m:
-            m = a + 1 + i
-            keep[m] = True
-            stack.extend(((a, m), (m, b)))
-    return pts[keep]
+_PULL_REACH = 400  # search cells: the longest shortcut tried from one vertex
+
+
+def _pull(cells: IntArray, cost: FloatArray, node: FloatArray, res: float) -> IntArray:
+    """Indices of the route's cells kept as vertices: from each vertex, the farthest
+    later cell whose straight segment crosses no forbidden cell and costs no more
+    (node cost x length, sampled every half cell) than the search's route between
+    them. This turns the grid's 8-direction staircase into straight legs without
+    giving up the clearance the cost bought."""
+    m = cells.shape[0]
+    keep = [0]
+    a = 0
+    while a < m - 1:
+        js = np.arange(a + 1, min(m, a + 1 + _PULL_REACH))
+        seg = (cells[js] - cells[a]).astype(np.float64)
+        length = np.hypot(seg[:, 0], seg[:, 1])
+        k = np.ceil(2.0 * length).astype(np.int64) + 1
+        which = np.repeat(np.arange(js.shape[0]), k)
+        first = np.cumsum(k) - k
+        t = (np.arange(int(k.sum())) - np.repeat(first, k)) / np.repeat(k - 1, k)
+        ij = np.rint(cells[a] + seg[which] * t[:, None]).astype(np.int64)
+        sampled = node[ij[:, 0], ij[:, 1]]
+        mean = np.bincount(which, weights=sampled, minlength=js.shape[0]) / k
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(mean) & (mean * length * res <= cost[js] - cost[a] + 1e-9)
+        a = int(js[ok].max()) if ok.any() else a + 1
+        keep.append(a)
+    return np.asarray(keep, dtype=np.int64)
 
 
 def clearance_along(
