@@ -110,8 +110,11 @@ def coarse_clearance(clearance: FloatArray, k: int) -> FloatArray:
     if k == 1:
         return clearance
     n = (clearance.shape[0] // k) * k
-    c = clearance[:n, :n].reshape(n // k, k, n // k, k)
-    return np.asarray(c.min(axis=(1, 3)), dtype=np.float64)
+    out = clearance[0:n:k, 0:n:k].copy()
+    for di in range(k):
+        for dj in range(k):
+            np.minimum(out, clearance[di:n:k, dj:n:k], out=out)
+    return out
 
 
 def plan(
@@ -145,7 +148,7 @@ def plan(
         # through cells near it that are no closer to an obstacle than it is.
         ii, jj = np.divmod(np.arange(n * n), n)
         near = np.hypot(ii - si, jj - sj) * res <= params.block_m
-        blocked = blocked & ~(near & (flat >= flat[start] - res))
+        blocked = blocked & ~(near & (flat >= flat[start]))
         blocked[start] = False
     span = params.prefer_m - params.block_m
     pen = np.clip((params.prefer_m - flat) / span, 0.0, 1.0) ** 2

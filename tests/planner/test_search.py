@@ -11,7 +11,14 @@ from hypothesis import strategies as st
 
 from smz_rover.core.path import Path
 from smz_rover.planner.grid import LocalGrid
-from smz_rover.planner.search import Plan, SearchParams, clearance_along, leg_goal, plan
+from smz_rover.planner.search import (
+    Plan,
+    SearchParams,
+    clearance_along,
+    coarse_clearance,
+    leg_goal,
+    plan,
+)
 
 RES = 0.05
 BLOCK = 0.4  # footprint + margin
@@ -175,3 +182,12 @@ def test_leg_goal_is_the_end_inside_the_window_or_where_the_path_leaves_it() -> 
     assert goal[1] == pytest.approx(0.0, abs=1e-9)
     assert 5.4 <= goal[0] <= 5.5  # the last sample inside the inset window
     assert leg_goal(long, 2.0, window, 0.5)[0] == pytest.approx(goal[0], abs=0.1)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 1000), k=st.integers(1, 4))
+def test_the_coarse_grid_takes_each_blocks_lowest_clearance(seed: int, k: int) -> None:
+    c = np.random.default_rng(seed).random((24, 24))
+    n = (24 // k) * k
+    ref = c[:n, :n].reshape(n // k, k, n // k, k).min(axis=(1, 3))
+    assert np.array_equal(coarse_clearance(c, k), ref)
