@@ -25,11 +25,12 @@ def state_at(grid: LocalGrid, ne: tuple[float, float]) -> str:
 def test_a_hit_occupies_its_cell_and_frees_the_ray_only() -> None:
     g = LocalGrid(12.0, RES, center_ne=(0.0, 0.0))
     c = RES / 2.0  # on cell centres
-    g.insert((c, c), np.array([[3.0 + c, c]]), half_width_rad=math.radians(0.5))
+    g.insert((c, c), np.array([[3.0 + c - 0.02, c]]), half_width_rad=math.radians(0.5))
     assert state_at(g, (3.0 + c, c)) == "occupied"
     for north in (0.5, 1.5, 2.5, 2.9):
         assert state_at(g, (north + c, c)) == "free", north
     assert state_at(g, (3.5, c)) == "unknown"  # beyond the hit: shadow
+    assert state_at(g, (3.0 + c + RES, c)) == "unknown"  # the very next cell too
     assert state_at(g, (1.5, 1.0)) == "unknown"  # beside the ray
     assert int(g.occupied().sum()) == 1
 
@@ -46,9 +47,11 @@ def test_a_sector_frees_its_whole_cone() -> None:
 
 def test_nothing_seen_frees_without_occupying() -> None:
     g = LocalGrid(12.0, RES)
-    g.insert((0.0, 0.0), np.zeros((0, 2)), np.array([[0.0, -5.0]]), math.radians(0.5))
+    c = RES / 2.0
+    g.insert((c, c), np.zeros((0, 2)), np.array([[c, c - 4.98]]), math.radians(0.5))
     assert not g.occupied().any()
-    assert state_at(g, (0.0, -4.0)) == "free"
+    assert state_at(g, (c, c - 4.0)) == "free"
+    assert state_at(g, (c, c - 5.0)) == "unknown"  # the end's own cell: not beyond
 
 
 def test_decay_fades_a_cell_back_to_unknown() -> None:
@@ -78,9 +81,18 @@ def test_an_obstacle_that_leaves_is_cleared_by_the_rays_through_it() -> None:
 
 def test_the_hit_cell_wins_over_rays_crossing_it_in_the_same_scan() -> None:
     g = LocalGrid(12.0, RES)
-    # Two readings along the same line: the nearer one's cell is crossed by the other's ray.
-    g.insert((0.0, 0.0), np.array([[2.0, 0.0], [4.0, 0.0]]))
-    assert state_at(g, (2.0, 0.0)) == "occupied"
+    # From two places in one scan: the ray from B to (4, 1) crosses A's hit at (2, 0).
+    c = RES / 2.0
+    a, b = (c, c), (c, c - 1.0)
+    rows = np.array(
+        [
+            [a[0], a[1], 0.0, 0.0, 2.0, 1.0],
+            [b[0], b[1], math.atan2(2.0, 4.0), 0.0, math.hypot(2.0, 4.0), 1.0],
+        ]
+    )
+    g.insert_sectors(rows)
+    assert state_at(g, (2.0 + c, c)) == "occupied"
+    assert state_at(g, (1.0 + c, c - 0.5)) == "free"  # on B's ray
 
 
 def world_cells(g: LocalGrid) -> set[tuple[int, int]]:
