@@ -211,25 +211,24 @@ _PULL_REACH = 400  # search cells: the longest shortcut tried from one vertex
 def _pull(cells: IntArray, cost: FloatArray, node: FloatArray, res: float) -> IntArray:
     """Indices of the route's cells kept as vertices: from each vertex, the farthest
     later cell whose straight segment crosses no forbidden cell and costs no more
-    (node cost x length, sampled every half cell) than the search's route between
+    (node cost x length, sampled at least every half cell) than the search's route between
     them. This turns the grid's 8-direction staircase into straight legs without
     giving up the clearance the cost bought."""
     m = cells.shape[0]
     keep = [0]
     a = 0
+    pos = cells.astype(np.float64)
     while a < m - 1:
         js = np.arange(a + 1, min(m, a + 1 + _PULL_REACH))
-        seg = (cells[js] - cells[a]).astype(np.float64)
+        seg = pos[js] - pos[a]
         length = np.hypot(seg[:, 0], seg[:, 1])
-        k = np.ceil(2.0 * length).astype(np.int64) + 1
-        which = np.repeat(np.arange(js.shape[0]), k)
-        first = np.cumsum(k) - k
-        t = (np.arange(int(k.sum())) - np.repeat(first, k)) / np.repeat(k - 1, k)
-        ij = np.rint(cells[a] + seg[which] * t[:, None]).astype(np.int64)
-        sampled = node[ij[:, 0], ij[:, 1]]
-        mean = np.bincount(which, weights=sampled, minlength=js.shape[0]) / k
+        t = np.linspace(0.0, 1.0, int(2.0 * length.max()) + 2)
+        # (candidates, samples) cells along each candidate leg, evenly spaced on it.
+        ii = np.rint(pos[a, 0] + np.outer(seg[:, 0], t)).astype(np.int64)
+        jj = np.rint(pos[a, 1] + np.outer(seg[:, 1], t)).astype(np.int64)
+        mean = node[ii, jj].mean(axis=1)
         with np.errstate(invalid="ignore"):
-            ok = np.isfinite(mean) & (mean * length * res <= cost[js] - cost[a] + 1e-9)
+            ok = mean * length * res <= cost[js] - cost[a] + 1e-9  # inf (forbidden): False
         a = int(js[ok].max()) if ok.any() else a + 1
         keep.append(a)
     return np.asarray(keep, dtype=np.int64)
