@@ -191,3 +191,13 @@ def test_the_coarse_grid_takes_each_blocks_lowest_clearance(seed: int, k: int) -
     n = (24 // k) * k
     ref = c[:n, :n].reshape(n // k, k, n // k, k).min(axis=(1, 3))
     assert np.array_equal(coarse_clearance(c, k), ref)
+
+
+def test_straightening_keeps_the_clearance_the_cost_bought() -> None:
+    # A wall ending 0.5 m from the straight line start-goal: inside the penalty band
+    # (0.4 .. 0.8 m); the route swings out, and the straight legs must not cut back.
+    g = walls([((0.0, -6.0), (0.0, -0.5))])
+    p = run(g, (-3.0, 0.0), (3.0, 0.0))
+    assert p.status == "ok"
+    assert p.clearance_m.min() >= 0.65
+    assert p.length_m <= 6.0 * 1.02
