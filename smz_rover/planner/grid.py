@@ -234,3 +234,16 @@ class LocalGrid:
             return np.full(occ.shape, self.size * self.res * math.sqrt(2.0))
         dist = ndimage.distance_transform_edt(~occ) * self.res
         return np.asarray(np.maximum(dist - self.res / math.sqrt(2.0), 0.0), dtype=np.float64)
+
+
+def sector_rows_ne(planar_rows: FloatArray, hit: bool = True) -> FloatArray:
+    """The service's sector rows (``service.sensing``: origin x east, origin y north,
+    bearing planar CCW from east, half width, distance) as ``insert_sectors`` rows;
+    ``hit`` False for "nothing seen up to that distance" sectors."""
+    r = np.asarray(planar_rows, dtype=np.float64).reshape(-1, 5)
+    out = np.empty((r.shape[0], 6))
+    out[:, 0], out[:, 1] = r[:, 1], r[:, 0]
+    out[:, 2] = 0.5 * math.pi - r[:, 2]
+    out[:, 3], out[:, 4] = r[:, 3], r[:, 4]
+    out[:, 5] = 1.0 if hit else 0.0
+    return out

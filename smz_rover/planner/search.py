@@ -126,8 +126,8 @@ def plan(
     params: SearchParams,
 ) -> Plan:
     """Route from ``start_ne`` to ``goal_ne`` over a clearance field (``LocalGrid.
-    clearance()``) whose cell (0, 0) has its corner at ``corner_ne``. The goal is
-    clamped into the window."""
+    clearance()``) whose cell (0, 0) has its corner at ``corner_ne``. The start and
+    the goal are clamped into the window (re-centre the map on the rover first)."""
     k = params.coarsen
     c = coarse_clearance(np.asarray(clearance, dtype=np.float64), k)
     n = c.shape[0]

@@ -5,10 +5,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from smz_rover.planner.grid import LOG_MAX, LocalGrid
+from smz_rover.planner.grid import LOG_MAX, LocalGrid, sector_rows_ne
 
 RES = 0.05
 
@@ -153,3 +154,15 @@ def test_clearance_never_exceeds_the_distance_to_an_obstacle_point(
     # Conservative (never more than the truth), and not by more than one cell diagonal.
     assert np.all(clear <= true + 1e-9)
     assert np.all(clear >= true - RES * math.sqrt(2.0) - 1e-9)
+
+
+def test_the_services_planar_sector_rows_land_where_they_point() -> None:
+    # From x east 1, y north 2, pointing north (planar pi/2), 3 m: the hit is at N 5, E 1.
+    rows = sector_rows_ne(np.array([[1.0, 2.0, math.pi / 2.0, 0.01, 3.0]]))
+    assert rows[0, :2] == pytest.approx([2.0, 1.0]) and rows[0, 2] == pytest.approx(0.0)
+    g = LocalGrid(12.0, RES)
+    g.insert_sectors(rows)
+    assert state_at(g, (5.0, 1.0)) == "occupied"
+    free = sector_rows_ne(np.array([[1.0, 2.0, 0.0, 0.03, 3.0]]), hit=False)  # due east
+    g.insert_sectors(free)
+    assert state_at(g, (2.0, 3.0)) == "free" and int(g.occupied().sum()) == 1
