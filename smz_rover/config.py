@@ -19,6 +19,7 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    PlainValidator,
     ValidationError,
     model_validator,
 )
@@ -35,6 +36,7 @@ from smz_rover.core.design import (
 )
 from smz_rover.core.params import Gains, GuidanceParams, Limits, Vehicle
 from smz_rover.core.safety import AutopilotResponse
+from smz_rover.planner.config import PlannerConfig, check, parse_planner
 
 
 class ConfigError(ValueError):
@@ -395,6 +397,15 @@ class FleetConfig(_Strict):
     max_age_s: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 1.0
 
 
+def _planner(data: Any) -> PlannerConfig:
+    # PlannerConfigError is a ValueError naming planner.FIELD and its value: pydantic
+    # reports it as the one line it is (format_validation_error).
+    return data if isinstance(data, PlannerConfig) else parse_planner(data)
+
+
+PlannerBlock = Annotated[PlannerConfig, PlainValidator(_planner)]
+
+
 class Config(_Strict):
     vehicle_id: Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")] = "rover1"
     vehicle: VehicleConfig = VehicleConfig()
@@ -407,6 +418,7 @@ class Config(_Strict):
     fleet: FleetConfig = FleetConfig()
     record: RecordConfig = RecordConfig()
     autopilot: AutopilotConfig = AutopilotConfig()
+    planner: PlannerBlock = PlannerConfig()
 
     @model_validator(mode="after")
     def _range_endpoint(self) -> Config:
@@ -629,6 +641,7 @@ def parse_config(data: Any, source: str = "config") -> Config:
     try:
         check_admissible(cfg.vehicle.core(), cfg.gains(), cfg.limits())
         check_autopilot(cfg)
+        check_planner(cfg)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
     return cfg
@@ -660,6 +673,19 @@ def check_autopilot(cfg: Config) -> None:
             f"lower it, or raise SCHED_LOOP_RATE and autopilot.loop_rate_hz to at least "
             f"{cfg.guidance.rate_hz / 0.8:g}"
         )
+
+
+def check_planner(cfg: Config) -> None:
+    """The planner block against the rest of the config (only when it is on: off,
+    nothing of it is used)."""
+    pc = cfg.planner
+    if not pc.enabled:
+        return
+    v = cfg.vehicle
+    block = v.footprint_radius_m + pc.clearance_margin_m
+    errors = check(pc, v.wheel_radius_m * v.wheel_speed_max_rad_s, cfg.guidance.rate_hz, block)
+    if errors:
+        raise ConfigError(errors[0])
 
 
 def load_config(path: str | FsPath | None = None) -> Config:

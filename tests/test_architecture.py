@@ -29,12 +29,15 @@ MAX_METHODS = 35
 ALLOWED: dict[str, frozenset[str]] = {
     "core": frozenset(),
     "mavlink": frozenset({"core"}),
-    "config": frozenset({"core", "mavlink"}),
+    # The planner (map, search) is pure like core, on top of it; the config checks its
+    # block, the service runs it off the tick. The simulator never plans.
+    "planner": frozenset({"core"}),
+    "config": frozenset({"core", "mavlink", "planner"}),
     "world": frozenset({"core", "config"}),
 }
 # Layer -> layers it must never import (the rest is allowed).
 FORBIDDEN: dict[str, frozenset[str]] = {
-    "sim": frozenset({"service", "scenario", "telemetry", "bench"}),
+    "sim": frozenset({"service", "scenario", "telemetry", "bench", "planner"}),
     "service": frozenset({"sim", "scenario", "telemetry", "bench"}),
     "telemetry": frozenset({"sim", "scenario"}),
 }

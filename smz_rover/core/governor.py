@@ -26,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from smz_rover.core.design import SensingResponse, design
-from smz_rover.core.params import Gains, Vehicle
+from smz_rover.core.params import Gains, Limits, Vehicle
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -56,6 +56,7 @@ class SpeedTable:
 def speed_table(
     vehicle: Vehicle,
     gains: Gains,
+    limits: Limits,
     speeds_m_s: Sequence[float],
     y_max_source: str = "closed_loop",
     sensing: SensingResponse | None = None,
@@ -64,7 +65,8 @@ def speed_table(
     speeds = tuple(sorted(float(u) for u in speeds_m_s))
     sensing = sensing if sensing is not None else SensingResponse()
     reports = [
-        design(vehicle, replace(gains, cruise_speed_m_s=u), y_max_source, sensing) for u in speeds
+        design(vehicle, gains, replace(limits, cruise_speed_m_s=u), y_max_source, sensing)
+        for u in speeds
     ]
     return SpeedTable(speeds, tuple(r.y_max_m for r in reports), tuple(r.r_s_m for r in reports))
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -25,11 +25,15 @@ from smz_rover.core.path import Path
 from smz_rover.core.readings import relative
 from smz_rover.core.safety import FloatArray, Shadows, concat_shadows, shadows
 from smz_rover.service.fleet import fleet_stamp, to_neighbours
+from smz_rover.service.planning import PlanningWorker, ScanInput, Snapshot, governed_params
 from smz_rover.service.reports import Counters
 from smz_rover.service.sensing import PoseTracker, RangeTracker
 from smz_rover.service.supervisor import Inputs
 
 FAULT_HOLDOFF_S = 1.0  # a guidance fault stops the rover for at least this long
+# A plan older than this many re-planning periods is not tracked (the mission path is).
+PLAN_STALE_PERIODS = 3.0
+NO_ROUTE = ("enclosed", "goal_blocked")
 
 Neighbours = Callable[[], list[dict[str, Any]]]  # other rovers' states (telemetry)
 
@@ -43,6 +47,7 @@ class Outcome:
     r: float = 0.0
     points: Any = None  # the readings used, world (x, y)
     avoid_changed: bool = False  # the SMZ engaged or released at this step
+    plan_event: str | None = None  # the planner's route was lost or found at this step
 
 
 class GuidanceController:
@@ -55,6 +60,7 @@ class GuidanceController:
         counters: Counters,
         log: logging.Logger,
         lockstep: bool,
+        planner: PlanningWorker | None = None,
     ) -> None:
         self.cfg = cfg
         self.design = design
@@ -77,16 +83,27 @@ class GuidanceController:
         )
         self.fleet_in_view = 0  # other rovers in the last step's readings
         self.fleet_channel_up = False  # the telemetry session carrying their states
+        self.planner = planner
+        self.plan: Snapshot | None = None  # the plan being tracked (None: the mission path)
+        self.plan_status: str | None = None
+        self.plan_timeout_s = (
+            PLAN_STALE_PERIODS / cfg.planner.replan_hz if planner is not None else 0.0
+        )
+        self._offered_t = -math.inf
 
     def set_path(self, path: Path) -> None:
         self.path = path
         self.gstate = None  # re-initialised at the closest point on the next drive
         self.reached = False
+        self.plan = None
+        if self.planner is not None:
+            self.planner.set_mission(path)
 
     def restart(self) -> None:
         """Start the virtual target afresh on the next drive (engaged anew, pose
         re-acquired, autopilot restarted)."""
         self.gstate = None
+        self.plan = None
 
     def inputs(
         self,
@@ -145,6 +162,11 @@ class GuidanceController:
         points = self.ranges.world_points(now, range_timeout)
         rover_from = None
         follow = math.inf  # no rover to follow
+        track, cruise, plan_event = self.path, None, None
+        if self.planner is not None:
+            self._offer(now, pose, params)
+            self.planner.poll(now)
+            track, params, cruise, plan_event = self._planned(now, pose, params)
         # The fleet block is inside the guidance's try, so that a fault in it (e.g. a
         # neighbour's state that overflows core.fleet) stops the rover like any
         # guidance fault, instead of escaping the tick with no setpoint sent at all.
@@ -166,17 +188,18 @@ class GuidanceController:
                         pose.x, pose.y, pose.psi, others, stamp, self.fleet, gap, cruise
                     )
             if self.gstate is None:
-                self.gstate = initial_state(self.path, pose)
+                self.gstate = initial_state(track, pose)
             bearings, distances = relative(points, pose)
             self.gstate, cmd = step(
                 params,
-                self.path,
+                track,
                 self.gstate,
                 pose,
                 bearings,
                 distances,
                 self.period,
                 rover_from,
+                cruise_m_s=cruise,
                 follow_m_s=follow,
                 sectors=self._shadows(now, params, pose, bearings, distances, rover_from),
                 velocity=self.pose.body_velocity(),
@@ -195,11 +218,61 @@ class GuidanceController:
             self.counters.clipped_setpoints += 1
         if cmd.turn_capped:
             self.counters.turn_rate_capped += 1
-        if cmd.reached:
+        if cmd.reached and self.plan is not None and not self.plan.final:
+            # At the end of a route short of the mission's end (the mouth of an enclosed
+            # goal): stopped there, not done; the next plan takes the rover on.
+            self.gstate = replace(self.gstate, reached=False)
+        elif cmd.reached:
             self.reached = True  # the core already commands zero
         was_avoiding = self.last_command is not None and self.last_command.sigma_oa
         self.last_command = cmd
-        return Outcome(cmd, u, r, points, cmd.sigma_oa != was_avoiding)
+        return Outcome(cmd, u, r, points, cmd.sigma_oa != was_avoiding, plan_event)
+
+    def _offer(self, now: float, pose: Pose, params: GuidanceParams) -> None:
+        """Hand the planner the readings once per new scan (never waits for it)."""
+        assert self.planner is not None and self.path is not None
+        r = self.ranges
+        stamp = max([r.lidar_t, *r.rangefinder_t.values()])
+        if stamp == self._offered_t:
+            return
+        self._offered_t = stamp
+        rows = r.world_sectors(now, self.cfg.service.range_timeout_s)
+        extra = max(params.limits.lag_s - self.cfg.lag_s, 0.0)  # the latency's growth
+        mission_s = self.path.closest_s(pose.x, pose.y)
+        self.planner.offer(ScanInput(now, pose.x, pose.y, rows, mission_s, extra))
+
+    def _planned(
+        self, now: float, pose: Pose, params: GuidanceParams
+    ) -> tuple[Path, GuidanceParams, float | None, str | None]:
+        """The path to track, the parameters and speed to track it with, and an event:
+        the latest plan while it is fresh (its governed speed and r_S), else the
+        mission path as without a planner."""
+        assert self.planner is not None and self.path is not None
+        snap = self.planner.latest
+        if snap is not None and (snap.path is None or now - snap.made_at > self.plan_timeout_s):
+            snap = None  # stale, or no route of two points
+        status = snap.status if snap is not None else None
+        event = None
+        if status != self.plan_status:
+            if status in NO_ROUTE:
+                event = f"planner: {status}, stopping at the mouth"
+            elif self.plan_status in NO_ROUTE and status is not None:
+                event = "planner: route found"
+            self.plan_status = status
+        if snap is None or snap.path is None:
+            if self.plan is not None:  # back on the mission path, from where the rover is
+                self.plan = None
+                if self.gstate is not None:
+                    s = self.path.closest_s(pose.x, pose.y)
+                    self.gstate = replace(self.gstate, s=s, reached=False)
+            return self.path, params, None, event
+        if snap is not self.plan:
+            self.plan = snap
+            if self.gstate is not None:
+                s = snap.path.closest_s(pose.x, pose.y)
+                self.gstate = replace(self.gstate, s=s, reached=False)
+        u, r_s = snap.governed(self.gstate.s if self.gstate is not None else 0.0)
+        return snap.path, governed_params(params, u, r_s), u, event
 
     def _shadows(
         self,

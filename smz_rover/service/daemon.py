@@ -42,6 +42,7 @@ from smz_rover.service.fleet import fleet_stamp
 from smz_rover.service.latency import LatencyMonitor
 from smz_rover.service.mission import MissionDownload
 from smz_rover.service.notify import Notifier
+from smz_rover.service.planning import PlanningWorker
 from smz_rover.service.reports import Counters, Situation, status_report, telemetry_state
 from smz_rover.service.scheduler import LoopStats, TickScheduler
 from smz_rover.service.sensing import PoseTracker, RangeTracker
@@ -160,8 +161,21 @@ class Service:
             lambda text, warn: self._event("link", text, SEV_WARNING if warn else SEV_INFO),
             self.log.info,
         )
+        # The planner (issue 18), off the tick: in its thread, or inline in lockstep.
+        self.planning = (
+            PlanningWorker(cfg, self.log.getChild("planner"), inline=lockstep)
+            if cfg.planner.enabled
+            else None
+        )
         self.guidance = GuidanceController(
-            cfg, self.design, self.pose, self.ranges, self.counters, self.log, lockstep
+            cfg,
+            self.design,
+            self.pose,
+            self.ranges,
+            self.counters,
+            self.log,
+            lockstep,
+            self.planning,
         )
         pose_stream = self.ap.streams.streams[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED]
         self.scheduler = TickScheduler(
@@ -247,6 +261,10 @@ class Service:
     async def _run(self) -> int:
         assert self._stop_event is not None
         self.load_configured_path()
+        if self.planning is not None:
+            # Inline (lockstep) this builds the speed table now; the thread builds it
+            # before its first plan, the rover tracking the mission path meanwhile.
+            await asyncio.to_thread(self.planning.start)
         link = self.ap.link = MavLink(
             self.endpoint,
             source_system=self.cfg.mavlink.system_id,
@@ -332,6 +350,8 @@ class Service:
         # stop, leaving the rover driving until the autopilot's 3 s GUIDED timeout.
         self.scheduler.stop()
         self.notifier.notify("STOPPING=1", "STATUS=stopping")
+        if self.planning is not None:
+            await asyncio.to_thread(self.planning.stop)
         link = self.ap.link
         if link is not None:
             if link.connected and self._decision.action is not Action.IDLE:
@@ -426,6 +446,8 @@ class Service:
         in the old frame, and the virtual target belongs to the old place."""
         self.ranges.clear()
         self.guidance.restart()
+        if self.planning is not None:
+            self.planning.reset()
         self._event("pose", "position jump confirmed: pose re-acquired", SEV_WARNING)
 
     def _on_heartbeat(self, msg: Any, now: float) -> None:
@@ -643,6 +665,9 @@ class Service:
             return None
         self._send_setpoint(out.u, out.r)
         self.counters.setpoints += 1
+        if out.plan_event is not None:
+            no_route = not out.plan_event.endswith("route found")
+            self._event("planner", out.plan_event, SEV_WARNING if no_route else SEV_INFO)
         if out.avoid_changed and self.telemetry is not None:
             if cmd.sigma_oa and cmd.c_oa is not None:
                 c_oa_ne = [cmd.c_oa[1], cmd.c_oa[0]]

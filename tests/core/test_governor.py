@@ -19,7 +19,7 @@ from smz_rover.core.governor import (
     speed_profile,
     speed_table,
 )
-from smz_rover.core.params import Gains, Vehicle
+from smz_rover.core.params import Gains, Limits, Vehicle
 
 # A table shaped like sitl/barn.yaml's (core.design at these speeds, rounded).
 TABLE = SpeedTable(
@@ -95,13 +95,15 @@ def test_bad_governor_inputs_are_refused() -> None:
 
 def test_the_table_is_core_design_at_each_speed() -> None:
     vehicle = Vehicle(0.098, 0.185, 20.4, 0.334)
-    gains = Gains(cruise_speed_m_s=0.5, safety_margin_m=0.37, lag_s=0.055)
+    gains = Gains()
+    limits = Limits(cruise_speed_m_s=0.5, safety_margin_m=0.37, lag_s=0.055)
     sensing = SensingResponse(motor_time_constant_s=0.05, decel_m_s2=1.0, period_s=0.02)
     speeds = default_speeds(1.5, 0.25, 3)
     assert speeds == pytest.approx((0.25, 0.6124, 1.5), abs=1e-4)
-    table = speed_table(vehicle, gains, speeds, sensing=sensing)
+    table = speed_table(vehicle, gains, limits, speeds, sensing=sensing)
     for u, r_s, y in zip(table.speeds_m_s, table.r_s_m, table.y_max_m, strict=True):
-        report = design(vehicle, dataclasses.replace(gains, cruise_speed_m_s=u), sensing=sensing)
+        at_u = dataclasses.replace(limits, cruise_speed_m_s=u)
+        report = design(vehicle, gains, at_u, sensing=sensing)
         assert r_s == report.r_s_m and y == report.y_max_m
     assert list(table.r_s_m) == sorted(table.r_s_m)  # faster, bigger
-    assert table.r_s_m[0] > gains.safety_margin_m
+    assert table.r_s_m[0] > limits.safety_margin_m

@@ -144,7 +144,7 @@ def test_latency_is_the_minimum_of_three_round_trips_and_grows_r_s() -> None:
     excess = math.ceil((0.2 - 0.05) * 100.0 - 1e-9) / 100.0
     u_d = cfg.guidance.cruise_speed_m_s
     assert lat.params.r_s_m == pytest.approx(design.r_s_m + u_d * excess)
-    assert lat.params.gains.lag_s == pytest.approx(cfg.lag_s + excess)
+    assert lat.params.limits.lag_s == pytest.approx(cfg.lag_s + excess)
     assert events == [
         (f"link latency 300 ms > budget 50: r_S {design.r_s_m + u_d * 0.25:.2f} m", True)
     ]

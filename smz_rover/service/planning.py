@@ -1,0 +1,307 @@
+"""The planner off the guidance tick (issue 18): local map, search, speed governor.
+
+``Replanner`` owns the ``planner.grid.LocalGrid``: each ``replan`` puts the newest
+scan in it, searches from the rover to the mission leg's goal (``planner.search``) and
+governs the speed along the route (``core.governor``), and returns a frozen ``Snapshot``.
+
+``PlanningWorker`` runs it at ``planner.replan_hz``: in a thread of its own in real
+time, where the tick hands it scans through a slot of one (the newest wins) and reads
+the latest snapshot, one reference swapped by the worker; the tick takes no lock and
+never waits for a search. With a lockstep clock (simulation time) the same re-planning
+runs inline, at ``replan_hz`` of simulation time, so that runs are reproducible.
+
+The governor's speed table (a closed-loop design at each speed, seconds each) is built
+once: by the thread before its first plan (the planner is off until then), inline at
+``start``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+import numpy.typing as npt
+
+from smz_rover.config import Config
+from smz_rover.core.admissible import violation
+from smz_rover.core.governor import SpeedTable, default_speeds, speed_profile, speed_table
+from smz_rover.core.params import GuidanceParams
+from smz_rover.core.path import Path
+from smz_rover.planner.config import PlannerConfig
+from smz_rover.planner.grid import LocalGrid, sector_rows_ne
+from smz_rover.planner.search import SearchParams, leg_goal, plan
+
+FloatArray = npt.NDArray[np.float64]
+TABLE_SPEEDS = 6
+HOLD_STUB_M = 0.05  # the route of a rover held at the mouth of an enclosed goal
+
+
+@dataclass(frozen=True, slots=True)
+class ScanInput:
+    """What one re-planning needs from the tick: the rover (planar x east, y north),
+    the fresh readings as the sensing's world sector rows, where the rover is along
+    the mission path, and the link's lag beyond the design's (r_S grows with it)."""
+
+    now: float
+    x: float
+    y: float
+    sectors: FloatArray
+    mission_s: float
+    extra_lag_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Snapshot:
+    """One plan, frozen. ``path``: the route for the path-following law (None: no
+    route of two points); ``final``: its goal is the mission's end; ``s_m``,
+    ``speed_m_s``, ``r_s_m``: the governed speed and its r_S along the route."""
+
+    made_at: float
+    status: str
+    path: Path | None
+    final: bool
+    s_m: FloatArray
+    speed_m_s: FloatArray
+    r_s_m: FloatArray
+    waypoints_ne: tuple[tuple[float, float], ...]
+    search_s: float  # wall time of the re-planning (map, search, profile)
+
+    def governed(self, s: float) -> tuple[float, float]:
+        """(speed, r_S) at abscissa ``s`` of the route."""
+        if self.s_m.size == 0:
+            return 0.0, float("nan")
+        return float(np.interp(s, self.s_m, self.speed_m_s)), float(
+            np.interp(s, self.s_m, self.r_s_m)
+        )
+
+
+def governor_limits(cfg: Config) -> tuple[float, float]:
+    """(cap, crawl) of the governor: the planner's max speed (or the vehicle's top speed
+    R w_max), within the autopilot's WP_SPEED."""
+    pc, v = cfg.planner, cfg.vehicle
+    top = v.wheel_radius_m * v.wheel_speed_max_rad_s
+    cap = min(pc.max_speed_m_s if pc.max_speed_m_s is not None else top, top)
+    cap = min(cap, cfg.autopilot.speed_max_m_s)
+    return cap, min(pc.crawl_speed_m_s, cap)
+
+
+def governor_table(cfg: Config, count: int = TABLE_SPEEDS) -> SpeedTable:
+    """r_S(u) for this config from the crawl to the cap (``core.design`` at each speed),
+    keeping the speeds at which the law is admissible, (10) and (18)."""
+    cap, crawl = governor_limits(cfg)
+    vehicle, gains = cfg.vehicle.core(), cfg.gains()
+    speeds = [
+        u
+        for u in default_speeds(cap, crawl, count)
+        if violation(vehicle, gains.k3, gains.k_k, gains.k2, u) is None
+    ]
+    if not speeds:
+        raise ValueError(f"planner: no speed in [{crawl}, {cap}] m/s is admissible, (10)/(18)")
+    return speed_table(
+        vehicle,
+        gains,
+        cfg.limits(),
+        speeds,
+        cfg.guidance.y_max_source,
+        cfg.sensing_response(),
+    )
+
+
+class Replanner:
+    """The map and one re-planning per call (no thread, no clock of its own)."""
+
+    def __init__(self, cfg: Config, table: SpeedTable) -> None:
+        pc: PlannerConfig = cfg.planner
+        self.pc = pc
+        self.table = table
+        cap, crawl = governor_limits(cfg)
+        self.cap = min(cap, table.speeds_m_s[-1])
+        self.crawl = min(crawl, self.cap)
+        self.decel = cfg.autopilot_response().decel_max_m_s2
+        block = cfg.vehicle.footprint_radius_m + pc.clearance_margin_m
+        self.params = SearchParams(
+            block_m=block,
+            prefer_m=pc.preferred_clearance_m,
+            gain=pc.clearance_gain,
+            coarsen=pc.coarsen,
+        )
+        self.inset_m = block + pc.search_resolution_m
+        self.stub_m = min(HOLD_STUB_M, 0.5 * cfg.guidance.goal_tolerance_m)
+        self.grid = LocalGrid(pc.window_m, pc.resolution_m, pc.decay_s)
+        self.last_t: float | None = None
+
+    def reset(self) -> None:
+        """Forget the map (the local frame changed)."""
+        self.grid.reset()
+        self.last_t = None
+
+    def replan(self, mission: Path, scan: ScanInput) -> Snapshot:
+        t0 = time.perf_counter()
+        grid = self.grid
+        rover_ne = (scan.y, scan.x)
+        grid.recenter(rover_ne)
+        if self.last_t is not None:
+            grid.decay(scan.now - self.last_t)
+        self.last_t = scan.now
+        grid.insert_sectors(sector_rows_ne(scan.sectors))
+        clearance = grid.clearance()
+        n0, e0, _, _ = grid.window_ne
+        goal = leg_goal(mission, scan.mission_s, grid.window_ne, self.inset_m)
+        route = plan(clearance, (n0, e0), grid.res, rover_ne, goal, self.params)
+        path = route.path(self.pc.fillet_radius_m)
+        if path is None and not route.reaches_goal:
+            # No route and the rover at the mouth already: a stub towards the goal,
+            # within the goal tolerance, so that the end-of-path brake holds it there.
+            d = np.subtract(goal, rover_ne)
+            unit = d / max(float(np.hypot(*d)), 1e-9)
+            stub = (rover_ne[0] + self.stub_m * unit[0], rover_ne[1] + self.stub_m * unit[1])
+            path = Path([rover_ne, stub], self.pc.fillet_radius_m)
+        end = mission.point(mission.length)
+        final = (
+            not mission.closed
+            and route.reaches_goal
+            and math.hypot(goal[0] - end.y, goal[1] - end.x) <= 1e-6
+        )
+        profile = speed_profile(
+            route.s_m,
+            route.clearance_m,
+            self.table,
+            self.cap,
+            self.crawl,
+            self.decel,
+            scan.extra_lag_s,
+        )
+        return Snapshot(
+            made_at=scan.now,
+            status=route.status,
+            path=path,
+            final=final,
+            s_m=profile.s_m,
+            speed_m_s=profile.speed_m_s,
+            r_s_m=profile.r_s_m,
+            waypoints_ne=route.waypoints_ne,
+            search_s=time.perf_counter() - t0,
+        )
+
+
+class PlanningWorker:
+    """``Replanner`` at ``replan_hz``, off the tick (see the module's text)."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        log: logging.Logger,
+        *,
+        inline: bool,
+        table_source: Callable[[], SpeedTable] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.log = log
+        self.inline = inline
+        self.period = 1.0 / cfg.planner.replan_hz
+        self._table_source = table_source or (lambda: governor_table(cfg))
+        self._replanner: Replanner | None = None
+        self.mission: Path | None = None
+        self.latest: Snapshot | None = None  # swapped whole by the worker, read by the tick
+        self._pending: ScanInput | None = None  # the slot of one: the newest scan wins
+        self._reset = False
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._next_due = -math.inf
+        self.plans = 0
+        self.faults = 0
+        self.search_s: list[float] = []  # the last re-plannings' durations (bench, report)
+
+    # -- the tick's side: never blocks -------------------------------------------------
+
+    def set_mission(self, path: Path) -> None:
+        self.mission = path
+        self.latest = None  # a plan for the old mission must not be tracked
+
+    def offer(self, scan: ScanInput) -> None:
+        self._pending = scan
+        if not self.inline:
+            self._wake.set()
+
+    def reset(self) -> None:
+        """The local frame changed: forget the map and the plan."""
+        self._reset = True
+        self.latest = None
+
+    def poll(self, now: float) -> None:
+        """Inline (lockstep) mode: re-plan now if a period has passed since the last."""
+        if self.inline and now >= self._next_due and self._pending is not None:
+            self._next_due = now + self.period - 1e-9
+            self._once()
+
+    @property
+    def ready(self) -> bool:
+        return self._replanner is not None
+
+    # -- lifecycle ---------------------------------------------------------------------
+
+    def start(self) -> None:
+        if self.inline:
+            self._replanner = Replanner(self.cfg, self._table_source())
+            return
+        self._thread = threading.Thread(target=self._run, name="smz-planner", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+
+    # -- the worker --------------------------------------------------------------------
+
+    def _run(self) -> None:
+        try:
+            table = self._table_source()
+        except Exception:
+            self.log.exception("planner: the speed table failed; the planner stays off")
+            return
+        self._replanner = Replanner(self.cfg, table)
+        self.log.info("planner ready: r_S %.2f-%.2f m", table.r_s_m[0], table.r_s_m[-1])
+        while not self._stop.is_set():
+            self._wake.wait()
+            self._wake.clear()
+            if self._stop.is_set():
+                break
+            started = time.monotonic()
+            self._once()
+            # The rate: a scan that arrives meanwhile waits in the slot (newest wins).
+            self._stop.wait(max(self.period - (time.monotonic() - started), 0.0))
+
+    def _once(self) -> None:
+        scan, self._pending = self._pending, None
+        rp, mission = self._replanner, self.mission
+        if scan is None or rp is None or mission is None:
+            return
+        if self._reset:
+            self._reset = False
+            rp.reset()
+        try:
+            snap = rp.replan(mission, scan)
+        except Exception:  # a planner fault: no plan (the tick follows the mission path)
+            self.faults += 1
+            self.latest = None
+            self.log.exception("planner fault")
+            return
+        if self.mission is mission and not self._reset:
+            self.latest = snap
+        self.plans += 1
+        self.search_s = [*self.search_s[-199:], snap.search_s]
+
+
+def governed_params(params: GuidanceParams, u: float, r_s: float) -> GuidanceParams:
+    """The step's parameters at the governed speed ``u`` and its r_S (the SMZ engages
+    and avoids with the r_S of the speed it drives at)."""
+    return replace(params, r_s_m=r_s, limits=replace(params.limits, cruise_speed_m_s=u))
