@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path as FsPath
 from typing import Annotated, Any, Literal
 
@@ -19,6 +19,7 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    PlainSerializer,
     PlainValidator,
     ValidationError,
     model_validator,
@@ -102,7 +103,9 @@ class GuidanceConfig(_Strict):
 class LidarConfig(_Strict):
     enabled: bool = True
     component_id: SysId = 158
-    sectors: Annotated[int, Field(ge=1, le=72)] = 72
+    # Over 72 (OBSTACLE_DISTANCE's array), a scan comes as several messages of 72 sectors,
+    # each with its own angle_offset (merged by the service, sent so by the simulator).
+    sectors: Annotated[int, Field(ge=1, le=720)] = 72
     increment_deg: Annotated[float, Field(gt=0.0, le=360.0)] = 5.0
     angle_offset_deg: Finite = 0.0
     min_range_m: NonNegFloat = 0.05
@@ -175,6 +178,13 @@ class SensorsConfig(_Strict):
 
     @model_validator(mode="after")
     def _ranges(self) -> SensorsConfig:
+        lidar = self.lidar
+        if lidar.sectors > 72 and lidar.sectors * lidar.increment_deg > 360.0 + 1e-9:
+            raise ValueError(
+                f"sensors.lidar.sectors = {lidar.sectors}: over 72 sectors (several "
+                f"messages a scan) the scan must span at most 360 deg, not "
+                f"{lidar.sectors} x {lidar.increment_deg:g} deg"
+            )
         if self.lidar.min_range_m >= self.lidar.max_range_m:
             raise ValueError(
                 f"sensors.lidar.min_range_m = {self.lidar.min_range_m}: "
@@ -403,7 +413,13 @@ def _planner(data: Any) -> PlannerConfig:
     return data if isinstance(data, PlannerConfig) else parse_planner(data)
 
 
-PlannerBlock = Annotated[PlannerConfig, PlainValidator(_planner)]
+def _planner_dump(value: Any) -> dict[str, Any]:
+    return dict(value) if isinstance(value, dict) else asdict(value)
+
+
+PlannerBlock = Annotated[
+    PlannerConfig, PlainValidator(_planner), PlainSerializer(_planner_dump, return_type=dict)
+]
 
 
 class Config(_Strict):

@@ -23,7 +23,12 @@ from smz_rover.core.angles import heading_ned_to_psi
 from smz_rover.core.guidance import Pose
 from smz_rover.core.readings import to_world
 from smz_rover.mavlink.protocol import UINT16_MAX
-from smz_rover.mavlink.ranges import DecodeStats, decode_distance_sensor, decode_obstacle_distance
+from smz_rover.mavlink.ranges import (
+    DecodeStats,
+    ScanMerger,
+    decode_distance_sensor,
+    decode_obstacle_sectors,
+)
 
 FloatArray = npt.NDArray[np.float64]
 EARTH_RADIUS_M = 6_378_137.0
@@ -351,6 +356,10 @@ class RangeTracker:
         self.lidar_points = _EMPTY
         self.lidar_sectors = _NO_SECTORS
         self.lidar_t = -math.inf
+        # The parts of a scan sent as several messages (mavlink.ranges.ScanMerger): each
+        # placed with its own pose; a part not renewed within 1.5 scan periods is gone.
+        self.scan: ScanMerger[tuple[FloatArray, FloatArray]] = ScanMerger()
+        self.part_max_age_s = 1.5 / sensors.lidar.rate_hz
         self.rangefinder_points: dict[int, FloatArray] = {}
         self.rangefinder_sectors: dict[int, FloatArray] = {}
         self._rf_half_width = {
@@ -365,16 +374,21 @@ class RangeTracker:
         """Store a scan. Only a usable one refreshes the lidar's age: a dropped message
         (bad increment, non-finite fields) or one with no data in any sector says
         nothing about what is ahead, and must not keep the rover driving."""
-        dropped = sum(self.decode.dropped.values())
-        bearings, distances = decode_obstacle_distance(msg, yaw_ned, self._frame, self.decode)
-        if sum(self.decode.dropped.values()) > dropped:
+        sectors = decode_obstacle_sectors(msg, yaw_ned, self._frame, self.decode)
+        if sectors is None:
             return
         if not _has_data(msg):
             self.decode.drop("no_data")
             return
-        self.lidar_points = to_world(pose, bearings, distances)
-        step = float(msg.increment_f) or float(msg.increment)  # decoded: finite, non-zero
-        self.lidar_sectors = _sectors(pose, bearings, abs(math.radians(step)) / 2.0, distances)
+        b, d = sectors.bearings, sectors.distances
+        rows = _sectors(pose, b, sectors.half_width_rad, d)  # the message's own width
+        self.scan.add(sectors, (to_world(pose, b, d), rows), now)
+        parts = [p.payload for p in self.scan.parts(now, self.part_max_age_s)]
+        if len(parts) == 1:
+            self.lidar_points, self.lidar_sectors = parts[0]
+        else:
+            self.lidar_points = np.concatenate([p[0] for p in parts])
+            self.lidar_sectors = np.concatenate([p[1] for p in parts])
         self.lidar_t = now
 
     def on_distance_sensor(self, msg: Any, pose: Pose, now: float) -> None:
@@ -415,6 +429,7 @@ class RangeTracker:
         (a re-acquired jump). Each sensor counts as silent until it speaks again."""
         self.lidar_points, self.lidar_t = _EMPTY, -math.inf
         self.lidar_sectors = _NO_SECTORS
+        self.scan.clear()
         self.rangefinder_points.clear()
         self.rangefinder_sectors.clear()
         self.rangefinder_t.clear()

@@ -186,13 +186,13 @@ class Emitter:
                 )
                 self._lidar_hb_due += LIDAR_HEARTBEAT_PERIOD_S
             if self._lidar_due <= now + _EPS:
-                msg = h.sensors.obstacle_distance(
+                scan = h.sensors.obstacle_scan(
                     int(now * 1e6), v.north, v.east, v.heading, now, h.lidar_frame
                 )
-                if msg is not None:
+                for msg in scan:
                     self._send_lidar(msg)
-                    if h.lidar_routed:
-                        self.last_proximity_t = now  # the autopilot itself is fed
+                if scan and h.lidar_routed:
+                    self.last_proximity_t = now  # the autopilot itself is fed
                 self._lidar_due = max(self._lidar_due + self._lidar_interval, now + _EPS * 2)
             nxt = min(nxt, self._lidar_due, self._lidar_hb_due)
         if h.param_transfer_active:

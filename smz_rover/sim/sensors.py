@@ -63,7 +63,11 @@ class RangeSensors:
         self._lidar_min_cm = _cm(lidar.min_range_m)
         self._lidar_max_cm = _cm(lidar.max_range_m)
         self._lidar_increment = min(max(round(lidar.increment_deg), 1), 255)
-        self._unused = [UINT16_MAX] * (OBSTACLE_SECTORS - lidar.sectors)
+        # A scan of more than 72 sectors goes as several messages of 72.
+        self._parts = [
+            (k, min(k + OBSTACLE_SECTORS, lidar.sectors))
+            for k in range(0, lidar.sectors, OBSTACLE_SECTORS)
+        ]
         self._rf: list[RangefinderConfig] = list(cfg.rangefinders)
 
     # --------------------------------------------------------------- geometry
@@ -88,11 +92,25 @@ class RangeSensors:
         t: float,
         frame: int = mavlink.MAV_FRAME_BODY_FRD,
     ) -> MAVLinkMessage | None:
-        """One OBSTACLE_DISTANCE, or None for a dropout. The sectors are body-relative
-        whatever ``frame`` says: bridges written for ArduPilot leave it 0, since
-        AP_Proximity_MAV never reads it."""
+        """One OBSTACLE_DISTANCE (the first of a scan's messages), or None for a dropout."""
+        scan = self.obstacle_scan(time_usec, north, east, heading, t, frame)
+        return scan[0] if scan else None
+
+    def obstacle_scan(
+        self,
+        time_usec: int,
+        north: float,
+        east: float,
+        heading: float,
+        t: float,
+        frame: int = mavlink.MAV_FRAME_BODY_FRD,
+    ) -> list[MAVLinkMessage]:
+        """One scan's OBSTACLE_DISTANCE messages (one for up to 72 sectors; each of
+        several covers 72 with its own angle_offset and the scan's time_usec), or none
+        for a dropout. The sectors are body-relative whatever ``frame`` says: bridges
+        written for ArduPilot leave it 0, since AP_Proximity_MAV never reads it."""
         if self._dropped():
-            return None
+            return []
         lidar = self.cfg.lidar
         # A lidar bridge reports the nearest return in each sector (+- increment / 2):
         # the safety filter (core.safety) relies on it.
@@ -103,18 +121,21 @@ class RangeSensors:
         )
         nothing = self._lidar_max_cm + 1
         cm = np.where(np.isfinite(d) & (d <= lidar.max_range_m), np.round(d * 100.0), nothing)
-        distances = cm.astype(np.int64).tolist() + self._unused
-        return mavlink.MAVLink_obstacle_distance_message(
-            time_usec,
-            mavlink.MAV_DISTANCE_SENSOR_LASER,
-            distances,
-            self._lidar_increment,
-            self._lidar_min_cm,
-            self._lidar_max_cm,
-            float(lidar.increment_deg),
-            float(lidar.angle_offset_deg),
-            frame,
-        )
+        values = cm.astype(np.int64).tolist()
+        return [
+            mavlink.MAVLink_obstacle_distance_message(
+                time_usec,
+                mavlink.MAV_DISTANCE_SENSOR_LASER,
+                values[a:b] + [UINT16_MAX] * (OBSTACLE_SECTORS - (b - a)),
+                self._lidar_increment,
+                self._lidar_min_cm,
+                self._lidar_max_cm,
+                float(lidar.increment_deg),
+                float(lidar.angle_offset_deg + a * lidar.increment_deg),
+                frame,
+            )
+            for a, b in self._parts
+        ]
 
     @property
     def rangefinder_count(self) -> int:
