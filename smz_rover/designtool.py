@@ -12,6 +12,7 @@ from smz_rover.core.design import (
     DesignReport,
     turn_accel_needed,
 )
+from smz_rover.core.governor import SpeedTable
 
 
 def report_for(cfg: Config) -> DesignReport:
@@ -63,6 +64,8 @@ def as_json(cfg: Config, report: DesignReport) -> str:
     data: dict[str, object] = dict(report.as_dict())
     data["sensor_range_configured_m"] = cfg.sensors.max_range_m
     data["warnings"] = sensor_warnings(cfg, report)
+    if cfg.planner.enabled:
+        data["governor"] = governor_json(cfg)
     return json.dumps(data, indent=2, sort_keys=True)
 
 
@@ -112,8 +115,49 @@ def as_text(cfg: Config, report: DesignReport) -> str:
         f"configured {cfg.sensors.max_range_m:g} m",
         f"corridor       narrowest passable {r.min_corridor_m:.3f} m (2 r_S)",
     ]
+    lines += governor_lines(cfg)
     lines += [f"warning        {w}" for w in sensor_warnings(cfg, report)]
     return "\n".join(lines)
+
+
+def governor(cfg: Config) -> tuple[SpeedTable, float, float] | None:
+    """With the planner on: the governor's r_S(u) table (core.design at each speed), the
+    crawl speed and the narrowest passage the SMZ is certified through at it (2 r_S)."""
+    if not cfg.planner.enabled:
+        return None
+    from smz_rover.core.governor import narrowest_passage
+    from smz_rover.service.planning import governor_limits, governor_table
+
+    table = governor_table(cfg)
+    _, crawl = governor_limits(cfg)
+    return table, crawl, narrowest_passage(table, crawl)
+
+
+def governor_json(cfg: Config) -> dict[str, object] | None:
+    g = governor(cfg)
+    if g is None:
+        return None
+    table, crawl, narrowest = g
+    return {
+        "speeds_m_s": list(table.speeds_m_s),
+        "y_max_m": list(table.y_max_m),
+        "r_s_m": list(table.r_s_m),
+        "crawl_speed_m_s": crawl,
+        "narrowest_passage_at_crawl_m": narrowest,
+    }
+
+
+def governor_lines(cfg: Config) -> list[str]:
+    g = governor(cfg)
+    if g is None:
+        return []
+    table, crawl, narrowest = g
+    rows = zip(table.speeds_m_s, table.y_max_m, table.r_s_m, strict=True)
+    text = ", ".join(f"{u:.2f} -> {y:.3f}/{r:.3f}" for u, y, r in rows)
+    return [
+        f"governor       u m/s -> Y_max/r_S m: {text}",
+        f"  crawl        narrowest passage at {crawl:g} m/s: {narrowest:.3f} m (2 r_S)",
+    ]
 
 
 def _limit(value: float, unit: str) -> str:

@@ -281,3 +281,27 @@ def test_the_tick_never_waits_for_the_planner_and_stop_ends_its_thread() -> None
     assert worker._thread is None and not any(
         th.name == "smz-planner" for th in threading.enumerate()
     )
+
+
+def test_design_prints_the_narrowest_passage_at_crawl_speed() -> None:
+    from dataclasses import replace
+
+    from smz_rover.core.design import design
+    from smz_rover.designtool import as_text, governor_json
+
+    cfg = _cfg({"crawl_speed_m_s": 0.2})
+    assert governor_json(parse_config({})) is None  # planner off: nothing of it
+    g = governor_json(cfg)
+    assert g is not None and g["crawl_speed_m_s"] == 0.2
+    at_crawl = design(
+        cfg.vehicle.core(),
+        cfg.gains(),
+        replace(cfg.limits(), cruise_speed_m_s=0.2),
+        cfg.guidance.y_max_source,
+        cfg.sensing_response(),
+    )
+    assert g["narrowest_passage_at_crawl_m"] == pytest.approx(2.0 * at_crawl.r_s_m)
+    speeds = g["speeds_m_s"]
+    assert isinstance(speeds, list) and speeds[0] == 0.2 and speeds[-1] == 1.0
+    text = as_text(cfg, cfg.design_report())
+    assert f"narrowest passage at 0.2 m/s: {2.0 * at_crawl.r_s_m:.3f} m (2 r_S)" in text
