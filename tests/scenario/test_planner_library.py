@@ -1,0 +1,25 @@
+"""The library with the planner on (issue 18, ``sitl/planner.yaml``): the MAVLink runner
+in lockstep, simulator and service, the planner inline at its rate of simulation time."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+from smz_rover.config import load_config
+from smz_rover.scenario.runner import run_scenario
+from smz_rover.world.model import load_scenario
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_u_trap_with_the_planner_is_reached_sooner_and_keeps_b_s() -> None:
+    scenario = load_scenario(REPO / "sitl" / "scenarios" / "u-trap.yaml")
+    on_cfg = load_config(REPO / "sitl" / "planner.yaml")
+    assert on_cfg.planner.enabled
+    off = asyncio.run(run_scenario(scenario))
+    on = asyncio.run(run_scenario(scenario, base_config=on_cfg))
+    assert off.outcome == "reached" and on.outcome == "reached"
+    # Routed round the U instead of into it and out along its walls: a shorter drive.
+    assert on.duration_s < off.duration_s
+    assert on.min_clearance_m >= on_cfg.guidance.safety_margin_m
