@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path as FsPath
 from typing import Annotated, Any, Literal
 
@@ -19,6 +19,8 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    PlainSerializer,
+    PlainValidator,
     ValidationError,
     model_validator,
 )
@@ -35,6 +37,7 @@ from smz_rover.core.design import (
 )
 from smz_rover.core.params import Gains, GuidanceParams, Limits, Vehicle
 from smz_rover.core.safety import AutopilotResponse
+from smz_rover.planner.config import PlannerConfig, check, parse_planner
 
 
 class ConfigError(ValueError):
@@ -100,7 +103,9 @@ class GuidanceConfig(_Strict):
 class LidarConfig(_Strict):
     enabled: bool = True
     component_id: SysId = 158
-    sectors: Annotated[int, Field(ge=1, le=72)] = 72
+    # Over 72 (OBSTACLE_DISTANCE's array), a scan comes as several messages of 72 sectors,
+    # each with its own angle_offset (merged by the service, sent so by the simulator).
+    sectors: Annotated[int, Field(ge=1, le=720)] = 72
     increment_deg: Annotated[float, Field(gt=0.0, le=360.0)] = 5.0
     angle_offset_deg: Finite = 0.0
     min_range_m: NonNegFloat = 0.05
@@ -173,6 +178,13 @@ class SensorsConfig(_Strict):
 
     @model_validator(mode="after")
     def _ranges(self) -> SensorsConfig:
+        lidar = self.lidar
+        if lidar.sectors > 72 and lidar.sectors * lidar.increment_deg > 360.0 + 1e-9:
+            raise ValueError(
+                f"sensors.lidar.sectors = {lidar.sectors}: over 72 sectors (several "
+                f"messages a scan) the scan must span at most 360 deg, not "
+                f"{lidar.sectors} x {lidar.increment_deg:g} deg"
+            )
         if self.lidar.min_range_m >= self.lidar.max_range_m:
             raise ValueError(
                 f"sensors.lidar.min_range_m = {self.lidar.min_range_m}: "
@@ -395,6 +407,21 @@ class FleetConfig(_Strict):
     max_age_s: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 1.0
 
 
+def _planner(data: Any) -> PlannerConfig:
+    # PlannerConfigError is a ValueError naming planner.FIELD and its value: pydantic
+    # reports it as the one line it is (format_validation_error).
+    return data if isinstance(data, PlannerConfig) else parse_planner(data)
+
+
+def _planner_dump(value: Any) -> dict[str, Any]:
+    return dict(value) if isinstance(value, dict) else asdict(value)
+
+
+PlannerBlock = Annotated[
+    PlannerConfig, PlainValidator(_planner), PlainSerializer(_planner_dump, return_type=dict)
+]
+
+
 class Config(_Strict):
     vehicle_id: Annotated[str, Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")] = "rover1"
     vehicle: VehicleConfig = VehicleConfig()
@@ -407,6 +434,7 @@ class Config(_Strict):
     fleet: FleetConfig = FleetConfig()
     record: RecordConfig = RecordConfig()
     autopilot: AutopilotConfig = AutopilotConfig()
+    planner: PlannerBlock = PlannerConfig()
 
     @model_validator(mode="after")
     def _range_endpoint(self) -> Config:
@@ -629,6 +657,7 @@ def parse_config(data: Any, source: str = "config") -> Config:
     try:
         check_admissible(cfg.vehicle.core(), cfg.gains(), cfg.limits())
         check_autopilot(cfg)
+        check_planner(cfg)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
     return cfg
@@ -660,6 +689,19 @@ def check_autopilot(cfg: Config) -> None:
             f"lower it, or raise SCHED_LOOP_RATE and autopilot.loop_rate_hz to at least "
             f"{cfg.guidance.rate_hz / 0.8:g}"
         )
+
+
+def check_planner(cfg: Config) -> None:
+    """The planner block against the rest of the config (only when it is on: off,
+    nothing of it is used)."""
+    pc = cfg.planner
+    if not pc.enabled:
+        return
+    v = cfg.vehicle
+    block = v.footprint_radius_m + pc.clearance_margin_m
+    errors = check(pc, v.wheel_radius_m * v.wheel_speed_max_rad_s, cfg.guidance.rate_hz, block)
+    if errors:
+        raise ConfigError(errors[0])
 
 
 def load_config(path: str | FsPath | None = None) -> Config:

@@ -1,0 +1,289 @@
+"""Shortest path with clearance over the local map (scipy.sparse.csgraph.dijkstra).
+
+The search graph is the map (or a coarser grid of ``coarsen`` x ``coarsen`` map cells,
+each taking its block's lowest clearance), 8-connected. A cell whose clearance is
+below ``block_m`` (the footprint plus a margin) is forbidden; an edge between cells u
+and v of length L costs
+
+    L (1 + gain (p(u) + p(v)) / 2),   p = ((prefer - c) / (prefer - block))^2 on [block, prefer]
+
+so that the path is short where there is room and keeps to the middle of a narrow
+passage. Unknown cells are free (optimistic). The route is then pulled straight where a
+straight leg costs no more (``_pull``). The graph's structure depends only on
+the grid's size and is built once; each search only fills in the weights and runs
+Dijkstra in compiled code.
+
+No path to the goal (it is enclosed, or itself inside the forbidden band) is a result
+(``Plan.status``), with the path to the reachable cell nearest the goal: the rover
+stops at the mouth while the caller keeps re-planning.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from scipy.sparse import csr_matrix  # type: ignore[import-untyped]
+from scipy.sparse.csgraph import dijkstra  # type: ignore[import-untyped]
+
+from smz_rover.core.path import Path
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+Status = Literal["ok", "at_goal", "enclosed", "goal_blocked"]
+
+_MOVES = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+
+
+@dataclass(frozen=True, slots=True)
+class SearchParams:
+    block_m: float  # forbidden below this clearance: footprint radius + margin
+    prefer_m: float  # no penalty at or above this clearance
+    gain: float = 4.0  # weight of the clearance penalty against length
+    coarsen: int = 1  # search cells per map cell side
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.block_m < self.prefer_m) or not math.isfinite(self.prefer_m):
+            raise ValueError(
+                f"planner: block_m = {self.block_m}, prefer_m = {self.prefer_m}: "
+                "need 0 <= block_m < prefer_m"
+            )
+        if self.coarsen < 1 or self.gain < 0.0:
+            raise ValueError(
+                f"planner: coarsen = {self.coarsen}, gain = {self.gain}: "
+                "need coarsen >= 1 and gain >= 0"
+            )
+
+
+@dataclass(frozen=True, slots=True)
+class Plan:
+    """A planned route in ``[north, east]`` metres, first point the rover's position.
+
+    ``status``: "ok" (reaches the goal), "at_goal" (nothing to do), "enclosed" (the
+    goal is free but unreachable) or "goal_blocked" (the goal is within the forbidden
+    band); in the last two the route ends at the reachable cell nearest the goal.
+    ``s_m``/``clearance_m``: the map's clearance sampled along the route (for the
+    speed governor, ``core.governor``)."""
+
+    status: Status
+    waypoints_ne: tuple[tuple[float, float], ...]
+    goal_ne: tuple[float, float]
+    length_m: float
+    s_m: FloatArray
+    clearance_m: FloatArray
+
+    @property
+    def reaches_goal(self) -> bool:
+        return self.status in ("ok", "at_goal")
+
+    def path(self, fillet_radius_m: float) -> Path | None:
+        """The route as the path-following law's Path (None: fewer than two points)."""
+        if len(self.waypoints_ne) < 2:
+            return None
+        return Path(self.waypoints_ne, fillet_radius_m)
+
+
+@functools.lru_cache(maxsize=4)
+def _structure(n: int) -> tuple[IntArray, IntArray, FloatArray, IntArray]:
+    """(source, target, length in cells, CSR row pointers) of every edge of an n x n
+    8-connected grid, sorted by source (CSR order)."""
+    idx = np.arange(n * n, dtype=np.int64).reshape(n, n)
+    src, dst, length = [], [], []
+    for di, dj in _MOVES:
+        a = idx[max(-di, 0) : n - max(di, 0), max(-dj, 0) : n - max(dj, 0)]
+        b = idx[max(di, 0) : n - max(-di, 0), max(dj, 0) : n - max(-dj, 0)]
+        src.append(a.ravel())
+        dst.append(b.ravel())
+        length.append(np.full(a.size, math.hypot(di, dj)))
+    s, d, ln = np.concatenate(src), np.concatenate(dst), np.concatenate(length)
+    order = np.argsort(s, kind="stable")
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(s, minlength=n * n))])
+    return s[order], d[order], ln[order], indptr.astype(np.int64)
+
+
+def coarse_clearance(clearance: FloatArray, k: int) -> FloatArray:
+    """Each k x k block's lowest clearance (the window is cropped to whole blocks)."""
+    if k == 1:
+        return clearance
+    n = (clearance.shape[0] // k) * k
+    out = clearance[0:n:k, 0:n:k].copy()
+    for di in range(k):
+        for dj in range(k):
+            np.minimum(out, clearance[di:n:k, dj:n:k], out=out)
+    return out
+
+
+def plan(
+    clearance: FloatArray,
+    corner_ne: tuple[float, float],
+    resolution_m: float,
+    start_ne: tuple[float, float],
+    goal_ne: tuple[float, float],
+    params: SearchParams,
+) -> Plan:
+    """Route from ``start_ne`` to ``goal_ne`` over a clearance field (``LocalGrid.
+    clearance()``) whose cell (0, 0) has its corner at ``corner_ne``. The start and
+    the goal are clamped into the window (re-centre the map on the rover first)."""
+    k = params.coarsen
+    c = coarse_clearance(np.asarray(clearance, dtype=np.float64), k)
+    n = c.shape[0]
+    res = resolution_m * k
+    corner = np.asarray(corner_ne, dtype=np.float64)
+
+    def cell(p: tuple[float, float]) -> tuple[int, int]:
+        ij = np.floor((np.asarray(p) - corner) / res).astype(np.int64)
+        return int(np.clip(ij[0], 0, n - 1)), int(np.clip(ij[1], 0, n - 1))
+
+    si, sj = cell(start_ne)
+    gi, gj = cell(goal_ne)
+    start, goal = si * n + sj, gi * n + gj
+    flat = c.ravel()
+    blocked = flat < params.block_m
+    if blocked[start]:
+        # The rover is inside the band (pushed there, or the band grew): it may move
+        # through cells near it that are no closer to an obstacle than it is.
+        ii, jj = np.divmod(np.arange(n * n), n)
+        near = np.hypot(ii - si, jj - sj) * res <= params.block_m
+        blocked = blocked & ~(near & (flat >= flat[start]))
+        blocked[start] = False
+    span = params.prefer_m - params.block_m
+    pen = np.clip((params.prefer_m - flat) / span, 0.0, 1.0) ** 2
+    src, dst, length, indptr = _structure(n)
+    node = 1.0 + params.gain * pen
+    node[blocked] = np.inf  # an edge into or out of a forbidden cell costs inf: no edge
+    weight = length * (0.5 * res) * (node[src] + node[dst])
+    graph = csr_matrix((weight, dst, indptr), shape=(n * n, n * n))
+    dist, pred, _ = dijkstra(
+        graph, directed=True, indices=start, return_predecessors=True, min_only=True
+    )
+
+    status: Status = "ok"
+    target = goal
+    if start == goal:
+        status = "at_goal"
+    elif not math.isfinite(dist[goal]):
+        status = "goal_blocked" if blocked[goal] else "enclosed"
+        reach = np.flatnonzero(np.isfinite(dist))
+        ri, rj = np.divmod(reach, n)
+        far = np.hypot(ri - gi, rj - gj)
+        # Nearest the goal; among equals the cheapest to get to.
+        target = int(reach[np.lexsort((dist[reach], far))[0]])
+    nodes = [target]
+    while nodes[-1] != start:
+        nodes.append(int(pred[nodes[-1]]))
+    nodes.reverse()
+    path_nodes = np.asarray(nodes, dtype=np.int64)
+    cells = np.stack(np.divmod(path_nodes, n), axis=1)
+    kept = cells[_pull(cells, dist[path_nodes], node.reshape(n, n), res)]
+    pts = corner + (kept + 0.5) * res
+    pts[0] = start_ne
+    if status == "ok":
+        pts[-1] = goal_ne
+    elif status == "at_goal":
+        pts = np.array([start_ne, goal_ne], dtype=np.float64)
+    kept = _dedup(pts)
+    s, cl = clearance_along(clearance, corner_ne, resolution_m, kept, resolution_m)
+    return Plan(
+        status=status,
+        waypoints_ne=tuple((float(p[0]), float(p[1])) for p in kept),
+        goal_ne=(float(goal_ne[0]), float(goal_ne[1])),
+        length_m=float(s[-1]) if s.size else 0.0,
+        s_m=s,
+        clearance_m=cl,
+    )
+
+
+def _dedup(pts: FloatArray) -> FloatArray:
+    if pts.shape[0] < 2:
+        return pts
+    step = np.hypot(*np.diff(pts, axis=0).T)
+    keep = np.concatenate([[True], step > 1e-6])
+    return np.asarray(pts[keep], dtype=np.float64)
+
+
+_PULL_REACH = 400  # search cells: the longest shortcut tried from one vertex
+
+
+def _pull(cells: IntArray, cost: FloatArray, node: FloatArray, res: float) -> IntArray:
+    """Indices of the route's cells kept as vertices: from each vertex, the farthest
+    later cell whose straight segment crosses no forbidden cell and costs no more
+    (node cost x length, sampled at least every half cell) than the search's route between
+    them. This turns the grid's 8-direction staircase into straight legs without
+    giving up the clearance the cost bought."""
+    m = cells.shape[0]
+    keep = [0]
+    a = 0
+    pos = cells.astype(np.float64)
+    while a < m - 1:
+        js = np.arange(a + 1, min(m, a + 1 + _PULL_REACH))
+        seg = pos[js] - pos[a]
+        length = np.hypot(seg[:, 0], seg[:, 1])
+        t = np.linspace(0.0, 1.0, int(2.0 * length.max()) + 2)
+        # (candidates, samples) cells along each candidate leg, evenly spaced on it.
+        ii = np.rint(pos[a, 0] + np.outer(seg[:, 0], t)).astype(np.int64)
+        jj = np.rint(pos[a, 1] + np.outer(seg[:, 1], t)).astype(np.int64)
+        mean = node[ii, jj].mean(axis=1)
+        with np.errstate(invalid="ignore"):
+            ok = mean * length * res <= cost[js] - cost[a] + 1e-9  # inf (forbidden): False
+        a = int(js[ok].max()) if ok.any() else a + 1
+        keep.append(a)
+    return np.asarray(keep, dtype=np.int64)
+
+
+def clearance_along(
+    clearance: FloatArray,
+    corner_ne: tuple[float, float],
+    resolution_m: float,
+    polyline_ne: FloatArray,
+    step_m: float,
+) -> tuple[FloatArray, FloatArray]:
+    """(arc length, clearance) sampled every ``step_m`` along a polyline (and at its
+    vertices' ends), the clearance of the map cell under each sample; samples outside
+    the window read the window's largest clearance (unknown: optimistic)."""
+    pts = np.asarray(polyline_ne, dtype=np.float64).reshape(-1, 2)
+    if pts.shape[0] == 0:
+        return np.zeros(0), np.zeros(0)
+    seg = np.hypot(*np.diff(pts, axis=0).T) if pts.shape[0] > 1 else np.zeros(0)
+    s_vert = np.concatenate([[0.0], np.cumsum(seg)])
+    total = float(s_vert[-1])
+    s = np.unique(np.concatenate([np.arange(0.0, total, step_m), [total]]))
+    north = np.interp(s, s_vert, pts[:, 0])
+    east = np.interp(s, s_vert, pts[:, 1])
+    ij = np.floor((np.stack([north, east], axis=1) - np.asarray(corner_ne)) / resolution_m)
+    ij = ij.astype(np.int64)
+    n0, n1 = clearance.shape
+    inside = (ij[:, 0] >= 0) & (ij[:, 0] < n0) & (ij[:, 1] >= 0) & (ij[:, 1] < n1)
+    out = np.full(s.shape, float(np.max(clearance)))
+    out[inside] = clearance[ij[inside, 0], ij[inside, 1]]
+    return s, out
+
+
+def leg_goal(
+    mission: Path,
+    s_now: float,
+    window_ne: tuple[float, float, float, float],
+    inset_m: float,
+    step_m: float = 0.1,
+) -> tuple[float, float]:
+    """The planner's goal on the mission path: from abscissa ``s_now`` onwards, the
+    path's end if it stays inside the window (inset by ``inset_m``), else the last
+    point before it first leaves it. Returns ``[north, east]``."""
+    n0, e0, n1, e1 = window_ne
+    lo = np.array([n0 + inset_m, e0 + inset_m])
+    hi = np.array([n1 - inset_m, e1 - inset_m])
+    horizon = 2.0 * float(np.hypot(*(hi - lo)))
+    end = s_now + horizon if mission.closed else min(mission.length, s_now + horizon)
+    count = max(2, math.ceil(max(end - s_now, 0.0) / step_m) + 1)
+    s = np.linspace(s_now, max(end, s_now), count)
+    pts = [mission.point(float(v)) for v in s]
+    ne = np.array([(p.y, p.x) for p in pts])
+    inside = np.all((ne >= lo) & (ne <= hi), axis=1)
+    if not inside[0]:
+        return float(ne[0, 0]), float(ne[0, 1])
+    first_out = int(np.argmin(inside)) if not inside.all() else count
+    last = ne[first_out - 1]
+    return float(last[0]), float(last[1])
