@@ -15,6 +15,7 @@ import numpy.typing as npt
 
 from smz_rover.core.angles import wrap
 from smz_rover.core.law import saturated_law, wheel_speeds
+from smz_rover.core.moving import R_S_GROWTH_MAX, smz_terms
 from smz_rover.core.params import GuidanceParams
 from smz_rover.core.path import Path
 from smz_rover.core.safety import SafetyState, Shadows, filter_command, shadows
@@ -25,6 +26,7 @@ from smz_rover.core.smz import (
     engagement,
     update_impact,
 )
+from smz_rover.core.tracking import Tracks, track_readings
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -46,6 +48,7 @@ class GuidanceState:
     smz: SmzState = field(default_factory=SmzState)
     reached: bool = False
     safety: SafetyState = field(default_factory=SafetyState)  # the filter's last command
+    tracks: Tracks = field(default_factory=Tracks)  # moving objects (core.tracking)
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,26 +158,32 @@ def step(
     pf = saturated_law(law_s1, law_y1, law_theta, curvature, cruise, vehicle, gains)
     psi_pf = law_psi_f + pf.delta  # (6)
 
+    tracks, movers = track_readings(state.tracks, x, y, psi, bearings, distances, dt, rover_from)
     # SMZ: closest impact (4.1), then the engagement test and side (4.2-4.4).
     if distances.size:
         k = int(np.argmin(distances))
         rover = rover_from is not None and k >= rover_from
+        moving = not rover and bool(movers.reading_moving[k])
         # Only a reading within 2 r_S becomes C_OA (refines SPEC 4.1, issue 15): a
         # sector's reading sits at the sector's centre, off the obstacle by up to
         # 2 rho sin(h/2), and a far one, kept because later readings are not nearer
         # than it, put a phantom C_OA 0.25 m inside a corridor 2 r_S + 0.3 m wide.
         # Beyond 2 r_S a C_OA cannot engage anyway, (12).
-        if rover or distances[k] < 2.0 * r_s:
-            smz = update_impact(smz, x, y, psi, float(bearings[k]), float(distances[k]), rover)
+        if rover or distances[k] < 2.0 * r_s * (R_S_GROWTH_MAX if moving else 1.0):
+            b_k, d_k = float(bearings[k]), float(distances[k])
+            smz = update_impact(smz, x, y, psi, b_k, d_k, rover, moving)
     elif smz.c_rover:
         smz = SmzState()  # the rover it was is out of range or stale: nothing is there
     smz = confirm_impact(
         smz, x, y, psi, bearings, distances, dt, r_s, gains.impact_expiry_s, rover_from
     )
-    smz, dist, phi = engagement(smz, x, y, psi_pf, law_psi_f, r_s, gains.hysteresis_rad)
+    smz, r_s_oa, side_hint = smz_terms(smz, movers, x, y, psi, cruise, r_s)
+    smz, dist, phi = engagement(
+        smz, x, y, psi_pf, law_psi_f, r_s_oa, gains.hysteresis_rad, side_hint
+    )
 
     if smz.engaged:
-        tgt = avoidance_target(smz, x, y, psi, dist, phi, r_s)
+        tgt = avoidance_target(smz, x, y, psi, dist, phi, r_s_oa)
         oa = saturated_law(0.0, tgt.y1, tgt.theta, tgt.curvature, cruise, vehicle, gains)
         u, r = oa.u, oa.r
         target, tx, ty = TARGET_AVOID, tgt.x, tgt.y
@@ -203,6 +212,7 @@ def step(
             vehicle.wheel_radius_m * vehicle.wheel_speed_max_rad_s,
             vehicle.half_track_m,
         ),
+        movers,
     )
     u, r = filt.u, filt.r
 
@@ -227,7 +237,7 @@ def step(
         psi_pf=psi_pf,
         c_oa=(smz.c_x, smz.c_y) if smz.has_impact else None,
         side=smz.side,
-        r_s=r_s,
+        r_s=r_s_oa,
         sigma_oa=smz.engaged,
         smz_distance=dist,
         reached=False,
@@ -253,4 +263,4 @@ def step(
             reached=True,
             filtered=False,
         )
-    return GuidanceState(s_next, smz, False, safety), command
+    return GuidanceState(s_next, smz, False, safety, tracks), command

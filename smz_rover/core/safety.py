@@ -112,6 +112,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from smz_rover.core.moving import Swept, distance_to_swept, swept
+from smz_rover.core.tracking import Movers
+
 FloatArray = npt.NDArray[np.float64]
 
 _SPEED_GRID = np.array([0.875, 0.75, 0.625, 0.5, 0.375, 0.25, 0.125, 0.0])
@@ -434,10 +437,20 @@ def _away_from_nearest(x0: float, y0: float, psi0: float, sh: Shadows) -> float:
     return -1.0 if side > 0.0 else 1.0
 
 
-def _min_clearance(traj: Trajectory, sh: Shadows) -> FloatArray:
-    """Each candidate's smallest sample distance to the shadows, (K,)."""
+def _clearance(px: FloatArray, py: FloatArray, sh: Shadows, sw: Swept | None) -> FloatArray:
+    """Each point's distance to the nearest shadow or swept capsule, (n,) (inf: none)."""
+    d: FloatArray = np.full(px.shape[0], math.inf)
+    if sh.size:
+        d = distance_to_shadows(px, py, sh).min(axis=1)
+    if sw is not None and sw.size:
+        d = np.minimum(d, distance_to_swept(px, py, sw).min(axis=1))
+    return d
+
+
+def _min_clearance(traj: Trajectory, sh: Shadows, sw: Swept | None = None) -> FloatArray:
+    """Each candidate's smallest sample distance to the shadows and capsules, (K,)."""
     k, n = traj.x.shape
-    d = distance_to_shadows(traj.x.ravel(), traj.y.ravel(), sh).min(axis=1)
+    d = _clearance(traj.x.ravel(), traj.y.ravel(), sh, sw)
     out: FloatArray = d.reshape(k, n).min(axis=1)
     return out
 
@@ -454,8 +467,12 @@ def filter_command(
     dt: float,
     response: AutopilotResponse,
     turn: tuple[float, float, float] | None = None,
+    movers: Movers | None = None,
 ) -> tuple[SafetyState, Filtered]:
     """The admissible command nearest to (u_req, r_req): see the module docstring.
+
+    ``movers``: tracked moving objects (core.tracking); the filter keeps B_S from the
+    region each sweeps within the horizon (core.moving, "Moving obstacles" above).
 
     ``turn`` = (largest yaw rate to try, R w_max, L): when the requested yaw rate is
     blocked, other rates within it (and the wheel limit) are tried; None: not.
@@ -466,14 +483,24 @@ def filter_command(
     x0, y0, psi0 = pose
     u0, r0 = max(velocity[0], 0.0), velocity[1]
     u_req = max(u_req, 0.0)
-    if sh.size:
+    v = max(u0, state.u, u_req)
+    reach = v * (lag_s + dt) + response.stopping_distance(v) + 0.05
+    sw: Swept | None = None
+    if movers is not None and movers.size:
+        # The horizon: the dead time, the period, and stopping from the fastest speed.
+        horizon = lag_s + dt + v / response.decel_max_m_s2 + response.motor_time_constant_s
+        sw = swept(movers, horizon)
+        gap = distance_to_swept(np.array([x0]), np.array([y0]), sw)[0]
+        close = gap < reach + safety_margin_m
+        sw = Swept(sw.ax[close], sw.ay[close], sw.bx[close], sw.by[close], sw.radius[close])
+        if not sw.size:
+            sw = None
+    if sh.size or sw is not None:
         # Shadows no sample can come near: |q - O| >= start for q in S, so a point
         # within ``reach`` of (x0, y0) is at least start - |O - P0| - reach from S.
-        v = max(u0, state.u, u_req)
-        reach = v * (lag_s + dt) + response.stopping_distance(v) + 0.05
         lower = sh.start - np.hypot(sh.ox - x0, sh.oy - y0)
         near = lower < reach + safety_margin_m
-        if near.any():
+        if near.any() or sw is not None:
             return _filter_near(
                 u_req,
                 r_req,
@@ -489,6 +516,7 @@ def filter_command(
                 dt,
                 response,
                 turn,
+                sw,
             )
     rate_max = response.steer_rate_max_rad_s
     tracked = min(max(r_req, -rate_max), rate_max)
@@ -510,6 +538,7 @@ def _filter_near(
     dt: float,
     response: AutopilotResponse,
     turn: tuple[float, float, float] | None,
+    sw: Swept | None = None,
 ) -> tuple[SafetyState, Filtered]:
     # Predicted at the rate the autopilot will turn (ATC_STR_RAT_MAX clamps it); sent
     # as requested, so that a safe request goes out unchanged.
@@ -518,7 +547,7 @@ def _filter_near(
     r_req = min(max(r_req, -rate_max), rate_max)
     px, py, margin = predict_one(x0, y0, psi0, u0, r0, state, u_req, r_req, lag_s, dt, response)
     # One distance evaluation for the rover's point now and the request's path.
-    d = distance_to_shadows(np.array([x0, *px]), np.array([y0, *py]), sh).min(axis=1)
+    d = _clearance(np.array([x0, *px]), np.array([y0, *py]), sh, sw)
     here = float(d[0])
     clear_req = float(d[1:].min())
     if clear_req >= min(safety_margin_m + margin, here):
@@ -526,7 +555,7 @@ def _filter_near(
     us = u_req * _SPEED_GRID
     rs = np.full(us.shape[0], r_req)
     traj = predict(x0, y0, psi0, u0, r0, state, us, rs, lag_s, dt, response)
-    clear = _min_clearance(traj, sh)
+    clear = _min_clearance(traj, sh, sw)
     ok = np.flatnonzero(clear >= np.minimum(safety_margin_m + traj.margin, here))
     best: tuple[float, float, float, float] | None = None  # (u, r tracked, r sent, clear)
     if ok.size:
@@ -546,7 +575,7 @@ def _filter_near(
         ua, ra = ua[keep], ra[keep]
         if ua.size:
             alt = predict(x0, y0, psi0, u0, r0, state, ua, ra, lag_s, dt, response)
-            clear_alt = _min_clearance(alt, sh)
+            clear_alt = _min_clearance(alt, sh, sw)
             good = np.flatnonzero(clear_alt >= np.minimum(safety_margin_m + alt.margin, here))
             if good.size:
                 j = int(good[np.lexsort((np.abs(ra[good] - r_req), -ua[good]))[0]])
@@ -557,7 +586,7 @@ def _filter_near(
         # Stopped, and only a turn in place is left: turn away from the nearest shadow
         # (as the rate the request gave may be none), so that a heading opens up.
         # Admissible: a stopped rover turning in place does not move its reference point.
-        away = _away_from_nearest(x0, y0, psi0, sh)
+        away = _away_from_nearest(x0, y0, psi0, sh) if sh.size else 0.0
         if away != 0.0 and abs(best[1]) < 0.5 * turn[0]:
             rate = min(turn[0], turn[1] / turn[2]) * away
             best = (0.0, rate, rate, best[3])

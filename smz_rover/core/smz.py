@@ -32,6 +32,7 @@ class SmzState:
     psi_oa_u: float = 0.0  # avoidance heading, unbounded while engaged (wind gate)
     unconfirmed_s: float = 0.0  # time since a reading last came near C_OA
     c_rover: bool = False  # C_OA is a point of another rover (core.fleet), not a sensor's
+    c_moving: bool = False  # C_OA is a point of a tracked moving object (core.tracking)
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,22 +55,24 @@ def update_impact(
     bearing: float,
     distance: float,
     rover: bool = False,
+    moving: bool = False,
 ) -> SmzState:
     """4.1: store the closest reading's impact when it is nearer than the stored C_OA.
 
     ``rover``: the reading is a point of another rover's disc (core.fleet). A stored
     point of a rover is where that rover was, not where it is: it is replaced by the
-    closest reading of every step, nearer or not (side and winding are kept).
+    closest reading of every step, nearer or not (side and winding are kept). So is a
+    stored point of a tracked moving object (``moving``, core.tracking).
     """
     if not math.isfinite(distance) or distance < 0.0:
         return state
     if (
         state.has_impact
-        and not state.c_rover
+        and not (state.c_rover or state.c_moving)
         and distance >= math.hypot(state.c_x - x, state.c_y - y)
     ):
         return state
-    return _stored(state, x, y, psi, bearing, distance, rover)
+    return replace(_stored(state, x, y, psi, bearing, distance, rover), c_moving=moving)
 
 
 def confirm_impact(
@@ -143,8 +146,12 @@ def engagement(
     psi_f: float,
     r_s: float,
     hysteresis: float,
+    side_hint: int = 0,
 ) -> tuple[SmzState, float, float]:
-    """4.2-4.4: sigma_OA, side and the unbounded angles. Returns (state, D, phi)."""
+    """4.2-4.4: sigma_OA, side and the unbounded angles. Returns (state, D, phi).
+
+    ``side_hint`` (+1 / -1, 0: none) overrides (13)'s side on engaging: behind a moving
+    object's motion (core.moving.side_behind)."""
     if not state.has_impact:
         return state, math.inf, 0.0
     dx, dy = state.c_x - x, state.c_y - y
@@ -174,6 +181,8 @@ def engagement(
     # rule of the road): with (13), two rovers crossing each other's bows pick
     # mirrored sides, turn the same way in the world and run side by side for ever.
     side = 1 if state.c_bearing > 0.0 or state.c_rover else -1
+    if side_hint and not state.c_rover:
+        side = side_hint
     phi_u = psi_pf - off  # branch of phi nearest psi_PF
     psi_oa_u = unwrap_towards(phi - side * HALF_PI, psi_f)  # branch nearest psi_F(s)
     return replace(state, engaged=True, side=side, phi_u=phi_u, psi_oa_u=psi_oa_u), dist, phi

@@ -1,0 +1,328 @@
+"""Moving obstacles: range readings clustered into objects, tracked across scans.
+
+Pure: tracks in, tracks out. Each step the readings (planar world points) are
+clustered by a gap threshold in the order of their bearing around the rover, each
+cluster is summarised by its centroid and radius, clusters are associated with the
+tracks (gated nearest neighbour, cheapest pair first) and each track runs a
+constant-velocity Kalman filter (numpy, batched over the tracks; the gain solves
+with ``numpy.linalg.solve``).
+
+The CV model, per axis: state (p, v), p' = v, v' = white acceleration of spectral
+density q; over dt, F = [[1, dt], [0, 1]] and Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]];
+the measurement is the centroid, z = p + noise of standard deviation sigma_z.
+
+A scan repeated to the guidance (the sensors are slower than the ticks: the same
+points re-expressed against a new pose) is not a new measurement: the tracks are
+only predicted then, so that a 10 Hz lidar under 20 Hz guidance does not read as
+stop-and-go.
+
+What counts as a moving object: a track updated at least ``min_hits`` times, small
+(radius <= ``max_radius_m``: a wall's visible part slides as the rover drives by and
+would read as motion) and faster than ``moving_speed_m_s`` and than three of its own
+velocity standard deviations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+_EMPTY2 = np.zeros((0, 2))
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerParams:
+    gap_m: float = 0.4  # consecutive points further apart than this start a new cluster
+    range_m: float = 5.0  # clusters beyond this distance from the rover are not tracked
+    gate_m: float = 0.8  # association gate around a track's predicted position
+    sigma_z_m: float = 0.05  # centroid noise (sensor noise and the visible part sliding)
+    accel_psd: float = 2.0  # q, (m/s^2)^2 / Hz: how hard an object may change its velocity
+    speed_prior_m_s: float = 2.0  # a new track's velocity standard deviation
+    coast_s: float = 0.5  # a track not updated for this long is dropped
+    min_hits: int = 3
+    max_radius_m: float = 0.8
+    moving_speed_m_s: float = 0.25
+
+
+@dataclass(frozen=True, slots=True)
+class Tracks:
+    """Tracked objects: state (N, 4) = (x, y, vx, vy), covariance (N, 4, 4)."""
+
+    x: FloatArray = field(default_factory=lambda: np.zeros((0, 4)))
+    p: FloatArray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    radius: FloatArray = field(default_factory=lambda: np.zeros(0))
+    hits: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    stale_s: FloatArray = field(default_factory=lambda: np.zeros(0))  # since last update
+    ids: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    next_id: int = 0
+    last_scan: FloatArray = field(default_factory=lambda: _EMPTY2)  # to tell a repeat
+    pending_s: float = 0.0  # since the last new scan: the prediction is deferred to the next
+    found: Movers | None = None  # the moving objects at the last new scan
+
+    @property
+    def size(self) -> int:
+        return int(self.x.shape[0])
+
+
+@dataclass(frozen=True, slots=True)
+class Movers:
+    """The moving objects now: centre, velocity, radius, velocity std; and, per reading
+    passed to ``track``, whether it belongs to one of them."""
+
+    cx: FloatArray
+    cy: FloatArray
+    vx: FloatArray
+    vy: FloatArray
+    radius: FloatArray
+    sigma_v: FloatArray
+    reading_moving: npt.NDArray[np.bool_]
+
+    @property
+    def size(self) -> int:
+        return int(self.cx.shape[0])
+
+
+def clusters(points: FloatArray, x: float, y: float, gap_m: float) -> tuple[IntArray, IntArray]:
+    """Cluster labels of (M, 2) points around (x, y): sorted by bearing, split where two
+    consecutive points (cyclically) are more than ``gap_m`` apart. Returns (order,
+    labels of the sorted points); labels run 0..K-1 along the sorted order."""
+    m = points.shape[0]
+    if m == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    order = np.argsort(np.arctan2(points[:, 1] - y, points[:, 0] - x)).astype(np.int64)
+    pts = points[order]
+    gaps = np.hypot(*(np.roll(pts, -1, axis=0) - pts).T)  # i -> i + 1, last -> first
+    breaks = np.flatnonzero(gaps > gap_m)
+    if breaks.size == 0:
+        return order, np.zeros(m, dtype=np.int64)
+    # Start just after a break, so that a cluster straddling the sort's seam stays whole.
+    shift = int(breaks[-1]) + 1
+    order = np.roll(order, -shift)
+    starts = np.zeros(m, dtype=np.int64)
+    starts[(breaks - shift + 1) % m] = 1
+    starts[0] = 0
+    labels = np.cumsum(starts).astype(np.int64)
+    return order, labels
+
+
+def _models(dt: float, q: float) -> tuple[FloatArray, FloatArray]:
+    f = np.eye(4)
+    f[0, 2] = f[1, 3] = dt
+    qm = np.zeros((4, 4))
+    qm[0, 0] = qm[1, 1] = dt**3 / 3.0
+    qm[0, 2] = qm[2, 0] = qm[1, 3] = qm[3, 1] = dt**2 / 2.0
+    qm[2, 2] = qm[3, 3] = dt
+    return f, q * qm
+
+
+def predict(tracks: Tracks, dt: float, params: TrackerParams) -> Tracks:
+    if tracks.size == 0 or dt <= 0.0:
+        return tracks
+    f, q = _models(dt, params.accel_psd)
+    return replace(tracks, x=tracks.x @ f.T, p=f @ tracks.p @ f.T + q, stale_s=tracks.stale_s + dt)
+
+
+def associate(
+    predicted: FloatArray, measured: FloatArray, gate: FloatArray
+) -> tuple[IntArray, IntArray]:
+    """Gated nearest neighbour, cheapest pair first: (track indices, cluster indices)."""
+    if predicted.shape[0] == 0 or measured.shape[0] == 0:
+        e = np.zeros(0, dtype=np.int64)
+        return e, e
+    d = np.hypot(
+        predicted[:, None, 0] - measured[None, :, 0], predicted[:, None, 1] - measured[None, :, 1]
+    )
+    ti, ci = np.nonzero(d <= gate[:, None])
+    rank = np.argsort(d[ti, ci], kind="stable")
+    used_t: set[int] = set()
+    used_c: set[int] = set()
+    out_t: list[int] = []
+    out_c: list[int] = []
+    for k in rank:
+        a, b = int(ti[k]), int(ci[k])
+        if a in used_t or b in used_c:
+            continue
+        used_t.add(a)
+        used_c.add(b)
+        out_t.append(a)
+        out_c.append(b)
+    return np.array(out_t, dtype=np.int64), np.array(out_c, dtype=np.int64)
+
+
+def track(
+    tracks: Tracks,
+    x: float,
+    y: float,
+    points: FloatArray,
+    dt: float,
+    params: TrackerParams,
+) -> tuple[Tracks, Movers]:
+    """One step: predict by dt, then (for a new scan) cluster, associate and update.
+    ``points``: the readings as (M, 2) planar world points; (x, y): the rover."""
+    last = tracks.last_scan
+    if (
+        tracks.found is not None
+        and points.shape == last.shape
+        and (points.size == 0 or float(np.abs(points - last).max()) <= 1e-6)
+    ):
+        # The same scan again: no measurement; the objects move on by their velocity.
+        pending = tracks.pending_s + dt
+        found = tracks.found
+        if found.size:
+            t = pending
+            found = replace(found, cx=found.cx + found.vx * t, cy=found.cy + found.vy * t)
+        return replace(tracks, pending_s=pending), found
+    tracks = predict(tracks, tracks.pending_s + dt, params)
+    labels_per_point = np.full(points.shape[0], -1, dtype=np.int64)
+    tracks = _update(tracks, x, y, points, params, labels_per_point)
+    keep = tracks.stale_s <= params.coast_s
+    if not keep.all():
+        remap = np.cumsum(keep) - 1
+        has = labels_per_point >= 0
+        gone = has & ~keep[np.where(has, labels_per_point, 0)]
+        labels_per_point = np.where(has, remap[np.where(has, labels_per_point, 0)], -1)
+        labels_per_point[gone] = -1
+        tracks = _take(tracks, keep)
+    found = movers(tracks, labels_per_point, params)
+    return replace(tracks, pending_s=0.0, found=found), found
+
+
+def _take(tracks: Tracks, keep: npt.NDArray[np.bool_]) -> Tracks:
+    return replace(
+        tracks,
+        x=tracks.x[keep],
+        p=tracks.p[keep],
+        radius=tracks.radius[keep],
+        hits=tracks.hits[keep],
+        stale_s=tracks.stale_s[keep],
+        ids=tracks.ids[keep],
+    )
+
+
+def _update(
+    tracks: Tracks,
+    x: float,
+    y: float,
+    points: FloatArray,
+    params: TrackerParams,
+    labels_per_point: IntArray,
+) -> Tracks:
+    near = np.hypot(points[:, 0] - x, points[:, 1] - y) <= params.range_m
+    idx = np.flatnonzero(near)
+    pts = points[idx]
+    order, labels = clusters(pts, x, y, params.gap_m)
+    k = int(labels[-1]) + 1 if labels.size else 0
+    if k:
+        sorted_pts = pts[order]
+        counts = np.bincount(labels, minlength=k).astype(np.float64)
+        cx = np.bincount(labels, sorted_pts[:, 0], k) / counts
+        cy = np.bincount(labels, sorted_pts[:, 1], k) / counts
+        spread = np.hypot(sorted_pts[:, 0] - cx[labels], sorted_pts[:, 1] - cy[labels])
+        rad = np.zeros(k)
+        np.maximum.at(rad, labels, spread)
+        z = np.stack([cx, cy], axis=1)
+    else:
+        z, rad = _EMPTY2, np.zeros(0)
+    speed = np.hypot(tracks.x[:, 2], tracks.x[:, 3]) if tracks.size else np.zeros(0)
+    gate = params.gate_m + speed * tracks.stale_s
+    ti, ci = associate(tracks.x[:, :2], z, gate)
+    xs, ps = tracks.x.copy(), tracks.p.copy()
+    if ti.size:
+        r = params.sigma_z_m**2 * np.eye(2)
+        pt = ps[ti]
+        s = pt[:, :2, :2] + r
+        gain = np.swapaxes(np.linalg.solve(s, pt[:, :2, :]), 1, 2)  # P H^T S^-1, (n, 4, 2)
+        innov = z[ci] - xs[ti, :2]
+        xs[ti] = xs[ti] + (gain @ innov[:, :, None])[:, :, 0]
+        ps[ti] = pt - gain @ pt[:, :2, :]
+    hits = tracks.hits.copy()
+    hits[ti] += 1
+    stale = tracks.stale_s.copy()
+    stale[ti] = 0.0
+    radius = tracks.radius.copy()
+    radius[ti] = rad[ci]
+    # New tracks for the clusters left over that could be an object (not a wall's part).
+    is_new = rad <= params.max_radius_m
+    is_new[ci] = False
+    fresh = np.flatnonzero(is_new)
+    n_new = fresh.size
+    x_new = np.zeros((n_new, 4))
+    x_new[:, :2] = z[fresh]
+    p_new = np.zeros((n_new, 4, 4))
+    p_new[:, 0, 0] = p_new[:, 1, 1] = params.sigma_z_m**2
+    p_new[:, 2, 2] = p_new[:, 3, 3] = params.speed_prior_m_s**2
+    out = Tracks(
+        np.concatenate([xs, x_new]),
+        np.concatenate([ps, p_new]),
+        np.concatenate([radius, rad[fresh]]),
+        np.concatenate([hits, np.ones(n_new, dtype=np.int64)]),
+        np.concatenate([stale, np.zeros(n_new)]),
+        np.concatenate([tracks.ids, tracks.next_id + np.arange(n_new, dtype=np.int64)]),
+        tracks.next_id + n_new,
+        points.copy(),
+    )
+    # Each reading's track (-1: beyond range or none).
+    if k:
+        track_of_cluster = np.full(k, -1, dtype=np.int64)
+        track_of_cluster[ci] = ti
+        track_of_cluster[fresh] = tracks.size + np.arange(n_new)
+        labels_per_point[idx[order]] = track_of_cluster[labels]
+    return out
+
+
+def movers(tracks: Tracks, track_of_point: IntArray, params: TrackerParams) -> Movers:
+    """The tracks that count as moving objects (module docstring)."""
+    if tracks.size == 0:
+        e = np.zeros(0)
+        return Movers(e, e, e, e, e, e, np.zeros(track_of_point.shape[0], dtype=np.bool_))
+    speed = np.hypot(tracks.x[:, 2], tracks.x[:, 3])
+    sigma_v = velocity_sigma(tracks)
+    moving = (
+        (tracks.hits >= params.min_hits)
+        & (tracks.radius <= params.max_radius_m)
+        & (speed > params.moving_speed_m_s)
+        & (speed > 3.0 * sigma_v)
+    )
+    reading_moving = np.zeros(track_of_point.shape[0], dtype=np.bool_)
+    has = track_of_point >= 0
+    reading_moving[has] = moving[track_of_point[has]]
+    m = tracks.x[moving]
+    return Movers(
+        m[:, 0], m[:, 1], m[:, 2], m[:, 3], tracks.radius[moving], sigma_v[moving], reading_moving
+    )
+
+
+def velocity_sigma(tracks: Tracks) -> FloatArray:
+    """Each track's velocity standard deviation (the larger axis), m/s."""
+    return np.sqrt(np.maximum(tracks.p[:, 2, 2], tracks.p[:, 3, 3]))
+
+
+TRACKER = TrackerParams()
+
+
+def track_readings(
+    tracks: Tracks,
+    x: float,
+    y: float,
+    psi: float,
+    bearings: FloatArray,
+    distances: FloatArray,
+    dt: float,
+    rover_from: int | None = None,
+    params: TrackerParams = TRACKER,
+) -> tuple[Tracks, Movers]:
+    """``track`` on readings relative to the pose (x, y, psi); those from ``rover_from``
+    on are other rovers' points (core.fleet), not tracked here (never moving)."""
+    n = distances.shape[0] if rover_from is None else min(rover_from, distances.shape[0])
+    ang = bearings[:n] + psi
+    pts = np.stack([x + distances[:n] * np.cos(ang), y + distances[:n] * np.sin(ang)], axis=1)
+    tracks, found = track(tracks, x, y, pts, dt, params)
+    if n < distances.shape[0]:
+        pad = np.zeros(distances.shape[0] - n, dtype=np.bool_)
+        found = replace(found, reading_moving=np.concatenate([found.reading_moving, pad]))
+    return tracks, found
