@@ -177,7 +177,7 @@ def step(
     smz = confirm_impact(
         smz, x, y, psi, bearings, distances, dt, r_s, gains.impact_expiry_s, rover_from
     )
-    smz, r_s_oa, side_hint = smz_terms(smz, movers, x, y, psi, cruise, r_s)
+    r_s_oa, side_hint = smz_terms(smz, movers, (x, y, psi), law_psi_f, cruise, r_s)
     smz, dist, phi = engagement(
         smz, x, y, psi_pf, law_psi_f, r_s_oa, gains.hysteresis_rad, side_hint
     )

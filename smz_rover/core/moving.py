@@ -1,7 +1,7 @@
 """Moving objects (core.tracking) in the safety filter and the SMZ.
 
 The filter keeps out of the region each object sweeps within the horizon: a capsule
-from its centre now to its centre a horizon later, of the object's radius plus three
+from its centre now to its centre a horizon later, of the object's radius plus two
 velocity standard deviations times the horizon (where the velocity estimate may be
 wrong by). Wherever the object is over the horizon, it is inside its capsule, so a
 trajectory that keeps B_S from the capsule keeps B_S from the object at every
@@ -29,7 +29,7 @@ from smz_rover.core.tracking import Movers
 FloatArray = npt.NDArray[np.float64]
 
 R_S_GROWTH_MAX = 2.5
-_SIGMAS = 3.0
+_SIGMAS = 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,8 +95,9 @@ def smz_radius(r_s: float, closing: float, cruise: float) -> float:
 
 
 def side_behind(movers: Movers, k: int, psi: float, threshold_m_s: float) -> int:
-    """+1: keep object k on the left (it moves to the rover's left), -1: on the right;
-    0 when it barely moves across the rover's heading."""
+    """+1: keep object k on the left (it moves to the left of direction psi), -1: on
+    the right; 0 when it barely moves across psi (the path's direction: the rover's own
+    heading swings while it avoids, and the side with it)."""
     lateral = -movers.vx[k] * math.sin(psi) + movers.vy[k] * math.cos(psi)
     if abs(lateral) < threshold_m_s:
         return 0
@@ -107,14 +108,19 @@ SIDE_SPEED_M_S = 0.25  # slower across the rover's heading: (13)'s side
 
 
 def smz_terms(
-    smz: SmzState, movers: Movers, x: float, y: float, psi: float, cruise: float, r_s: float
-) -> tuple[SmzState, float, int]:
-    """The SMZ radius and side hint for a stored C_OA on a moving object: (state, r_S',
-    side hint); r_S and no hint otherwise."""
+    smz: SmzState,
+    movers: Movers,
+    pose: tuple[float, float, float],
+    psi_f: float,
+    cruise: float,
+    r_s: float,
+) -> tuple[float, int]:
+    """The SMZ radius and side hint for a stored C_OA on a moving object: (r_S', side
+    hint, relative to the path's direction psi_f); r_S and no hint otherwise."""
     if not smz.has_impact or not smz.c_moving or movers.size == 0:
-        return smz, r_s, 0
+        return r_s, 0
     k = nearest(movers, smz.c_x, smz.c_y)
     if math.hypot(movers.cx[k] - smz.c_x, movers.cy[k] - smz.c_y) > movers.radius[k] + 0.5:
-        return smz, r_s, 0
-    closing = closing_speed(movers, k, x, y, psi, cruise)
-    return smz, smz_radius(r_s, closing, cruise), side_behind(movers, k, psi, SIDE_SPEED_M_S)
+        return r_s, 0
+    closing = closing_speed(movers, k, *pose, cruise)
+    return smz_radius(r_s, closing, cruise), side_behind(movers, k, psi_f, SIDE_SPEED_M_S)

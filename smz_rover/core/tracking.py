@@ -41,7 +41,7 @@ class TrackerParams:
     range_m: float = 5.0  # clusters beyond this distance from the rover are not tracked
     gate_m: float = 0.8  # association gate around a track's predicted position
     sigma_z_m: float = 0.05  # centroid noise (sensor noise and the visible part sliding)
-    accel_psd: float = 2.0  # q, (m/s^2)^2 / Hz: how hard an object may change its velocity
+    accel_psd: float = 0.5  # q, (m/s^2)^2 / Hz: how hard an object may change its velocity
     speed_prior_m_s: float = 2.0  # a new track's velocity standard deviation
     coast_s: float = 0.5  # a track not updated for this long is dropped
     min_hits: int = 3

@@ -1,0 +1,105 @@
+"""core.tracking: random constant-velocity objects seen through noisy scans.
+
+The velocity bound comes from the noise and the scan period only: the filter's own
+steady-state covariance (a function of sigma_z, q and T), four standard deviations.
+The association never swaps well-separated objects: track ids follow their objects.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from smz_rover.core.tracking import TrackerParams, Tracks, clusters, track, velocity_sigma
+
+PERIOD_S = 0.1  # a 10 Hz lidar
+PARAMS = TrackerParams()
+
+
+def _disc_points(cx: float, cy: float, ox: float, oy: float, radius: float) -> np.ndarray:
+    """The near half of a disc as seen from (ox, oy): 7 points on its visible arc."""
+    toward = math.atan2(oy - cy, ox - cx)
+    ang = toward + np.linspace(-1.2, 1.2, 7)
+    return np.stack([cx + radius * np.cos(ang), cy + radius * np.sin(ang)], axis=1)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(1, 3),
+    sigma=st.floats(0.005, 0.05),
+)
+def test_velocity_within_noise_bound_and_ids_never_swap(seed: int, n: int, sigma: float) -> None:
+    rng = np.random.default_rng(seed)
+    # Objects 3 m apart, drifting apart or together by at most 0.4 m/s across, along at up
+    # to 1.5 m/s, for 3 s: always 1.5 m apart (well separated: gate 0.8 m), checked below.
+    start = np.array([[3.0 * (i - 1), 3.0] for i in range(n)]) + rng.uniform(-0.2, 0.2, (n, 2))
+    vel = np.stack([rng.uniform(-0.2, 0.2, n), rng.uniform(-1.5, 1.5, n)], axis=1)
+    params = TrackerParams(range_m=12.0)  # they stay within range
+    tracks = Tracks()
+    first_ids: list[int] | None = None
+    steps = 30
+    for k in range(steps):
+        t = k * PERIOD_S
+        centres = start + vel * t
+        gaps = np.hypot(*(centres[:, None, :] - centres[None, :, :]).transpose(2, 0, 1))
+        assert n == 1 or gaps[~np.eye(n, dtype=bool)].min() > 1.5
+        pts = np.concatenate([_disc_points(c[0], c[1], 0.0, 0.0, 0.15) for c in centres])
+        pts = pts + rng.normal(0.0, sigma, pts.shape)
+        tracks, _ = track(tracks, 0.0, 0.0, pts, PERIOD_S, params)
+        assert tracks.size == n
+        order = np.argsort(tracks.x[:, 0])
+        ids = [int(i) for i in tracks.ids[order]]
+        if first_ids is None:
+            first_ids = ids
+        assert ids == first_ids  # no swap: each object keeps its track
+    # The centroid of a visible arc moves with the disc: its noise is sigma / sqrt(7)
+    # at most sigma; the bound is the filter's own standard deviation, four times.
+    est = tracks.x[np.argsort(tracks.x[:, 0])]
+    truth = vel[np.argsort((start + vel * (steps - 1) * PERIOD_S)[:, 0])]
+    err = np.hypot(est[:, 2] - truth[:, 0], est[:, 3] - truth[:, 1])
+    bound = 4.0 * math.sqrt(2.0) * velocity_sigma(tracks)
+    assert (err <= bound).all(), (err, bound)
+    # ... and that standard deviation is the CV filter's steady state for sigma_z =
+    # 0.05 m, q = 0.5 and T = 0.1 s: 0.291 m/s per axis (the discrete Riccati equation,
+    # scipy.linalg.solve_discrete_are), so the bound is 4 sqrt(2) x 0.291 = 1.65 m/s at
+    # worst for a 3 s track: nothing in it depends on the run.
+    assert velocity_sigma(tracks).max() <= 0.30
+
+
+def test_repeated_scan_is_not_a_measurement() -> None:
+    """The same scan handed over at every guidance tick (20 Hz guidance, 10 Hz lidar)
+    does not read as stop-and-go: the velocity estimate stays at the object's."""
+    tracks = Tracks()
+    for k in range(40):
+        t = (k // 2) * PERIOD_S  # each scan twice
+        pts = _disc_points(1.0 * t, 3.0, 0.0, 0.0, 0.15)
+        tracks, found = track(tracks, 0.0, 0.0, pts, 0.5 * PERIOD_S, PARAMS)
+    assert tracks.size == 1
+    assert tracks.x[0, 2] == pytest.approx(1.0, abs=0.1)
+    assert found.size == 1 and found.reading_moving.all()
+
+
+def test_static_wall_and_pillar_are_not_moving() -> None:
+    """A wall's visible part is not an object; a static pillar has no velocity."""
+    wall = np.stack([np.linspace(-3.0, 3.0, 40), np.full(40, 2.0)], axis=1)
+    tracks = Tracks()
+    for k in range(20):
+        ox = 0.1 * k  # the rover drives along
+        pillar = _disc_points(1.0, -2.0, ox, 0.0, 0.25)
+        tracks, found = track(tracks, ox, 0.0, np.concatenate([wall, pillar]), 0.1, PARAMS)
+    assert found.size == 0
+    assert not found.reading_moving.any()
+
+
+def test_clusters_split_at_gaps_and_join_across_the_seam() -> None:
+    # Two groups, one straddling the bearing +-pi seam (west of the origin).
+    west = np.array([[-3.0, 0.1], [-3.0, -0.1], [-3.0, 0.25], [-3.0, -0.25]])
+    north = np.array([[0.0, 3.0], [0.2, 3.0]])
+    order, labels = clusters(np.concatenate([west, north]), 0.0, 0.0, 0.4)
+    groups = {frozenset(order[labels == k].tolist()) for k in np.unique(labels)}
+    assert groups == {frozenset({0, 1, 2, 3}), frozenset({4, 5})}

@@ -1,0 +1,95 @@
+"""Moving obstacles through the MAVLink runner against the simulator (issue 15, item 3),
+judged from the simulator's truth: pedestrians (0.3 m wide) at 0.5, 1.0 and 1.5 m/s
+crossing, head-on, diagonal and overtaking, and the 1 m/s moving-crossing pillar.
+
+Capture, measured: the time the rover spends near the object *moving with it*: within
+``CAPTURE_RADIUS_M`` of the object's centre with a velocity whose component along the
+object's velocity is at least half the object's speed. Passing (crossing, head-on)
+spends almost none of that; overtaking spends the pass, whose length is bounded by the
+relative speed: a disc of the capture radius crossed at (u_d - v) relative speed. The
+issue's failure (a 1.2 m/s pedestrian led the rover 60 m to the timeout) is ~30 s.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from pathlib import Path
+
+import pytest
+
+from smz_rover.scenario.model import Scenario, load_scenario
+from smz_rover.scenario.runner import RunResult, run_scenario
+
+SCENARIOS = Path(__file__).resolve().parents[2] / "sitl" / "scenarios"
+PEDESTRIANS = sorted(SCENARIOS.glob("pedestrian-*.yaml"))
+CAPTURE_RADIUS_M = 4.0
+
+
+def _capture_s(scenario: Scenario, result: RunResult) -> float:
+    """Seconds within CAPTURE_RADIUS_M of the moving obstacle, moving with it."""
+    (ob,) = [o for o in scenario.world.obstacles if any(o.velocity)]
+    assert ob.circle is not None
+    vn, ve = float(ob.velocity[0]), float(ob.velocity[1])
+    speed = math.hypot(vn, ve)
+    rows = result.rows
+    total = 0.0
+    for a, b in zip(rows, rows[1:], strict=False):
+        cn = ob.circle.center[0] + vn * b.t
+        ce = ob.circle.center[1] + ve * b.t
+        if math.hypot(b.north - cn, b.east - ce) > CAPTURE_RADIUS_M:
+            continue
+        h = math.radians(b.heading_deg)
+        along = b.u * (math.cos(h) * vn + math.sin(h) * ve) / speed  # north = cos, east = sin
+        if along >= 0.5 * speed:
+            total += b.t - a.t
+    return total
+
+
+def _capture_bound_s(scenario: Scenario) -> float:
+    (ob,) = [o for o in scenario.world.obstacles if any(o.velocity)]
+    cruise = scenario.config().guidance.cruise_speed_m_s
+    # Moving with the object only happens while overtaking it: the capture disc's
+    # diameter at the relative speed, twice over (the SMZ's detour at a lower speed).
+    vn, ve = float(ob.velocity[0]), float(ob.velocity[1])
+    return 2.0 * (2.0 * CAPTURE_RADIUS_M) / (cruise - math.hypot(vn, ve))
+
+
+def _run(path: Path) -> tuple[Scenario, RunResult]:
+    scenario = load_scenario(path)
+    return scenario, asyncio.run(run_scenario(scenario))
+
+
+# Known gap: overtaking a pedestrian walking the path at 1.0 and 1.5 m/s, the rover weaves
+# behind it (the SMZ circle around a moving C_OA, the side re-chosen at each
+# re-engagement) and follows it to the end of the path: capture. Strict, so that the
+# fix shows.
+_FOLLOWED = ("pedestrian-overtaking-10", "pedestrian-overtaking-15")
+_CAPTURED = pytest.mark.xfail(strict=True, reason="overtaking: the rover follows (issue 15)")
+CASES = [
+    pytest.param(p, marks=_CAPTURED) if p.stem in _FOLLOWED else p
+    for p in [*PEDESTRIANS, SCENARIOS / "moving-crossing.yaml"]
+]
+
+
+@pytest.mark.parametrize("path", CASES, ids=lambda p: p.stem)
+def test_moving_obstacle_no_contact_reached_no_capture(path: Path) -> None:
+    scenario, result = _run(path)
+    summary = result.summary()
+    assert result.contacts_moving == 0, summary
+    assert result.outcome == "reached", summary
+    capture = _capture_s(scenario, result)
+    assert capture <= _capture_bound_s(scenario), (capture, summary)
+    assert result.max_wheel_ratio <= 1.0 + 1e-9, summary
+
+
+def test_pedestrian_library_covers_speeds_and_encounters() -> None:
+    names = {p.stem for p in PEDESTRIANS}
+    for kind in ("crossing", "head-on", "diagonal", "overtaking"):
+        for speed in ("05", "10", "15"):
+            assert f"pedestrian-{kind}-{speed}" in names
+    for path in PEDESTRIANS:
+        (ob,) = load_scenario(path).world.obstacles
+        assert ob.circle is not None and ob.circle.radius == pytest.approx(0.15)
+    crossing = load_scenario(SCENARIOS / "moving-crossing.yaml").world.obstacles[0]
+    assert math.hypot(*crossing.velocity) == pytest.approx(1.0)
