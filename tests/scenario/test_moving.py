@@ -13,6 +13,7 @@ issue's failure (a 1.2 m/s pedestrian led the rover 60 m to the timeout) is ~30 
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 from pathlib import Path
 
@@ -34,7 +35,7 @@ def _capture_s(scenario: Scenario, result: RunResult) -> float:
     speed = math.hypot(vn, ve)
     rows = result.rows
     total = 0.0
-    for a, b in zip(rows, rows[1:], strict=False):
+    for a, b in itertools.pairwise(rows):
         cn = ob.circle.center[0] + vn * b.t
         ce = ob.circle.center[1] + ve * b.t
         if math.hypot(b.north - cn, b.east - ce) > CAPTURE_RADIUS_M:
