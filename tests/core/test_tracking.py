@@ -27,7 +27,7 @@ def _disc_points(cx: float, cy: float, ox: float, oy: float, radius: float) -> n
     return np.stack([cx + radius * np.cos(ang), cy + radius * np.sin(ang)], axis=1)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(
     seed=st.integers(0, 2**31 - 1),
     n=st.integers(1, 3),
@@ -35,10 +35,15 @@ def _disc_points(cx: float, cy: float, ox: float, oy: float, radius: float) -> n
 )
 def test_velocity_within_noise_bound_and_ids_never_swap(seed: int, n: int, sigma: float) -> None:
     rng = np.random.default_rng(seed)
-    # Objects 3 m apart, drifting apart or together by at most 0.4 m/s across, along at up
-    # to 1.5 m/s, for 3 s: always 1.5 m apart (well separated: gate 0.8 m), checked below.
-    start = np.array([[3.0 * (i - 1), 3.0] for i in range(n)]) + rng.uniform(-0.2, 0.2, (n, 2))
-    vel = np.stack([rng.uniform(-0.2, 0.2, n), rng.uniform(-1.5, 1.5, n)], axis=1)
+    # Objects 4 m out at bearings 60 degrees apart, moving radially at -0.6 to 1.5 m/s and
+    # across at up to 0.2 m/s, for 3 s: they stay 2.2 m out and apart in bearing (a
+    # lidar sees one return per bearing: no object behind another), well separated
+    # against the 0.8 m gate.
+    bearing = np.radians(90.0 + 60.0 * (np.arange(n) - 1)) + rng.uniform(-0.1, 0.1, n)
+    radial = np.stack([np.cos(bearing), np.sin(bearing)], axis=1)
+    across = np.stack([-radial[:, 1], radial[:, 0]], axis=1)
+    start = 4.0 * radial
+    vel = rng.uniform(-0.6, 1.5, n)[:, None] * radial + rng.uniform(-0.2, 0.2, n)[:, None] * across
     params = TrackerParams(range_m=12.0)  # they stay within range
     tracks = Tracks()
     first_ids: list[int] | None = None
@@ -48,21 +53,24 @@ def test_velocity_within_noise_bound_and_ids_never_swap(seed: int, n: int, sigma
         centres = start + vel * t
         gaps = np.hypot(*(centres[:, None, :] - centres[None, :, :]).transpose(2, 0, 1))
         assert n == 1 or gaps[~np.eye(n, dtype=bool)].min() > 1.5
+        assert np.hypot(centres[:, 0], centres[:, 1]).min() > 2.0
         pts = np.concatenate([_disc_points(c[0], c[1], 0.0, 0.0, 0.15) for c in centres])
         pts = pts + rng.normal(0.0, sigma, pts.shape)
         tracks, _ = track(tracks, 0.0, 0.0, pts, PERIOD_S, params)
         assert tracks.size == n
-        order = np.argsort(tracks.x[:, 0])
-        ids = [int(i) for i in tracks.ids[order]]
+        # Each object's track: the one nearest it (ids in the objects' order).
+        nearest = np.argmin(
+            np.hypot(*(centres[:, None, :] - tracks.x[None, :, :2]).transpose(2, 0, 1)), axis=1
+        )
+        ids = [int(i) for i in tracks.ids[nearest]]
         if first_ids is None:
             first_ids = ids
         assert ids == first_ids  # no swap: each object keeps its track
     # The centroid of a visible arc moves with the disc: its noise is sigma / sqrt(7)
     # at most sigma; the bound is the filter's own standard deviation, four times.
-    est = tracks.x[np.argsort(tracks.x[:, 0])]
-    truth = vel[np.argsort((start + vel * (steps - 1) * PERIOD_S)[:, 0])]
-    err = np.hypot(est[:, 2] - truth[:, 0], est[:, 3] - truth[:, 1])
-    bound = 4.0 * math.sqrt(2.0) * velocity_sigma(tracks)
+    est = tracks.x[nearest]
+    err = np.hypot(est[:, 2] - vel[:, 0], est[:, 3] - vel[:, 1])
+    bound = 4.0 * math.sqrt(2.0) * velocity_sigma(tracks)[nearest]
     assert (err <= bound).all(), (err, bound)
     # ... and that standard deviation is the CV filter's steady state for sigma_z =
     # 0.05 m, q = 0.5 and T = 0.1 s: 0.291 m/s per axis (the discrete Riccati equation,
