@@ -24,6 +24,7 @@ velocity standard deviations.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -63,6 +64,7 @@ class Tracks:
     last_scan: FloatArray = field(default_factory=lambda: _EMPTY2)  # to tell a repeat
     pending_s: float = 0.0  # since the last new scan: the prediction is deferred to the next
     found: Movers | None = None  # the moving objects at the last new scan
+    probe: tuple[float, ...] = ()  # a few of the last scan's points (``track_readings``)
 
     @property
     def size(self) -> int:
@@ -170,13 +172,7 @@ def track(
         and points.shape == last.shape
         and (points.size == 0 or float(np.abs(points - last).max()) <= 1e-6)
     ):
-        # The same scan again: no measurement; the objects move on by their velocity.
-        pending = tracks.pending_s + dt
-        found = tracks.found
-        if found.size:
-            t = pending
-            found = replace(found, cx=found.cx + found.vx * t, cy=found.cy + found.vy * t)
-        return replace(tracks, pending_s=pending), found
+        return _coast(tracks, dt)
     tracks = predict(tracks, tracks.pending_s + dt, params)
     labels_per_point = np.full(points.shape[0], -1, dtype=np.int64)
     tracks = _update(tracks, x, y, points, params, labels_per_point)
@@ -190,6 +186,16 @@ def track(
         tracks = _take(tracks, keep)
     found = movers(tracks, labels_per_point, params)
     return replace(tracks, pending_s=0.0, found=found), found
+
+
+def _coast(tracks: Tracks, dt: float) -> tuple[Tracks, Movers]:
+    """The same scan again: no measurement; the objects move on by their velocity."""
+    assert tracks.found is not None
+    pending = tracks.pending_s + dt
+    found = tracks.found
+    if found.size:
+        found = replace(found, cx=found.cx + found.vx * pending, cy=found.cy + found.vy * pending)
+    return replace(tracks, pending_s=pending), found
 
 
 def _take(tracks: Tracks, keep: npt.NDArray[np.bool_]) -> Tracks:
@@ -319,9 +325,24 @@ def track_readings(
     """``track`` on readings relative to the pose (x, y, psi); those from ``rover_from``
     on are other rovers' points (core.fleet), not tracked here (never moving)."""
     n = distances.shape[0] if rover_from is None else min(rover_from, distances.shape[0])
-    ang = bearings[:n] + psi
-    pts = np.stack([x + distances[:n] * np.cos(ang), y + distances[:n] * np.sin(ang)], axis=1)
-    tracks, found = track(tracks, x, y, pts, dt, params)
+    # A repeated scan is told by three of its points in plain floats (building all the
+    # world points costs more than the rest of a repeat); ``track`` checks them all.
+    probe: tuple[float, ...] = (float(n),)
+    for i in {0, n // 2, n - 1} if n else ():
+        a, d = float(bearings[i]) + psi, float(distances[i])
+        probe += (x + d * math.cos(a), y + d * math.sin(a))
+    if (
+        tracks.found is not None
+        and len(probe) == len(tracks.probe)
+        and all(abs(p - q) <= 1e-6 for p, q in zip(probe, tracks.probe, strict=True))
+        and tracks.pending_s + dt <= params.coast_s
+    ):
+        tracks, found = _coast(tracks, dt)
+    else:
+        ang = bearings[:n] + psi
+        pts = np.stack([x + distances[:n] * np.cos(ang), y + distances[:n] * np.sin(ang)], axis=1)
+        tracks, found = track(tracks, x, y, pts, dt, params)
+        tracks = replace(tracks, probe=probe)
     if n < distances.shape[0]:
         pad = np.zeros(distances.shape[0] - n, dtype=np.bool_)
         found = replace(found, reading_moving=np.concatenate([found.reading_moving, pad]))
