@@ -97,9 +97,13 @@ def smz_radius(r_s: float, closing: float, cruise: float) -> float:
 def side_behind(movers: Movers, k: int, psi: float, threshold_m_s: float) -> int:
     """+1: keep object k on the left (it moves to the left of direction psi), -1: on
     the right; 0 when it barely moves across psi (the path's direction: the rover's own
-    heading swings while it avoids, and the side with it)."""
-    lateral = -movers.vx[k] * math.sin(psi) + movers.vy[k] * math.cos(psi)
-    if abs(lateral) < threshold_m_s:
+    heading swings while it avoids, and the side with it): slower across than the
+    threshold, than half its speed, or than two of its velocity standard deviations."""
+    lateral = float(-movers.vx[k] * math.sin(psi) + movers.vy[k] * math.cos(psi))
+    speed = math.hypot(float(movers.vx[k]), float(movers.vy[k]))
+    # Crossing, not along the path (head-on, overtaken: no side is behind it), and
+    # beyond the estimate's own error.
+    if abs(lateral) < max(threshold_m_s, 0.5 * speed, 2.0 * float(movers.sigma_v[k])):
         return 0
     return 1 if lateral > 0.0 else -1
 

@@ -162,6 +162,12 @@ def engagement(
             state = replace(state, engaged=False, side=0)
         return state, dist, phi
     beta = math.asin(r_s / dist) if dist > r_s else HALF_PI  # inside: headings going deeper
+    if state.engaged and state.c_moving and side_hint and side_hint != state.side:
+        # Engaged on the side ahead of a moving object (its motion was not yet known,
+        # or it turned): cross to the side behind it, or the rover runs alongside it
+        # and is led away (capture).
+        psi_oa_u = unwrap_towards(phi - side_hint * HALF_PI, psi_f)
+        state = replace(state, side=side_hint, psi_oa_u=psi_oa_u)
     if state.engaged:
         phi_u = state.phi_u + wrap(phi - state.phi_u)
         psi_oa_u = unwrap_towards(phi - state.side * HALF_PI, state.psi_oa_u)
