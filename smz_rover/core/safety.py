@@ -91,9 +91,19 @@ rates (up to the law's turn-in-place rate, with |u| + L |r| <= R w_max), nearest
 requested rate; else the backup. Every candidate is within the wheel limits (7) when
 the request is: |u| <= the request's at the same r, or |u| + L |r| <= R w_max.
 
-Moving obstacles (other rovers, pedestrians) break assumption (1); they are passed in
-as zero-width shadows from the current pose and the filter keeps B_S from where they
-were seen, no more. A caller that has only points (``core.guidance.step`` without
+Moving obstacles break assumption (1). Those the tracker (core.tracking) reports as
+moving are passed in as ``movers``: the filter keeps B_S from the region each sweeps
+within the horizon (a capsule from its centre now to its centre a horizon later, of
+its radius plus two velocity standard deviations times the horizon; core.moving), the
+horizon being the dead time, the period and the stop from the fastest speed in play
+(``AutopilotResponse.stopping_distance``'s time, u / a + tau). Within the tracker's
+assumptions (constant velocity, the estimate within two sigmas) an object is inside
+its capsule over the whole horizon, so a certified trajectory keeps B_S from it on
+every sample; past the horizon the rover is stopped. Where no command is admissible
+(an object faster than the rover driving at it: no escape) the rule above for a rover
+already inside B_S applies (no sample nearer than the rover is) and the fallback is
+the backup, the stop: passive safety, the rover is stopped at contact. Other rovers'
+points are zero-width shadows from the current pose (core.fleet), no more. A caller that has only points (``core.guidance.step`` without
 ``sectors``: the kinematic loop, unit tests) gets them as zero-width shadows too: rays
 prove only the ray free, so assumption (6) is then the caller's to meet.
 
