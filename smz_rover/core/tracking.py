@@ -45,7 +45,7 @@ class TrackerParams:
     accel_psd: float = 0.5  # q, (m/s^2)^2 / Hz: how hard an object may change its velocity
     speed_prior_m_s: float = 2.0  # a new track's velocity standard deviation
     coast_s: float = 0.5  # a track not updated for this long is dropped
-    min_hits: int = 3
+    min_hits: int = 5
     max_radius_m: float = 0.8
     moving_speed_m_s: float = 0.25
 
