@@ -103,7 +103,8 @@ every sample; past the horizon the rover is stopped. Where no command is admissi
 (an object faster than the rover driving at it: no escape) the rule above for a rover
 already inside B_S applies (no sample nearer than the rover is) and the fallback is
 the backup, the stop: passive safety, the rover is stopped at contact. Other rovers'
-points are zero-width shadows from the current pose (core.fleet), no more. A caller that has only points (``core.guidance.step`` without
+points are zero-width shadows from the current pose (core.fleet), no more.
+A caller that has only points (``core.guidance.step`` without
 ``sectors``: the kinematic loop, unit tests) gets them as zero-width shadows too: rays
 prove only the ray free, so assumption (6) is then the caller's to meet.
 

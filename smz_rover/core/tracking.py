@@ -189,13 +189,28 @@ def track(
 
 
 def _coast(tracks: Tracks, dt: float) -> tuple[Tracks, Movers]:
-    """The same scan again: no measurement; the objects move on by their velocity."""
+    """The same scan again: no measurement; the objects move on by their velocity.
+    (Built field by field: ``dataclasses.replace`` costs more than a repeat's test.)"""
     assert tracks.found is not None
     pending = tracks.pending_s + dt
     found = tracks.found
     if found.size:
         found = replace(found, cx=found.cx + found.vx * pending, cy=found.cy + found.vy * pending)
-    return replace(tracks, pending_s=pending), found
+    t = tracks
+    coasted = Tracks(
+        t.x,
+        t.p,
+        t.radius,
+        t.hits,
+        t.stale_s,
+        t.ids,
+        t.next_id,
+        t.last_scan,
+        pending,
+        t.found,
+        t.probe,
+    )
+    return coasted, found
 
 
 def _take(tracks: Tracks, keep: npt.NDArray[np.bool_]) -> Tracks:
@@ -325,16 +340,19 @@ def track_readings(
     """``track`` on readings relative to the pose (x, y, psi); those from ``rover_from``
     on are other rovers' points (core.fleet), not tracked here (never moving)."""
     n = distances.shape[0] if rover_from is None else min(rover_from, distances.shape[0])
-    # A repeated scan is told by three of its points in plain floats (building all the
+    # A repeated scan is told by two of its points in plain floats (building all the
     # world points costs more than the rest of a repeat); ``track`` checks them all.
-    probe: tuple[float, ...] = (float(n),)
-    for i in {0, n // 2, n - 1} if n else ():
-        a, d = float(bearings[i]) + psi, float(distances[i])
-        probe += (x + d * math.cos(a), y + d * math.sin(a))
+    probe: tuple[float, ...] = ()
+    if n:
+        b, d = bearings.item(0) + psi, distances.item(0)
+        probe = (x + d * math.cos(b), y + d * math.sin(b))
+        b, d = bearings.item(n - 1) + psi, distances.item(n - 1)
+        probe += (x + d * math.cos(b), y + d * math.sin(b), float(n))
+    old = tracks.probe
     if (
         tracks.found is not None
-        and len(probe) == len(tracks.probe)
-        and all(abs(p - q) <= 1e-6 for p, q in zip(probe, tracks.probe, strict=True))
+        and len(old) == len(probe)
+        and (not probe or max(abs(p - q) for p, q in zip(probe, old, strict=True)) <= 1e-6)
         and tracks.pending_s + dt <= params.coast_s
     ):
         tracks, found = _coast(tracks, dt)
