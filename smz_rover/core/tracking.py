@@ -169,6 +169,7 @@ def track(
     last = tracks.last_scan
     if (
         tracks.found is not None
+        and tracks.pending_s + dt <= params.coast_s  # else measured again: tracks age
         and points.shape == last.shape
         and (points.size == 0 or float(np.abs(points - last).max()) <= 1e-6)
     ):
