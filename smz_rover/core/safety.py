@@ -449,21 +449,33 @@ def _away_from_nearest(x0: float, y0: float, psi0: float, sh: Shadows) -> float:
 
 
 def _clearance(px: FloatArray, py: FloatArray, sh: Shadows, sw: Swept | None) -> FloatArray:
-    """Each point's distance to the nearest shadow or swept capsule, (n,) (inf: none)."""
-    d: FloatArray = np.full(px.shape[0], math.inf)
+    """Each point's distance to the nearest shadow and, apart, to the nearest swept
+    capsule: (2, n) (inf: none). Kept apart so that a rover inside a capsule (allowed
+    not to come nearer it) is still held to B_S from the static shadows."""
+    d: FloatArray = np.full((2, px.shape[0]), math.inf)
     if sh.size:
-        d = distance_to_shadows(px, py, sh).min(axis=1)
+        d[0] = distance_to_shadows(px, py, sh).min(axis=1)
     if sw is not None and sw.size:
-        d = np.minimum(d, distance_to_swept(px, py, sw).min(axis=1))
+        d[1] = distance_to_swept(px, py, sw).min(axis=1)
     return d
 
 
 def _min_clearance(traj: Trajectory, sh: Shadows, sw: Swept | None = None) -> FloatArray:
-    """Each candidate's smallest sample distance to the shadows and capsules, (K,)."""
+    """Each candidate's smallest sample distance to the shadows, and to the capsules:
+    (2, K)."""
     k, n = traj.x.shape
     d = _clearance(traj.x.ravel(), traj.y.ravel(), sh, sw)
-    out: FloatArray = d.reshape(k, n).min(axis=1)
+    out: FloatArray = d.reshape(2, k, n).min(axis=2)
     return out
+
+
+def _admissible(clear: FloatArray, need: FloatArray | float, here: FloatArray) -> FloatArray:
+    """Per candidate (columns of the (2, K) clearances): each set's clearance at least
+    ``need`` (B_S + the sampling margin), or no nearer than the rover is to that set."""
+    ok: FloatArray = (clear[0] >= np.minimum(need, here[0])) & (
+        clear[1] >= np.minimum(need, here[1])
+    )
+    return ok
 
 
 def filter_command(
@@ -559,15 +571,18 @@ def _filter_near(
     px, py, margin = predict_one(x0, y0, psi0, u0, r0, state, u_req, r_req, lag_s, dt, response)
     # One distance evaluation for the rover's point now and the request's path.
     d = _clearance(np.array([x0, *px]), np.array([y0, *py]), sh, sw)
-    here = float(d[0])
-    clear_req = float(d[1:].min())
-    if clear_req >= min(safety_margin_m + margin, here):
+    here2 = d[:, 0]
+    here = float(here2.min())
+    req2 = d[:, 1:].min(axis=1, keepdims=True)
+    clear_req = float(req2.min())
+    if _admissible(req2, safety_margin_m + margin, here2)[0]:
         return SafetyState(u_req, r_req), Filtered(u_req, r_sent, False, True, clear_req)
     us = u_req * _SPEED_GRID
     rs = np.full(us.shape[0], r_req)
     traj = predict(x0, y0, psi0, u0, r0, state, us, rs, lag_s, dt, response)
-    clear = _min_clearance(traj, sh, sw)
-    ok = np.flatnonzero(clear >= np.minimum(safety_margin_m + traj.margin, here))
+    clear2 = _min_clearance(traj, sh, sw)
+    clear = clear2.min(axis=0)
+    ok = np.flatnonzero(_admissible(clear2, safety_margin_m + traj.margin, here2))
     best: tuple[float, float, float, float] | None = None  # (u, r tracked, r sent, clear)
     if ok.size:
         i = int(ok[0])  # the grid runs from the fastest down
@@ -586,8 +601,9 @@ def _filter_near(
         ua, ra = ua[keep], ra[keep]
         if ua.size:
             alt = predict(x0, y0, psi0, u0, r0, state, ua, ra, lag_s, dt, response)
-            clear_alt = _min_clearance(alt, sh, sw)
-            good = np.flatnonzero(clear_alt >= np.minimum(safety_margin_m + alt.margin, here))
+            alt2 = _min_clearance(alt, sh, sw)
+            clear_alt = alt2.min(axis=0)
+            good = np.flatnonzero(_admissible(alt2, safety_margin_m + alt.margin, here2))
             if good.size:
                 j = int(good[np.lexsort((np.abs(ra[good] - r_req), -ua[good]))[0]])
                 if best is None or ua[j] > best[0]:
