@@ -226,7 +226,15 @@ def step(
     psi_pf = law.psi_f + pf.delta  # (6)
 
     x, y, psi = pose.x, pose.y, pose.psi
-    tracks, movers = track_readings(state.tracks, x, y, psi, bearings, distances, dt, rover_from)
+    widths = None
+    if sectors is not None and sectors.size == distances.shape[0]:
+        widths = np.arctan2(  # each sector's angle, lo edge to hi edge
+            sectors.lo_c * sectors.hi_s - sectors.lo_s * sectors.hi_c,
+            sectors.lo_c * sectors.hi_c + sectors.lo_s * sectors.hi_s,
+        )
+    tracks, movers = track_readings(
+        state.tracks, x, y, psi, bearings, distances, dt, rover_from, widths=widths
+    )
     smz, dist, r_s_oa, tgt = smz_target(
         params,
         state.smz,

@@ -19,7 +19,24 @@ stop-and-go.
 What counts as a moving object: a track updated at least ``min_hits`` times, small
 (radius <= ``max_radius_m``: a wall's visible part slides as the rover drives by and
 would read as motion) and faster than ``moving_speed_m_s`` and than three of its own
-velocity standard deviations.
+velocity standard deviations; and whose motion the sensor's angular resolution cannot
+explain (the sparse-sensor guard):
+
+- Resolved: the width w = rho h of each of its readings' sectors (h the sector's
+  angular width, or the rays' spacing; rho the reading's range) is at most ``gap_m``.
+  A coarser sensor leaves a surface's readings further apart than the clustering gap,
+  so a wall seen through it is a row of one-reading "objects" that slide along it with
+  the rover: an object seen in too few sectors cannot be told from a surface, and is
+  not moving (the filter and the SMZ still treat its readings as static obstacles).
+- Displaced beyond the sector geometry: a sector's reading sits on the sector's centre
+  line at the range of the nearest point in the sector, so it is within w/2 of a point
+  of the obstacle (the chord 2 rho sin(h/4) <= rho h / 2); a static object of radius
+  a has every reading, and so every centroid of its readings, within w/2 + a of its
+  centre, whatever the rover does. Any two centroids of a static object are therefore
+  within 2 max(w/2 + a) (the track's ``slack``) of each other: a track is moving only
+  once its last centroid is further than 2 slack + 3 sigma_z from its first
+  (``anchor``). Soundness: a static compact object is never reported moving; the cost
+  is a later detection (a pedestrian at 4 m through a 5 degree lidar: 0.8 m of travel).
 """
 
 from __future__ import annotations
@@ -48,6 +65,7 @@ class TrackerParams:
     min_hits: int = 5
     max_radius_m: float = 0.8
     moving_speed_m_s: float = 0.25
+    sigmas: float = 3.0  # how far beyond its bound an object's motion must be
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,6 +83,10 @@ class Tracks:
     pending_s: float = 0.0  # since the last new scan: the prediction is deferred to the next
     found: Movers | None = None  # the moving objects at the last new scan
     probe: tuple[float, ...] = ()  # a few of the last scan's points (``track_readings``)
+    anchor: FloatArray = field(default_factory=lambda: _EMPTY2)  # (N, 2): first centroid
+    last_z: FloatArray = field(default_factory=lambda: _EMPTY2)  # (N, 2): last centroid
+    slack: FloatArray = field(default_factory=lambda: np.zeros(0))  # max of w/2 + a
+    width: FloatArray = field(default_factory=lambda: np.zeros(0))  # w at the last update
 
     @property
     def size(self) -> int:
@@ -163,9 +185,11 @@ def track(
     points: FloatArray,
     dt: float,
     params: TrackerParams,
+    widths: FloatArray | None = None,
 ) -> tuple[Tracks, Movers]:
     """One step: predict by dt, then (for a new scan) cluster, associate and update.
-    ``points``: the readings as (M, 2) planar world points; (x, y): the rover."""
+    ``points``: the readings as (M, 2) planar world points; (x, y): the rover;
+    ``widths``: each reading's angular width h, rad (None: 0, exact rays)."""
     last = tracks.last_scan
     if (
         tracks.found is not None
@@ -176,7 +200,8 @@ def track(
         return _coast(tracks, dt)
     tracks = predict(tracks, tracks.pending_s + dt, params)
     labels_per_point = np.full(points.shape[0], -1, dtype=np.int64)
-    tracks = _update(tracks, x, y, points, params, labels_per_point)
+    h = np.zeros(points.shape[0]) if widths is None else widths
+    tracks = _update(tracks, x, y, points, params, labels_per_point, h)
     keep = tracks.stale_s <= params.coast_s
     if not keep.all():
         remap = np.cumsum(keep) - 1
@@ -210,6 +235,10 @@ def _coast(tracks: Tracks, dt: float) -> tuple[Tracks, Movers]:
         pending,
         t.found,
         t.probe,
+        t.anchor,
+        t.last_z,
+        t.slack,
+        t.width,
     )
     return coasted, found
 
@@ -223,6 +252,10 @@ def _take(tracks: Tracks, keep: npt.NDArray[np.bool_]) -> Tracks:
         hits=tracks.hits[keep],
         stale_s=tracks.stale_s[keep],
         ids=tracks.ids[keep],
+        anchor=tracks.anchor[keep],
+        last_z=tracks.last_z[keep],
+        slack=tracks.slack[keep],
+        width=tracks.width[keep],
     )
 
 
@@ -233,8 +266,10 @@ def _update(
     points: FloatArray,
     params: TrackerParams,
     labels_per_point: IntArray,
+    widths: FloatArray,
 ) -> Tracks:
-    near = np.hypot(points[:, 0] - x, points[:, 1] - y) <= params.range_m
+    rho = np.hypot(points[:, 0] - x, points[:, 1] - y)
+    near = rho <= params.range_m
     idx = np.flatnonzero(near)
     pts = points[idx]
     order, labels = clusters(pts, x, y, params.gap_m)
@@ -247,9 +282,15 @@ def _update(
         spread = np.hypot(sorted_pts[:, 0] - cx[labels], sorted_pts[:, 1] - cy[labels])
         rad = np.zeros(k)
         np.maximum.at(rad, labels, spread)
+        w = np.zeros(k)  # each cluster's widest sector at its range, rho h
+        np.maximum.at(w, labels, (rho[idx] * widths[idx])[order])
         z = np.stack([cx, cy], axis=1)
+        label_of = np.full(points.shape[0], -1, dtype=np.int64)
+        label_of[idx[order]] = labels
+        alone = _isolated(points, x, y, rho, widths, label_of, k, params.max_radius_m)
     else:
-        z, rad = _EMPTY2, np.zeros(0)
+        z, rad, w = _EMPTY2, np.zeros(0), np.zeros(0)
+        alone = np.zeros(0, dtype=np.bool_)
     speed = np.hypot(tracks.x[:, 2], tracks.x[:, 3]) if tracks.size else np.zeros(0)
     gate = params.gate_m + speed * tracks.stale_s
     ti, ci = associate(tracks.x[:, :2], z, gate)
@@ -268,6 +309,19 @@ def _update(
     stale[ti] = 0.0
     radius = tracks.radius.copy()
     radius[ti] = rad[ci]
+    last_z = tracks.last_z.copy()
+    last_z[ti] = z[ci]
+    width = tracks.width.copy()
+    width[ti] = w[ci]
+    # The displacement test counts from a centroid seen whole (``_isolated``): not seen
+    # whole, the track starts again (slack inf: no anchor), and its next whole centroid
+    # is the anchor.
+    slack, anchor = tracks.slack.copy(), tracks.anchor.copy()
+    whole = alone[ci]
+    restart = whole & np.isinf(slack[ti])
+    anchor[ti[restart]] = z[ci[restart]]
+    grown = np.maximum(np.where(restart, 0.0, slack[ti]), 0.5 * w[ci] + rad[ci])
+    slack[ti] = np.where(whole, grown, np.inf)
     # New tracks for the clusters left over that could be an object (not a wall's part).
     is_new = rad <= params.max_radius_m
     is_new[ci] = False
@@ -287,6 +341,10 @@ def _update(
         np.concatenate([tracks.ids, tracks.next_id + np.arange(n_new, dtype=np.int64)]),
         tracks.next_id + n_new,
         points.copy(),
+        anchor=np.concatenate([anchor, z[fresh]]),
+        last_z=np.concatenate([last_z, z[fresh]]),
+        slack=np.concatenate([slack, np.where(alone[fresh], 0.5 * w[fresh] + rad[fresh], np.inf)]),
+        width=np.concatenate([width, w[fresh]]),
     )
     # Each reading's track (-1: beyond range or none).
     if k:
@@ -297,6 +355,48 @@ def _update(
     return out
 
 
+def _isolated(
+    points: FloatArray,
+    x: float,
+    y: float,
+    rho: FloatArray,
+    widths: FloatArray,
+    label_of: IntArray,
+    k: int,
+    max_radius_m: float,
+) -> npt.NDArray[np.bool_]:
+    """Per cluster: seen whole, i.e. the object does not reach into the sectors beside
+    it. A sector reports its nearest point, so an object of radius <= max_radius_m
+    reaching into a neighbouring sector would put that sector's reading within
+    2 max_radius_m beyond the cluster's farthest reading; a neighbour (a reading of
+    another cluster, or untracked, within 1.5 sector widths in bearing) that near means
+    the cluster may be part of a surface (a wall's one-sector piece slides along it as
+    the rover moves or turns). An empty neighbouring sector, or a farther reading, does
+    not."""
+    m = points.shape[0]
+    alone = np.ones(k, dtype=np.bool_)
+    if m < 2:
+        return alone
+    far = np.zeros(k)
+    has = label_of >= 0
+    np.maximum.at(far, label_of[has], rho[has])
+    ang = np.arctan2(points[:, 1] - y, points[:, 0] - x)
+    order = np.argsort(ang)
+    a, lab, r, h = ang[order], label_of[order], rho[order], widths[order]
+    for step in (1, -1):
+        nb = np.roll(np.arange(m), -step)
+        gap = np.abs(np.mod(a[nb] - a + math.pi, 2.0 * math.pi) - math.pi)
+        mine = lab >= 0
+        blocks = (
+            mine
+            & (lab[nb] != lab)
+            & (gap <= 1.5 * np.maximum(h, h[nb]))
+            & (r[nb] <= far[np.where(mine, lab, 0)] + 2.0 * max_radius_m)
+        )
+        alone[lab[blocks]] = False
+    return alone
+
+
 def movers(tracks: Tracks, track_of_point: IntArray, params: TrackerParams) -> Movers:
     """The tracks that count as moving objects (module docstring)."""
     if tracks.size == 0:
@@ -304,11 +404,16 @@ def movers(tracks: Tracks, track_of_point: IntArray, params: TrackerParams) -> M
         return Movers(e, e, e, e, e, e, np.zeros(track_of_point.shape[0], dtype=np.bool_))
     speed = np.hypot(tracks.x[:, 2], tracks.x[:, 3])
     sigma_v = velocity_sigma(tracks)
+    shift = np.hypot(*(tracks.last_z - tracks.anchor).T)
     moving = (
         (tracks.hits >= params.min_hits)
         & (tracks.radius <= params.max_radius_m)
         & (speed > params.moving_speed_m_s)
-        & (speed > 3.0 * sigma_v)
+        & (speed > params.sigmas * sigma_v)
+        # The sparse-sensor guard (module docstring): resolved, and displaced beyond
+        # what the sector geometry explains for a static object.
+        & (tracks.width <= params.gap_m)
+        & (shift > 2.0 * tracks.slack + params.sigmas * params.sigma_z_m)
     )
     reading_moving = np.zeros(track_of_point.shape[0], dtype=np.bool_)
     has = track_of_point >= 0
@@ -337,9 +442,12 @@ def track_readings(
     dt: float,
     rover_from: int | None = None,
     params: TrackerParams = TRACKER,
+    widths: FloatArray | None = None,
 ) -> tuple[Tracks, Movers]:
     """``track`` on readings relative to the pose (x, y, psi); those from ``rover_from``
-    on are other rovers' points (core.fleet), not tracked here (never moving)."""
+    on are other rovers' points (core.fleet), not tracked here (never moving).
+    ``widths``: each reading's sector width, rad; without them (or where 0: rays), the
+    scan's ray spacing (``ray_spacing``)."""
     n = distances.shape[0] if rover_from is None else min(rover_from, distances.shape[0])
     # A repeated scan is told by two of its points in plain floats (building all the
     # world points costs more than the rest of a repeat); ``track`` checks them all.
@@ -360,9 +468,26 @@ def track_readings(
     else:
         ang = bearings[:n] + psi
         pts = np.stack([x + distances[:n] * np.cos(ang), y + distances[:n] * np.sin(ang)], axis=1)
-        tracks, found = track(tracks, x, y, pts, dt, params)
+        spacing = ray_spacing(bearings[:n])
+        h = (
+            np.full(n, spacing)
+            if widths is None
+            else np.where(widths[:n] > 0.0, widths[:n], spacing)
+        )
+        tracks, found = track(tracks, x, y, pts, dt, params, h)
         tracks = replace(tracks, probe=probe)
     if n < distances.shape[0]:
         pad = np.zeros(distances.shape[0] - n, dtype=np.bool_)
         found = replace(found, reading_moving=np.concatenate([found.reading_moving, pad]))
     return tracks, found
+
+
+def ray_spacing(bearings: FloatArray) -> float:
+    """The rays' angular spacing: the smallest gap between consecutive distinct bearings
+    (cyclically), rad; 0 with fewer than two (nothing to tell it from)."""
+    if bearings.shape[0] < 2:
+        return 0.0
+    b = np.sort(np.mod(bearings, 2.0 * math.pi))
+    gaps = np.diff(np.append(b, b[0] + 2.0 * math.pi))
+    gaps = gaps[gaps > 1e-6]
+    return float(gaps.min()) if gaps.size else 0.0

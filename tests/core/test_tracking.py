@@ -111,3 +111,105 @@ def test_clusters_split_at_gaps_and_join_across_the_seam() -> None:
     order, labels = clusters(np.concatenate([west, north]), 0.0, 0.0, 0.4)
     groups = {frozenset(order[labels == k].tolist()) for k in np.unique(labels)}
     assert groups == {frozenset({0, 1, 2, 3}), frozenset({4, 5})}
+
+
+def _sector_scan(
+    x: float, y: float, psi: float, obstacle: np.ndarray, sectors: int, max_range: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """A sector sensor (a lidar's OBSTACLE_DISTANCE): each sector reports the nearest
+    point of ``obstacle`` (dense (M, 2) samples) within it, at the sector's centre
+    bearing (relative to the heading psi)."""
+    h = 2.0 * math.pi / sectors
+    dx, dy = obstacle[:, 0] - x, obstacle[:, 1] - y
+    rng = np.hypot(dx, dy)
+    rel = np.mod(np.arctan2(dy, dx) - psi + 0.5 * h, 2.0 * math.pi)
+    k = np.minimum((rel // h).astype(np.int64), sectors - 1)
+    nearest = np.full(sectors, np.inf)
+    np.minimum.at(nearest, k, rng)
+    seen = nearest <= max_range
+    return np.flatnonzero(seen) * h, nearest[seen]
+
+
+def _wall_and_pillar(ang: float, offset: float, px: float, py: float) -> np.ndarray:
+    """A 20 m wall along direction ``ang`` at ``offset`` to the left of the origin, and a
+    0.25 m pillar at (px, py): dense samples (2 cm)."""
+    t = np.arange(-10.0, 10.0, 0.02)
+    c, s = math.cos(ang), math.sin(ang)
+    wall = np.stack([t * c - offset * s, t * s + offset * c], axis=1)
+    a = np.linspace(0.0, 2.0 * math.pi, 80, endpoint=False)
+    pillar = np.stack([px + 0.25 * np.cos(a), py + 0.25 * np.sin(a)], axis=1)
+    return np.concatenate([wall, pillar])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    sectors=st.sampled_from([8, 24, 36, 72]),
+    speed=st.floats(0.0, 2.0),
+    yaw_rate=st.floats(-1.0, 1.0),
+    wall_ang=st.floats(-0.6, 0.6),
+    offset=st.floats(0.8, 3.0),
+    pillar=st.tuples(st.floats(0.5, 5.0), st.floats(-3.0, 0.0)),
+)
+def test_a_static_wall_and_pillar_seen_by_a_sector_sensor_never_move(
+    sectors: int,
+    speed: float,
+    yaw_rate: float,
+    wall_ang: float,
+    offset: float,
+    pillar: tuple[float, float],
+) -> None:
+    """The sparse-sensor guard (core.tracking): a rover driving and turning near a wall
+    and a pillar, scanned by 8-, 24-, 36- and 72-sector sensors at 10 Hz and tracked
+    at 20 Hz (each scan twice), never has either reported moving, while it stays
+    0.3 m clear of both. Without the guard (the resolution and displacement tests in
+    ``movers``) this fails: the wall's one-sector readings slide with the rover."""
+    from smz_rover.core.tracking import track_readings
+
+    obstacle = _wall_and_pillar(wall_ang, offset, *pillar)
+    h = 2.0 * math.pi / sectors
+    x = y = psi = 0.0
+    tracks = Tracks()
+    dt = 0.05
+    bearings = distances = np.zeros(0)
+    for k in range(80):  # 4 s
+        if np.hypot(obstacle[:, 0] - x, obstacle[:, 1] - y).min() < 0.3:
+            break
+        if k % 2 == 0:
+            scan_pose = (x, y, psi)
+            sb, sd = _sector_scan(x, y, psi, obstacle, sectors, 8.0)
+        # The scan's points re-expressed against the current pose (as the service does).
+        wx = scan_pose[0] + sd * np.cos(sb + scan_pose[2])
+        wy = scan_pose[1] + sd * np.sin(sb + scan_pose[2])
+        bearings = np.arctan2(wy - y, wx - x) - psi
+        distances = np.hypot(wx - x, wy - y)
+        tracks, found = track_readings(
+            tracks, x, y, psi, bearings, distances, dt, widths=np.full(sd.shape, h)
+        )
+        assert found.size == 0, (k, found)
+        assert not found.reading_moving.any()
+        x += speed * math.cos(psi) * dt
+        y += speed * math.sin(psi) * dt
+        psi += yaw_rate * dt
+
+
+def test_a_pedestrian_seen_by_a_72_sector_lidar_is_moving() -> None:
+    """The guard does not blind the tracker: a 0.3 m pedestrian crossing 3 m ahead at
+    1 m/s, seen by a 72-sector lidar from a rover at 1 m/s, is moving within 1.5 s."""
+    from smz_rover.core.tracking import track_readings
+
+    a = np.linspace(0.0, 2.0 * math.pi, 60, endpoint=False)
+    tracks = Tracks()
+    h = 2.0 * math.pi / 72
+    first = None
+    for k in range(40):
+        t = 0.05 * k
+        x = 1.0 * t
+        ped = np.stack([3.5 + 0.15 * np.cos(a), -2.0 + 1.0 * t + 0.15 * np.sin(a)], axis=1)
+        sb, sd = _sector_scan(x, 0.0, 0.0, ped, 72, 8.0)
+        tracks, found = track_readings(
+            tracks, x, 0.0, 0.0, sb, sd, 0.05, widths=np.full(sd.shape, h)
+        )
+        if found.size and first is None:
+            first = t
+            assert found.vy[0] == pytest.approx(1.0, abs=0.5)
+    assert first is not None and first <= 1.5, first
