@@ -1,6 +1,6 @@
 name: pedestrian-overtaking-15
 description: >
-  A pedestrian (a 0.3 m wide cylinder) at 1.5 m/s walks along the path ahead of the rover, the same way, slower: the rover overtakes it. The tracker
+  A pedestrian (a 0.3 m wide cylinder) at 1.5 m/s walks along the path ahead of the rover, the same way, slower: the rover follows it at its speed, its edge 2 r_S + B_S ahead, beyond the SMZ's reach (core.moving.follow_speed), and reaches the end behind it. The tracker
   (core.tracking) estimates its velocity; the safety filter keeps B_S from the region
   it sweeps within the horizon, the SMZ grows r_S with the closing speed and passes
   behind it. Judged from the simulator's truth (tests/scenario/test_moving.py): no

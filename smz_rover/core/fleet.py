@@ -158,5 +158,10 @@ def follow_speed(
         if along < FOLLOW_SAME_WAY * speed:
             continue  # crossing or coming towards us: the SMZ's business
         gap = dist - params.own_footprint_m - n.footprint_m
-        cap = min(cap, max(along + FOLLOW_GAIN_PER_S * (gap - gap_m), 0.0))
+        cap = min(cap, follow_cap(along, gap, gap_m))
     return cap
+
+
+def follow_cap(along_m_s: float, gap_m: float, wanted_gap_m: float) -> float:
+    """u <= v_along + FOLLOW_GAIN_PER_S (gap - wanted gap), never below 0."""
+    return max(along_m_s + FOLLOW_GAIN_PER_S * (gap_m - wanted_gap_m), 0.0)

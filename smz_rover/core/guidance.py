@@ -22,9 +22,10 @@ import numpy as np
 import numpy.typing as npt
 
 from smz_rover.core.autopilot import cap_turn_rate
+from smz_rover.core.fleet import follow_gap
 from smz_rover.core.goal import PathErrors, goal_check, path_errors
 from smz_rover.core.law import LawOutput, saturated_law, wheel_speeds
-from smz_rover.core.moving import R_S_GROWTH_MAX, smz_terms
+from smz_rover.core.moving import R_S_GROWTH_MAX, follow_speed, smz_terms
 from smz_rover.core.params import GuidanceParams
 from smz_rover.core.path import Path
 from smz_rover.core.records import Pose as Pose
@@ -216,15 +217,6 @@ def step(
     p = path.point(state.s)
     errors = path_errors(p, pose)
     goal = goal_check(path, state.s, pose, errors, state.reached, r_s, limits.goal_tolerance_m)
-    cruise = speed_limit(
-        limits.cruise_speed_m_s if cruise_m_s is None else cruise_m_s,
-        brake_speed(goal.to_go_m, limits.brake_decel_m_s2),
-        follow_m_s,
-    )
-    law = goal.law
-    pf = _law(law, cruise, params)
-    psi_pf = law.psi_f + pf.delta  # (6)
-
     x, y, psi = pose.x, pose.y, pose.psi
     widths = None
     if sectors is not None and sectors.size == distances.shape[0]:
@@ -235,6 +227,18 @@ def step(
     tracks, movers = track_readings(
         state.tracks, x, y, psi, bearings, distances, dt, rover_from, widths=widths
     )
+    # Behind a slower object going our way: follow it, beyond the SMZ's reach.
+    wanted = limits.cruise_speed_m_s if cruise_m_s is None else cruise_m_s
+    gap = follow_gap(r_s, limits.safety_margin_m)
+    cruise = speed_limit(
+        wanted,
+        brake_speed(goal.to_go_m, limits.brake_decel_m_s2),
+        min(follow_m_s, follow_speed(movers, x, y, psi, gap, wanted)),
+    )
+    law = goal.law
+    pf = _law(law, cruise, params)
+    psi_pf = law.psi_f + pf.delta  # (6)
+
     smz, dist, r_s_oa, tgt = smz_target(
         params,
         state.smz,

@@ -13,6 +13,14 @@ closing speed v_c, and the same turn consumes v_c / u_d times as much, so
 r_S' = r_S max(1, v_c / u_d) (capped at ``R_S_GROWTH_MAX``). The side is chosen behind
 the object's motion: an object moving to the rover's left is kept on the rover's left
 (the rover turns right, towards where the object comes from).
+
+A slower object ahead going the rover's way (overtaking it) is followed, as core.fleet
+follows a slower rover: the SMZ contours obstacles, it does not follow them, and behind
+an object walking the path it would engage, go round, and re-engage behind it again
+and again. ``follow_speed`` caps the cruise speed to keep the object's edge
+2 r_S + B_S ahead (core.fleet.follow_gap), beyond the SMZ's reach; the rover yields
+to it on its path and reaches the end behind it. A lower u_d only shrinks the SMZ's
+intrusion (core.design), so the certificate holds.
 """
 
 from __future__ import annotations
@@ -23,6 +31,12 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from smz_rover.core.fleet import (
+    FOLLOW_CONE,
+    FOLLOW_MIN_SPEED_M_S,
+    FOLLOW_SAME_WAY,
+    follow_cap,
+)
 from smz_rover.core.smz import SmzState
 from smz_rover.core.tracking import Movers
 
@@ -128,3 +142,26 @@ def smz_terms(
         return r_s, 0
     closing = closing_speed(movers, k, *pose, cruise)
     return smz_radius(r_s, closing, cruise), side_behind(movers, k, psi_f, SIDE_SPEED_M_S)
+
+
+def follow_speed(
+    movers: Movers, x: float, y: float, psi: float, gap_m: float, cruise: float
+) -> float:
+    """The cruise-speed cap behind a slower moving object ahead (within FOLLOW_CONE of
+    the heading psi) going the same way (module docstring); ``cruise`` without one."""
+    cap = cruise
+    cp, sp = math.cos(psi), math.sin(psi)
+    for k in range(movers.size):
+        vx, vy = float(movers.vx[k]), float(movers.vy[k])
+        speed = math.hypot(vx, vy)
+        dx, dy = float(movers.cx[k]) - x, float(movers.cy[k]) - y
+        dist = math.hypot(dx, dy)
+        if speed < FOLLOW_MIN_SPEED_M_S or dist <= 0.0:
+            continue
+        if (dx * cp + dy * sp) < dist * math.cos(FOLLOW_CONE):
+            continue  # not ahead
+        along = vx * cp + vy * sp
+        if along < FOLLOW_SAME_WAY * speed:
+            continue  # crossing or coming towards us: the SMZ's business
+        cap = min(cap, follow_cap(along, dist - float(movers.radius[k]), gap_m))
+    return cap

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -107,3 +108,32 @@ def test_filter_keeps_b_s_from_swept_regions_or_stops(
     requested = ref_trajectory(pose, (u0, r0), prev, (req[0], r_req), dt)
     if _clearance(requested, objs, horizon) >= B_S + CLEAR_MARGIN:
         assert (out.u, out.r) == req and not out.changed
+
+
+def _one_mover(cx: float, cy: float, vx: float, vy: float) -> Movers:
+    a = np.array
+    return Movers(a([cx]), a([cy]), a([vx]), a([vy]), a([0.15]), a([0.1]), a([True]))
+
+
+def test_a_slower_object_ahead_going_our_way_is_followed_beyond_the_smz() -> None:
+    """core.moving.follow_speed: ahead and going our way, the cap holds the object's
+    edge at the gap wanted (at the gap: its speed; nearer: slower; far: the cruise);
+    crossing, head-on, behind or stopped: no cap (the SMZ's business)."""
+    from smz_rover.core.fleet import FOLLOW_GAIN_PER_S
+    from smz_rover.core.moving import follow_speed
+
+    gap = 3.0
+    at_gap = _one_mover(gap + 0.15, 0.0, 1.0, 0.0)
+    assert follow_speed(at_gap, 0.0, 0.0, 0.0, gap, 2.0) == pytest.approx(1.0)
+    near = _one_mover(2.0 + 0.15, 0.0, 1.0, 0.0)
+    assert follow_speed(near, 0.0, 0.0, 0.0, gap, 2.0) == pytest.approx(
+        1.0 - FOLLOW_GAIN_PER_S * 1.0
+    )
+    assert follow_speed(_one_mover(20.0, 0.0, 1.0, 0.0), 0.0, 0.0, 0.0, gap, 2.0) == 2.0
+    for crossing in (
+        _one_mover(3.0, 0.0, 0.0, 1.0),  # crossing
+        _one_mover(3.0, 0.0, -1.0, 0.0),  # head-on
+        _one_mover(-3.0, 0.0, 1.0, 0.0),  # behind
+        _one_mover(3.0, 0.0, 0.05, 0.0),  # stopped
+    ):
+        assert follow_speed(crossing, 0.0, 0.0, 0.0, gap, 2.0) == 2.0

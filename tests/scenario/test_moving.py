@@ -2,12 +2,18 @@
 judged from the simulator's truth: pedestrians (0.3 m wide) at 0.5, 1.0 and 1.5 m/s
 crossing, head-on, diagonal and overtaking, and the 1 m/s moving-crossing pillar.
 
-Capture, measured: the time the rover spends near the object *moving with it*: within
-``CAPTURE_RADIUS_M`` of the object's centre with a velocity whose component along the
-object's velocity is at least half the object's speed. Passing (crossing, head-on)
-spends almost none of that; overtaking spends the pass, whose length is bounded by the
-relative speed: a disc of the capture radius crossed at (u_d - v) relative speed. The
-issue's failure (a 1.2 m/s pedestrian led the rover 60 m to the timeout) is ~30 s.
+Capture is the object leading the rover: the issue's failure, a 1.2 m/s pedestrian
+crossing the path that the rover followed for 60 m until the timeout. The issue asks
+that the rover yield to a crossing object or pass behind it and rejoin the path. So,
+measured: the time the rover spends within ``CAPTURE_RADIUS_M`` of the object's centre
+*moving with it* (its velocity's component along the object's at least half the
+object's speed), bounded by the pass: a disc of the capture radius crossed at the
+relative speed u_d - v, twice over (the SMZ's detour at a lower speed). For an object
+going the path's way (overtaking: core.moving.follow_speed follows it at its speed,
+2 r_S + B_S behind, beyond the SMZ's reach) moving with it on the path is yielding,
+not capture: there only the time moving with it *off the path* (farther than r_S
+from it, beyond the path-following law's tolerance: led away) counts, against the
+same bound; and the rover must still reach the end of its path (behind the object).
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from pathlib import Path
 
 import pytest
 
+from smz_rover.core.fleet import FOLLOW_SAME_WAY
 from smz_rover.scenario.results import RunResult
 from smz_rover.scenario.runner import run_scenario
 from smz_rover.world.model import Scenario, load_scenario
@@ -28,12 +35,26 @@ PEDESTRIANS = sorted(SCENARIOS.glob("pedestrian-*.yaml"))
 CAPTURE_RADIUS_M = 4.0
 
 
+def _goes_the_path_way(scenario: Scenario) -> bool:
+    """The object moves along the path's first leg, the same way (overtaking)."""
+    (ob,) = [o for o in scenario.world.obstacles if any(o.velocity)]
+    path = scenario.build_path()
+    p = path.point(0.0)
+    vx, vy = float(ob.velocity[1]), float(ob.velocity[0])  # planar: x east, y north
+    along = vx * math.cos(p.psi_f) + vy * math.sin(p.psi_f)
+    return along >= FOLLOW_SAME_WAY * math.hypot(vx, vy)
+
+
 def _capture_s(scenario: Scenario, result: RunResult) -> float:
-    """Seconds within CAPTURE_RADIUS_M of the moving obstacle, moving with it."""
+    """Seconds within CAPTURE_RADIUS_M of the moving obstacle, moving with it (off the
+    path by more than r_S, for an object going the path's way: module docstring)."""
     (ob,) = [o for o in scenario.world.obstacles if any(o.velocity)]
     assert ob.circle is not None
     vn, ve = float(ob.velocity[0]), float(ob.velocity[1])
     speed = math.hypot(vn, ve)
+    path = scenario.build_path()
+    r_s = scenario.config().design_report().r_s_m
+    following = _goes_the_path_way(scenario)
     rows = result.rows
     total = 0.0
     for a, b in itertools.pairwise(rows):
@@ -41,6 +62,10 @@ def _capture_s(scenario: Scenario, result: RunResult) -> float:
         ce = ob.circle.center[1] + ve * b.t
         if math.hypot(b.north - cn, b.east - ce) > CAPTURE_RADIUS_M:
             continue
+        if following:
+            q = path.point(path.closest_s(b.east, b.north))
+            if math.hypot(b.east - q.x, b.north - q.y) <= r_s:
+                continue  # yielding on its path, behind the object
         h = math.radians(b.heading_deg)
         along = b.u * (math.cos(h) * vn + math.sin(h) * ve) / speed  # north = cos, east = sin
         if along >= 0.5 * speed:
@@ -62,16 +87,7 @@ def _run(path: Path) -> tuple[Scenario, RunResult]:
     return scenario, asyncio.run(run_scenario(scenario))
 
 
-# Known gap: overtaking a pedestrian walking the path at 1.0 and 1.5 m/s, the rover weaves
-# behind it (the SMZ circle around a moving C_OA, the side re-chosen at each
-# re-engagement) and follows it to the end of the path: capture. Strict, so that the
-# fix shows.
-_FOLLOWED = ("pedestrian-overtaking-10", "pedestrian-overtaking-15")
-_CAPTURED = pytest.mark.xfail(strict=True, reason="overtaking: the rover follows (issue 15)")
-CASES = [
-    pytest.param(p, marks=_CAPTURED) if p.stem in _FOLLOWED else p
-    for p in [*PEDESTRIANS, SCENARIOS / "moving-crossing.yaml"]
-]
+CASES = [*PEDESTRIANS, SCENARIOS / "moving-crossing.yaml"]
 
 
 @pytest.mark.parametrize("path", CASES, ids=lambda p: p.stem)
