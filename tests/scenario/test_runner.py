@@ -118,10 +118,10 @@ def test_outputs_agree_with_each_other(box_outputs: tuple[Scenario, RunResult, P
 
 
 def test_collision_is_reported_as_collision(tmp_path: Path) -> None:
-    """A pillar crossing the path at 4 m/s, twice the rover's speed, cannot be kept
-    away from (the safety filter knows only where it was seen; issue 15, item 3 is not
-    built): the run is a collision, and says so. (At 2 m/s the filter now slows the
-    rover enough that the pillar passes in front: reached, 0.37 m.)
+    """A pillar crossing the path at 8 m/s, four times the rover's speed, cannot be
+    kept away from (within the tracker's 5 m for 0.6 s, it is not tracked as moving in
+    time: core.tracking): the run is a collision, and says so. (At 4 m/s the tracker
+    sees it and the rover lets it pass: reached, 0.39 m; at 2 m/s, reached.)
 
     (A lidar looking backwards only, or none, makes the service refuse to drive: it
     needs 2 r_S of sight ahead. That is a stop, not a collision; checked below too.)"""
@@ -130,10 +130,10 @@ def test_collision_is_reported_as_collision(tmp_path: Path) -> None:
     fast = [ob.model_dump(exclude_unset=True) for ob in crossing.world.obstacles]
     for ob in fast:
         if any(ob.get("velocity", (0.0, 0.0))):
-            # Four times as fast from four times as far: the same meeting point and time.
-            ob["velocity"] = [4.0 * v for v in ob["velocity"]]
+            # Eight times as fast from eight times as far: the same meeting point and time.
+            ob["velocity"] = [8.0 * v for v in ob["velocity"]]
             n, e = ob["circle"]["center"]
-            ob["circle"]["center"] = [4.0 * n, e]
+            ob["circle"]["center"] = [8.0 * n, e]
     blind = load_scenario(path, overrides={"world": {"obstacles": fast}})
     result = _run(blind)
     footprint = blind.config().vehicle.footprint_radius_m
