@@ -207,7 +207,8 @@ def step(
     those from index ``rover_from`` on are points of other rovers (core.fleet).
 
     ``cruise_m_s``: the speed wanted; without it, the design speed u_d of
-    ``params.limits``. ``follow_m_s``: a cap behind another rover (core.fleet).
+    ``params.limits``. ``follow_m_s``: a cap behind another rover (core.fleet); one
+    behind a slower tracked object ahead is added here (core.moving.follow_speed).
     ``sectors``: the readings' shadows for the safety filter (each sector at its own
     scan's origin and width); without them the filter takes the readings as rays from
     the current pose. ``velocity``: the rover's (u, r); without it, the last command.
