@@ -7,9 +7,10 @@ relative to the heading, positive to the left). The service converts at its boun
 The step is a pipeline of pure stages, after Nav2's controller server (one
 ``computeVelocityCommands(pose, velocity)``, the goal checker apart, a collision
 monitor downstream): path errors and the goal check (core.goal), the speed limit
-(core.speed), the law (core.law), the SMZ target (core.smz), the autopilot's turn-rate
-cap (core.autopilot) and, last, the safety filter (core.safety), which so certifies
-what the autopilot will execute.
+(core.speed), the law (core.law), the tracker (core.tracking), the SMZ target
+(core.smz, with the moving objects' terms of core.moving), the autopilot's turn-rate
+cap (core.autopilot) and, last, the safety filter (core.safety, keeping out of the
+moving objects' swept regions too), which so certifies what the autopilot will execute.
 """
 
 from __future__ import annotations
@@ -21,8 +22,10 @@ import numpy as np
 import numpy.typing as npt
 
 from smz_rover.core.autopilot import cap_turn_rate
+from smz_rover.core.fleet import follow_gap
 from smz_rover.core.goal import PathErrors, goal_check, path_errors
 from smz_rover.core.law import LawOutput, saturated_law, wheel_speeds
+from smz_rover.core.moving import R_S_GROWTH_MAX, follow_speed, smz_terms
 from smz_rover.core.params import GuidanceParams
 from smz_rover.core.path import Path
 from smz_rover.core.records import Pose as Pose
@@ -37,6 +40,7 @@ from smz_rover.core.smz import (
     update_impact,
 )
 from smz_rover.core.speed import brake_speed, speed_limit
+from smz_rover.core.tracking import Movers, Tracks, track_readings
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -51,6 +55,7 @@ class GuidanceState:
     smz: SmzState = field(default_factory=SmzState)
     reached: bool = False
     safety: SafetyState = field(default_factory=SafetyState)  # the filter's last command
+    tracks: Tracks = field(default_factory=Tracks)  # moving objects (core.tracking)
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,32 +102,38 @@ def smz_target(
     rover_from: int | None,
     psi_pf: float,
     psi_f: float,
-) -> tuple[SmzState, float, AvoidanceTarget | None]:
-    """The SMZ stage: closest impact (4.1), then the engagement test and side (4.2-4.4).
-    Returns the SMZ state, |P - C_OA| and the avoidance target when engaged."""
+    movers: Movers,
+    cruise: float,
+) -> tuple[SmzState, float, float, AvoidanceTarget | None]:
+    """The SMZ stage: closest impact (4.1), then the engagement test and side (4.2-4.4),
+    with r_S and the side of a C_OA on a moving object from core.moving. Returns the SMZ
+    state, |P - C_OA|, the radius used and the avoidance target when engaged."""
     x, y, psi = pose.x, pose.y, pose.psi
     r_s = params.r_s_m
     if distances.size:
         near = kept_side(smz, x, y, psi, bearings, distances, rover_from)
         k = int(np.argmin(near))
         rover = rover_from is not None and k >= rover_from
+        moving = not rover and bool(movers.reading_moving[k])
         # Only a reading within 2 r_S becomes C_OA (refines SPEC 4.1, issue 15): a
         # sector's reading sits at the sector's centre, off the obstacle by up to
         # 2 rho sin(h/2), and a far one, kept because later readings are not nearer
         # than it, put a phantom C_OA 0.25 m inside a corridor 2 r_S + 0.3 m wide.
         # Beyond 2 r_S a C_OA cannot engage anyway, (12).
-        if rover or near[k] < 2.0 * r_s:
-            smz = update_impact(smz, x, y, psi, float(bearings[k]), float(distances[k]), rover)
+        if rover or near[k] < 2.0 * r_s * (R_S_GROWTH_MAX if moving else 1.0):
+            b_k, d_k = float(bearings[k]), float(distances[k])
+            smz = update_impact(smz, x, y, psi, b_k, d_k, rover, moving)
     elif smz.c_rover:
         smz = SmzState()  # the rover it was is out of range or stale: nothing is there
     gains = params.gains
     smz = confirm_impact(
         smz, x, y, psi, bearings, distances, dt, r_s, gains.impact_expiry_s, rover_from
     )
-    smz, dist, phi = engagement(smz, x, y, psi_pf, psi_f, r_s, gains.hysteresis_rad)
+    r_s_oa, side_hint = smz_terms(smz, movers, (x, y, psi), psi_f, cruise, r_s)
+    smz, dist, phi = engagement(smz, x, y, psi_pf, psi_f, r_s_oa, gains.hysteresis_rad, side_hint)
     if not smz.engaged:
-        return smz, dist, None
-    return smz, dist, avoidance_target(smz, x, y, psi, dist, phi, r_s)
+        return smz, dist, r_s_oa, None
+    return smz, dist, r_s_oa, avoidance_target(smz, x, y, psi, dist, phi, r_s_oa)
 
 
 def certify(
@@ -135,9 +146,11 @@ def certify(
     sectors: Shadows,
     dead_time_s: float,
     dt: float,
+    movers: Movers | None = None,
 ) -> tuple[SafetyState, Filtered, bool]:
     """The last stages: the autopilot's turn-rate cap, then the safety filter, so that
-    the filter certifies the command the autopilot executes. Returns the filter's state
+    the filter certifies the command the autopilot executes (``movers``: the tracked
+    moving objects, whose swept regions it keeps out of). Returns the filter's state
     and verdict, and whether the cap slowed the request."""
     vehicle, cap = params.vehicle, params.turn_rate_cap_rad_s
     u, r, capped = cap_turn_rate(u, r, cap)
@@ -159,6 +172,7 @@ def certify(
             vehicle.wheel_radius_m * vehicle.wheel_speed_max_rad_s,
             vehicle.half_track_m,
         ),
+        movers,
     )
     return safety, filt, capped
 
@@ -195,7 +209,8 @@ def step(
     those from index ``rover_from`` on are points of other rovers (core.fleet).
 
     ``cruise_m_s``: the speed wanted; without it, the design speed u_d of
-    ``params.limits``. ``follow_m_s``: a cap behind another rover (core.fleet).
+    ``params.limits``. ``follow_m_s``: a cap behind another rover (core.fleet); one
+    behind a slower tracked object ahead is added here (core.moving.follow_speed).
     ``sectors``: the readings' shadows for the safety filter (each sector at its own
     scan's origin and width); without them the filter takes the readings as rays from
     the current pose. ``velocity``: the rover's (u, r); without it, the last command.
@@ -205,17 +220,40 @@ def step(
     p = path.point(state.s)
     errors = path_errors(p, pose)
     goal = goal_check(path, state.s, pose, errors, state.reached, r_s, limits.goal_tolerance_m)
+    x, y, psi = pose.x, pose.y, pose.psi
+    widths = None
+    if sectors is not None and sectors.size == distances.shape[0]:
+        widths = np.arctan2(  # each sector's angle, lo edge to hi edge
+            sectors.lo_c * sectors.hi_s - sectors.lo_s * sectors.hi_c,
+            sectors.lo_c * sectors.hi_c + sectors.lo_s * sectors.hi_s,
+        )
+    tracks, movers = track_readings(
+        state.tracks, x, y, psi, bearings, distances, dt, rover_from, widths=widths
+    )
+    # Behind a slower object going our way: follow it, beyond the SMZ's reach.
+    wanted = limits.cruise_speed_m_s if cruise_m_s is None else cruise_m_s
+    gap = follow_gap(r_s, limits.safety_margin_m)
     cruise = speed_limit(
-        limits.cruise_speed_m_s if cruise_m_s is None else cruise_m_s,
+        wanted,
         brake_speed(goal.to_go_m, limits.brake_decel_m_s2),
-        follow_m_s,
+        min(follow_m_s, follow_speed(movers, x, y, psi, gap, wanted)),
     )
     law = goal.law
     pf = _law(law, cruise, params)
     psi_pf = law.psi_f + pf.delta  # (6)
 
-    smz, dist, tgt = smz_target(
-        params, state.smz, pose, bearings, distances, dt, rover_from, psi_pf, law.psi_f
+    smz, dist, r_s_oa, tgt = smz_target(
+        params,
+        state.smz,
+        pose,
+        bearings,
+        distances,
+        dt,
+        rover_from,
+        psi_pf,
+        law.psi_f,
+        movers,
+        cruise,
     )
     if tgt is not None:
         oa = saturated_law(
@@ -242,6 +280,7 @@ def step(
         sectors,
         limits.lag_s if dead_time_s is None else dead_time_s,
         dt,
+        movers,
     )
     u, r = filt.u, filt.r
 
@@ -267,7 +306,7 @@ def step(
         psi_pf=psi_pf,
         c_oa=(smz.c_x, smz.c_y) if smz.has_impact else None,
         side=smz.side,
-        r_s=r_s,
+        r_s=r_s_oa,
         sigma_oa=smz.engaged,
         smz_distance=dist,
         reached=False,
@@ -295,4 +334,4 @@ def step(
             filtered=False,
             turn_capped=False,
         )
-    return GuidanceState(s_next, smz, False, safety), command
+    return GuidanceState(s_next, smz, False, safety, tracks), command

@@ -91,9 +91,20 @@ rates (up to the law's turn-in-place rate, with |u| + L |r| <= R w_max), nearest
 requested rate; else the backup. Every candidate is within the wheel limits (7) when
 the request is: |u| <= the request's at the same r, or |u| + L |r| <= R w_max.
 
-Moving obstacles (other rovers, pedestrians) break assumption (1); they are passed in
-as zero-width shadows from the current pose and the filter keeps B_S from where they
-were seen, no more. A caller that has only points (``core.guidance.step`` without
+Moving obstacles break assumption (1). Those the tracker (core.tracking) reports as
+moving are passed in as ``movers``: the filter keeps B_S from the region each sweeps
+within the horizon (a capsule from its centre now to its centre a horizon later, of
+its radius plus two velocity standard deviations times the horizon; core.moving), the
+horizon being the dead time, the period and the stop from the fastest speed in play
+(``AutopilotResponse.stopping_distance``'s time, u / a + tau). Within the tracker's
+assumptions (constant velocity, the estimate within two sigmas) an object is inside
+its capsule over the whole horizon, so a certified trajectory keeps B_S from it on
+every sample; past the horizon the rover is stopped. Where no command is admissible
+(an object faster than the rover driving at it: no escape) the rule above for a rover
+already inside B_S applies (no sample nearer than the rover is) and the fallback is
+the backup, the stop: passive safety, the rover is stopped at contact. Other rovers'
+points are zero-width shadows from the current pose (core.fleet), no more.
+A caller that has only points (``core.guidance.step`` without
 ``sectors``: the kinematic loop, unit tests) gets them as zero-width shadows too: rays
 prove only the ray free, so assumption (6) is then the caller's to meet.
 
@@ -111,6 +122,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+
+from smz_rover.core.moving import Swept, distance_to_swept, swept
+from smz_rover.core.tracking import Movers
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -434,12 +448,34 @@ def _away_from_nearest(x0: float, y0: float, psi0: float, sh: Shadows) -> float:
     return -1.0 if side > 0.0 else 1.0
 
 
-def _min_clearance(traj: Trajectory, sh: Shadows) -> FloatArray:
-    """Each candidate's smallest sample distance to the shadows, (K,)."""
+def _clearance(px: FloatArray, py: FloatArray, sh: Shadows, sw: Swept | None) -> FloatArray:
+    """Each point's distance to the nearest shadow and, apart, to the nearest swept
+    capsule: (2, n) (inf: none). Kept apart so that a rover inside a capsule (allowed
+    not to come nearer it) is still held to B_S from the static shadows."""
+    d: FloatArray = np.full((2, px.shape[0]), math.inf)
+    if sh.size:
+        d[0] = distance_to_shadows(px, py, sh).min(axis=1)
+    if sw is not None and sw.size:
+        d[1] = distance_to_swept(px, py, sw).min(axis=1)
+    return d
+
+
+def _min_clearance(traj: Trajectory, sh: Shadows, sw: Swept | None = None) -> FloatArray:
+    """Each candidate's smallest sample distance to the shadows, and to the capsules:
+    (2, K)."""
     k, n = traj.x.shape
-    d = distance_to_shadows(traj.x.ravel(), traj.y.ravel(), sh).min(axis=1)
-    out: FloatArray = d.reshape(k, n).min(axis=1)
+    d = _clearance(traj.x.ravel(), traj.y.ravel(), sh, sw)
+    out: FloatArray = d.reshape(2, k, n).min(axis=2)
     return out
+
+
+def _admissible(clear: FloatArray, need: FloatArray | float, here: FloatArray) -> FloatArray:
+    """Per candidate (columns of the (2, K) clearances): each set's clearance at least
+    ``need`` (B_S + the sampling margin), or no nearer than the rover is to that set."""
+    ok: FloatArray = (clear[0] >= np.minimum(need, here[0])) & (
+        clear[1] >= np.minimum(need, here[1])
+    )
+    return ok
 
 
 def filter_command(
@@ -454,8 +490,12 @@ def filter_command(
     dt: float,
     response: AutopilotResponse,
     turn: tuple[float, float, float] | None = None,
+    movers: Movers | None = None,
 ) -> tuple[SafetyState, Filtered]:
     """The admissible command nearest to (u_req, r_req): see the module docstring.
+
+    ``movers``: tracked moving objects (core.tracking); the filter keeps B_S from the
+    region each sweeps within the horizon (core.moving, "Moving obstacles" above).
 
     ``turn`` = (largest yaw rate to try, R w_max, L): when the requested yaw rate is
     blocked, other rates within it (and the wheel limit) are tried; None: not.
@@ -466,14 +506,24 @@ def filter_command(
     x0, y0, psi0 = pose
     u0, r0 = max(velocity[0], 0.0), velocity[1]
     u_req = max(u_req, 0.0)
-    if sh.size:
+    v = max(u0, state.u, u_req)
+    reach = v * (lag_s + dt) + response.stopping_distance(v) + 0.05
+    sw: Swept | None = None
+    if movers is not None and movers.size:
+        # The horizon: the dead time, the period, and stopping from the fastest speed.
+        horizon = lag_s + dt + v / response.decel_max_m_s2 + response.motor_time_constant_s
+        sw = swept(movers, horizon)
+        gap = distance_to_swept(np.array([x0]), np.array([y0]), sw)[0]
+        close = gap < reach + safety_margin_m
+        sw = Swept(sw.ax[close], sw.ay[close], sw.bx[close], sw.by[close], sw.radius[close])
+        if not sw.size:
+            sw = None
+    if sh.size or sw is not None:
         # Shadows no sample can come near: |q - O| >= start for q in S, so a point
         # within ``reach`` of (x0, y0) is at least start - |O - P0| - reach from S.
-        v = max(u0, state.u, u_req)
-        reach = v * (lag_s + dt) + response.stopping_distance(v) + 0.05
         lower = sh.start - np.hypot(sh.ox - x0, sh.oy - y0)
         near = lower < reach + safety_margin_m
-        if near.any():
+        if near.any() or sw is not None:
             return _filter_near(
                 u_req,
                 r_req,
@@ -489,6 +539,7 @@ def filter_command(
                 dt,
                 response,
                 turn,
+                sw,
             )
     rate_max = response.steer_rate_max_rad_s
     tracked = min(max(r_req, -rate_max), rate_max)
@@ -510,6 +561,7 @@ def _filter_near(
     dt: float,
     response: AutopilotResponse,
     turn: tuple[float, float, float] | None,
+    sw: Swept | None = None,
 ) -> tuple[SafetyState, Filtered]:
     # Predicted at the rate the autopilot will turn (ATC_STR_RAT_MAX clamps it); sent
     # as requested, so that a safe request goes out unchanged.
@@ -518,16 +570,19 @@ def _filter_near(
     r_req = min(max(r_req, -rate_max), rate_max)
     px, py, margin = predict_one(x0, y0, psi0, u0, r0, state, u_req, r_req, lag_s, dt, response)
     # One distance evaluation for the rover's point now and the request's path.
-    d = distance_to_shadows(np.array([x0, *px]), np.array([y0, *py]), sh).min(axis=1)
-    here = float(d[0])
-    clear_req = float(d[1:].min())
-    if clear_req >= min(safety_margin_m + margin, here):
+    d = _clearance(np.array([x0, *px]), np.array([y0, *py]), sh, sw)
+    here2 = d[:, 0]
+    here = float(here2.min())
+    req2 = d[:, 1:].min(axis=1, keepdims=True)
+    clear_req = float(req2.min())
+    if _admissible(req2, safety_margin_m + margin, here2)[0]:
         return SafetyState(u_req, r_req), Filtered(u_req, r_sent, False, True, clear_req)
     us = u_req * _SPEED_GRID
     rs = np.full(us.shape[0], r_req)
     traj = predict(x0, y0, psi0, u0, r0, state, us, rs, lag_s, dt, response)
-    clear = _min_clearance(traj, sh)
-    ok = np.flatnonzero(clear >= np.minimum(safety_margin_m + traj.margin, here))
+    clear2 = _min_clearance(traj, sh, sw)
+    clear = clear2.min(axis=0)
+    ok = np.flatnonzero(_admissible(clear2, safety_margin_m + traj.margin, here2))
     best: tuple[float, float, float, float] | None = None  # (u, r tracked, r sent, clear)
     if ok.size:
         i = int(ok[0])  # the grid runs from the fastest down
@@ -546,8 +601,9 @@ def _filter_near(
         ua, ra = ua[keep], ra[keep]
         if ua.size:
             alt = predict(x0, y0, psi0, u0, r0, state, ua, ra, lag_s, dt, response)
-            clear_alt = _min_clearance(alt, sh)
-            good = np.flatnonzero(clear_alt >= np.minimum(safety_margin_m + alt.margin, here))
+            alt2 = _min_clearance(alt, sh, sw)
+            clear_alt = alt2.min(axis=0)
+            good = np.flatnonzero(_admissible(alt2, safety_margin_m + alt.margin, here2))
             if good.size:
                 j = int(good[np.lexsort((np.abs(ra[good] - r_req), -ua[good]))[0]])
                 if best is None or ua[j] > best[0]:
@@ -557,7 +613,7 @@ def _filter_near(
         # Stopped, and only a turn in place is left: turn away from the nearest shadow
         # (as the rate the request gave may be none), so that a heading opens up.
         # Admissible: a stopped rover turning in place does not move its reference point.
-        away = _away_from_nearest(x0, y0, psi0, sh)
+        away = _away_from_nearest(x0, y0, psi0, sh) if sh.size else 0.0
         if away != 0.0 and abs(best[1]) < 0.5 * turn[0]:
             rate = min(turn[0], turn[1] / turn[2]) * away
             best = (0.0, rate, rate, best[3])
