@@ -17,6 +17,7 @@ from smz_rover.core.smz import (
     engagement,
     update_impact,
 )
+from smz_rover.core.tracking import Movers
 
 R_S = 1.0
 HYST = math.radians(3)
@@ -142,15 +143,35 @@ def test_engaged_rover_keeps_the_wall_it_follows_between_two_walls() -> None:
     north, south = -math.pi / 2, math.pi / 2  # bearings, heading west
     bearings = np.array([north, south])
     distances = np.array([3.95, 3.93])  # the wall across is 2 cm nearer
-    out, _dist, tgt = smz_target(params, smz, pose, bearings, distances, 0.05, None, 0.0, 0.0)
+    cruise = params.limits.cruise_speed_m_s
+
+    def still(n: int) -> Movers:  # nothing tracked as moving
+        e = np.zeros(0)
+        return Movers(e, e, e, e, e, e, np.zeros(n, dtype=np.bool_))
+
+    out, _dist, _r, tgt = smz_target(
+        params, smz, pose, bearings, distances, 0.05, None, 0.0, 0.0, still(2), cruise
+    )
     assert (out.c_x, out.c_y) == pytest.approx((7.6, 4.0), abs=0.01)
     assert out.engaged and out.side == -1 and tgt is not None
     assert tgt.psi_oa == pytest.approx(math.pi, abs=0.05)  # still west, out of the trap
     # A wall ahead (a concave corner) is taken as before.
     ahead = smz_target(
-        params, smz, pose, np.array([north, 0.0]), np.array([3.95, 3.0]), 0.05, None, 0.0, 0.0
+        params,
+        smz,
+        pose,
+        np.array([north, 0.0]),
+        np.array([3.95, 3.0]),
+        0.05,
+        None,
+        0.0,
+        0.0,
+        still(2),
+        cruise,
     )[0]
     assert (ahead.c_x, ahead.c_y) == pytest.approx((4.6, 0.05), abs=0.01)
     # Another rover across is taken as before (core.fleet replaces it every step).
-    rover = smz_target(params, smz, pose, bearings, distances, 0.05, 1, 0.0, 0.0)[0]
+    rover = smz_target(params, smz, pose, bearings, distances, 0.05, 1, 0.0, 0.0, still(2), cruise)[
+        0
+    ]
     assert rover.c_rover and rover.c_y == pytest.approx(0.05 - 3.93, abs=0.01)
