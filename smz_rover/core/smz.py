@@ -86,7 +86,8 @@ def kept_side(
     rover_from: int | None = None,
 ) -> FloatArray:
     """The distances 4.1 may take C_OA from while engaged: a sensor's reading across
-    the robot from C_OA (more than ACROSS_RAD round from it) is inf (a rover's or a moving object's C_OA follows the nearest reading instead).
+    the robot from C_OA (more than ACROSS_RAD round from it) is inf. A rover's or a
+    moving object's C_OA follows the nearest reading instead (``update_impact``).
 
     This is our addition to the paper. The rover keeps the obstacle on one side (4.3)
     and the wind gate counts its turns (4.4), which holds only while it follows one
