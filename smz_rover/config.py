@@ -7,6 +7,7 @@ admissibility conditions (10) and (18) (core.admissible) are checked here too.
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import os
 from dataclasses import asdict, replace
@@ -697,6 +698,10 @@ def check_planner(cfg: Config) -> None:
     pc = cfg.planner
     if not pc.enabled:
         return
+    if importlib.util.find_spec("scipy") is None:
+        raise ConfigError(
+            "planner.enabled = true: the planner needs scipy (pip install 'smz-rover[planner]')"
+        )
     v = cfg.vehicle
     block = v.footprint_radius_m + pc.clearance_margin_m
     errors = check(pc, v.wheel_radius_m * v.wheel_speed_max_rad_s, cfg.guidance.rate_hz, block)

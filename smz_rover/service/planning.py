@@ -33,8 +33,6 @@ from smz_rover.core.governor import SpeedTable, default_speeds, speed_profile, s
 from smz_rover.core.params import GuidanceParams
 from smz_rover.core.path import Path
 from smz_rover.planner.config import PlannerConfig
-from smz_rover.planner.grid import LocalGrid, sector_rows_ne
-from smz_rover.planner.search import SearchParams, leg_goal, plan
 
 FloatArray = npt.NDArray[np.float64]
 TABLE_SPEEDS = 6
@@ -116,6 +114,11 @@ class Replanner:
     """The map and one re-planning per call (no thread, no clock of its own)."""
 
     def __init__(self, cfg: Config, table: SpeedTable) -> None:
+        # scipy (the `planner` extra) is imported only when the planner is on: the
+        # service's own install stays without it (tests/test_light_install.py).
+        from smz_rover.planner.grid import LocalGrid
+        from smz_rover.planner.search import SearchParams
+
         pc: PlannerConfig = cfg.planner
         self.pc = pc
         self.table = table
@@ -141,6 +144,9 @@ class Replanner:
         self.last_t = None
 
     def replan(self, mission: Path, scan: ScanInput) -> Snapshot:
+        from smz_rover.planner.grid import sector_rows_ne
+        from smz_rover.planner.search import leg_goal, plan
+
         t0 = time.perf_counter()
         grid = self.grid
         rover_ne = (scan.y, scan.x)
