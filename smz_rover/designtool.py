@@ -13,6 +13,7 @@ from smz_rover.core.design import (
     turn_accel_needed,
 )
 from smz_rover.core.governor import SpeedTable
+from smz_rover.service.streams import min_timed_rate
 
 
 def report_for(cfg: Config) -> DesignReport:
@@ -27,6 +28,15 @@ def sensor_warnings(cfg: Config, report: DesignReport) -> list[str]:
             f"guidance.safety_margin_m = {cfg.guidance.safety_margin_m:g} m is below "
             f"vehicle.footprint_radius_m = {cfg.vehicle.footprint_radius_m:g} m: "
             "the clearance B_S would not cover the footprint"
+        )
+    ceiling = cfg.autopilot.stream_rate_max_hz
+    need = min_timed_rate(cfg.service.pose_timeout_s)
+    if need > ceiling:
+        out.append(
+            f"service.pose_timeout_s = {cfg.service.pose_timeout_s:g} s: a pose that survives "
+            f"a ground station's stream reset during a transfer needs {need:.1f} Hz, above "
+            f"what the autopilot streams ({ceiling:g} Hz): a MAVProxy start-up on the "
+            "service's channel may stop the rover for a few ticks (docs/service.md, Streams)"
         )
     if not cfg.guidance.r_s_sensing_terms:
         out.append(

@@ -77,8 +77,8 @@ class AutopilotConnection:
             cfg.autopilot.stream_rate_max_hz, self.ask_interval, log.warning
         )
         pose_hz = pose_ask_rate(cfg)
-        self.streams.want(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, pose_hz)
-        self.streams.want(mavlink.MAVLINK_MSG_ID_ATTITUDE, pose_hz)
+        self.streams.want(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, pose_hz, timed=True)
+        self.streams.want(mavlink.MAVLINK_MSG_ID_ATTITUDE, pose_hz, timed=True)
         self.streams.want(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0)
         rfs = cfg.sensors.rangefinders
         if rfs and cfg.sensors.rangefinder_component_id == cfg.mavlink.autopilot_component_id:
@@ -90,6 +90,7 @@ class AutopilotConnection:
                     cfg.service.range_timeout_s,
                     cfg.autopilot.stream_rate_max_hz,
                 ),
+                timed=True,
             )
 
     @property
@@ -254,6 +255,12 @@ class AutopilotConnection:
         """Ask a (new or restarted) autopilot for its streams and its EKF origin."""
         self.streams.request_all(now)
         self.request_message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+
+    def check_streams(self, now: float) -> None:
+        """Every CHECK_PERIOD_S, not per tick: a gap must be answered within a fraction
+        of the pose timeout (service/streams.py)."""
+        if self.up:
+            self.streams.check(now)
 
     def engage_at_start(self) -> None:
         """Once a second: arm_at_start and engage: auto, once per boot each."""

@@ -47,6 +47,7 @@ from smz_rover.service.reports import Counters, Situation, status_report, teleme
 from smz_rover.service.scheduler import LoopStats, TickScheduler
 from smz_rover.service.sensing import PoseTracker, RangeTracker
 from smz_rover.service.statefile import StateWriter
+from smz_rover.service.streams import CHECK_PERIOD_S
 from smz_rover.service.supervisor import REASON_END, Action, Decision, decide
 
 __all__ = ["Counters", "LoopStats", "Service", "Telemetry", "fault_hang_after_ticks"]
@@ -334,6 +335,7 @@ class Service:
         schedule from ``first_tick``, on ``self.clock``; the link in ``self.ap.link``."""
         every(self.clock, 1.0, self.heartbeat, self.log)
         every(self.clock, 1.0, self.housekeeping, self.log)
+        every(self.clock, CHECK_PERIOD_S, lambda: self.ap.check_streams(self.clock.now()), self.log)
         if self._state is not None:
             self._state.save_soon()
             every(self.clock, self.cfg.service.state_interval_s, self._state.save_soon, self.log)
@@ -625,8 +627,6 @@ class Service:
             while True:
                 time.sleep(3600)
         self._check_link(now)
-        if self.ap.up:
-            self.ap.streams.check(now)
         inputs = self.guidance.inputs(
             now,
             link_up=self.ap.up,

@@ -1,12 +1,12 @@
 """The tick scheduler: a pose-synchronised fixed-rate schedule with a phase lock.
 
 The loop keeps a fixed schedule of tick instants b_k = b_0 + k T. Tick k runs at
-the first complete pose (LOCAL_POSITION_NED + ATTITUDE) that arrives in
-[b_k - T/4, b_k + T/4], or at b_k + T/4 without one (then the failsafes decide).
-A slow phase lock (gain 0.1) keeps the schedule just behind the autopilot's pose
-stream, so the setpoint leaves a fraction of a millisecond after the pose it
-uses, without drift and without bunching: a late tick is counted, run once, and
-the schedule moves on.
+the first complete pose (LOCAL_POSITION_NED + ATTITUDE of one instant: within half
+a pose period of each other) that arrives in [b_k - T/4, b_k + T/4], or at
+b_k + T/4 without one (then the failsafes decide). A slow phase lock (gain 0.1)
+keeps the schedule just behind the autopilot's pose stream, so the setpoint leaves
+a fraction of a millisecond after the pose it uses, without drift and without
+bunching: a late tick is counted, run once, and the schedule moves on.
 
 The pose may be asked for at a whole multiple m of the tick rate (so that it stays
 fresh through a ground station's stream reset during a transfer: service/streams.py).
@@ -18,6 +18,7 @@ between the ticks' windows (T/4 from the nearest edge, as with m = 1).
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections import deque
 from collections.abc import Callable
@@ -69,6 +70,7 @@ class TickScheduler:
         self._last_tick_t: float | None = None
         self._new_position = False
         self._new_attitude = False
+        self._position_t = self._attitude_t = -math.inf
         self._complete_perf: float | None = None
         self._complete_t: float | None = None
         self.stopping = False  # set at shutdown: no tick may run after the final stop
@@ -91,9 +93,24 @@ class TickScheduler:
         self._deadline = self.clock.call_at(self.next_tick + self.period / 4, self._on_deadline)
 
     def pose_arrived(self, now: float, *, position: bool = False, attitude: bool = False) -> None:
-        """A new position and/or attitude at ``now``: a complete pose may run the tick."""
-        self._new_position = self._new_position or position
-        self._new_attitude = self._new_attitude or attitude
+        """A new position and/or attitude at ``now``: a complete pose may run the tick.
+
+        The two halves of a complete pose are of one instant: within half a pose period
+        of each other. A half older than that is the previous pose's, left over (an
+        attitude that came after the tick its position ran), and is dropped: paired with
+        the next position it would run every tick on an attitude a pose period old.
+        """
+        if position:
+            self._new_position, self._position_t = True, now
+        if attitude:
+            self._new_attitude, self._attitude_t = True, now
+        if self._new_position and self._new_attitude:
+            gap = self._position_t - self._attitude_t
+            if abs(gap) > self.pose_period() / 2:
+                if gap > 0:
+                    self._new_attitude = False
+                else:
+                    self._new_position = False
         if self._new_position and self._new_attitude:
             self._complete_t = now
             self._complete_perf = time.perf_counter()

@@ -14,9 +14,18 @@ rate is back. A DENIED rate is halved and asked again (up to 4 times, not below
 1 Hz), so the service settles on a rate the autopilot takes; what arrives is measured
 against that. Other refusals leave the stream as it is.
 
-The ask rate itself leaves room for the x4 slowdown: a stream with a freshness timeout
-(pose, rangefinders) is asked for at no less than 4 / (0.8 x timeout), so that it stays
-fresh while a transfer runs (``ask_rate``).
+A stream with a freshness timeout (pose, rangefinders) is also watched for gaps: when
+nothing has come for 1.25 x the slowest period the autopilot sends it at unasked (4x
+its asked period, the transfer slowdown), it is asked for again at once, once per gap.
+That is what a ground station's reset during a transfer looks like (MAVProxy's
+start-up: REQUEST_DATA_STREAM at 4 Hz, slowed to 1 Hz by the parameter download), and
+the windowed rate above would take up to a second to answer it. The worst pose age is
+then the gap (1.25 x 4 periods) plus one slowed period after the request (ArduPilot
+starts a new interval's clock at the request, ``set_ap_message_interval``), so a timed
+stream is asked for at no less than 4 x 2.25 / (0.8 x timeout) (``ask_rate``), in a
+whole multiple of the rate wanted: 37.5 Hz for a 0.3 s pose timeout, so 40 Hz for a
+20 Hz guidance, Rover's ceiling; 20 % of the timeout is left for the link and the
+check's own period (``CHECK_PERIOD_S``).
 """
 
 from __future__ import annotations
@@ -34,15 +43,28 @@ REASK_S = 1.0  # at most one request per stream per second
 WINDOW_S = 0.5  # the rate is measured over this sliding window (at least 3 periods)
 ACK_TIMEOUT_S = 2.0  # an unanswered request is forgotten (a lost ACK)
 MAX_DENIED = 4  # halvings of a DENIED rate before the stream is left as it is
+GAP_FACTOR = 1.25  # a gap this many slowed periods long is a reset: ask again at once
+CHECK_PERIOD_S = 0.02  # how often the service runs ``check`` (the gap's resolution)
 
 
 def ask_rate(wanted_hz: float, timeout_s: float | None, ceiling_hz: float) -> float:
-    """The rate to ask for: ``wanted_hz``, raised so that a 4x slowdown still beats
-    ``timeout_s`` with 20 % to spare, capped at the autopilot's ceiling."""
+    """The rate to ask for: ``wanted_hz``, raised so that a reset during a transfer
+    (a gap of ``GAP_FACTOR`` slowed periods, then one slowed period after the new
+    request) still beats ``timeout_s`` with 20 % to spare, capped at the ceiling."""
     rate = wanted_hz
     if timeout_s is not None and timeout_s > 0.0:
-        rate = max(rate, SLOWDOWN / (0.8 * timeout_s))
+        need = min_timed_rate(timeout_s)
+        if rate < need:
+            # A whole multiple of what is wanted: the guidance ticks are phase-locked to
+            # the pose, and a pose at 1.9x the tick rate would make them wander.
+            rate = wanted_hz * math.ceil(need / wanted_hz - 1e-9)
     return min(rate, ceiling_hz)
+
+
+def min_timed_rate(timeout_s: float) -> float:
+    """The slowest rate at which a stream with this freshness timeout survives a
+    ground station's reset during a transfer (see the module docstring)."""
+    return SLOWDOWN * (1.0 + GAP_FACTOR) / (0.8 * timeout_s)
 
 
 def interval_us(rate_hz: float) -> float:
@@ -56,6 +78,7 @@ def interval_us(rate_hz: float) -> float:
 class Stream:
     msg_id: int
     rate_hz: float  # what is asked for (lowered once after a DENIED)
+    timed: bool = False  # has a freshness timeout: watched for gaps too
     accepted: bool = False  # the last request was ACCEPTED
     denied: int = 0  # DENIED answers so far
     given_up: bool = False  # refused twice: no more requests
@@ -63,6 +86,7 @@ class Stream:
     low: bool = False  # in a low-rate episode
     seen: bool = False  # arrived at all since the session began
     first_t: float = math.inf  # its first arrival since then
+    last_t: float = -math.inf  # its latest arrival
     arrivals: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
 
     @property
@@ -87,8 +111,8 @@ class StreamMonitor:
         self.reasks = 0  # requests sent again because the rate fell short
         self.denied = 0
 
-    def want(self, msg_id: int, rate_hz: float) -> None:
-        self.streams[msg_id] = Stream(msg_id, min(rate_hz, self.ceiling_hz))
+    def want(self, msg_id: int, rate_hz: float, *, timed: bool = False) -> None:
+        self.streams[msg_id] = Stream(msg_id, min(rate_hz, self.ceiling_hz), timed)
 
     def request_all(self, now: float) -> None:
         """A new session (link up, autopilot restarted): ask for everything afresh."""
@@ -107,6 +131,7 @@ class StreamMonitor:
         s = self.streams.get(msg_id)
         if s is not None:
             s.arrivals.append(now)
+            s.last_t = now
             if not s.seen:
                 s.seen, s.first_t = True, now
 
@@ -139,6 +164,10 @@ class StreamMonitor:
         self._log(f"{s.name}: rate refused (result {result}); using what arrives")
 
     @staticmethod
+    def _gap(s: Stream, now: float) -> bool:
+        return now - s.last_t > GAP_FACTOR * SLOWDOWN / s.rate_hz
+
+    @staticmethod
     def _window(s: Stream) -> float:
         return max(WINDOW_S, 5.0 / s.rate_hz)
 
@@ -153,6 +182,19 @@ class StreamMonitor:
         """Ask again for every stream below 80 % of its rate (once a second at most)."""
         for s in self.streams.values():
             if s.given_up:
+                continue
+            if s.timed and s.seen and s.last_t > s.asked_t and self._gap(s, now):
+                # Longer without it than even a transfer explains: a reset. Ask at once
+                # (once per gap; the once-a-second rule below goes on from here).
+                if not s.low:
+                    s.low = True
+                    self._log(
+                        f"{s.name}: nothing for {now - s.last_t:.3f} s, asked for "
+                        f"{s.rate_hz:g} Hz: asking again (a ground station's stream "
+                        "request; see docs/service.md)"
+                    )
+                self.reasks += 1
+                self._request(s, now)
                 continue
             window = self._window(s)
             if now - s.asked_t < window + 1.0 / s.rate_hz:

@@ -44,6 +44,7 @@ from smz_rover.designtool import as_text, report_for, sensor_warnings
 from smz_rover.mavlink.signing import load_signing_passphrase, passphrase_key
 from smz_rover.service.daemon import Service
 from smz_rover.service.mission import MissionDownload
+from smz_rover.service.streams import ask_rate, interval_us
 from smz_rover.sim.autopilot import GUIDED, HOLD, Autopilot
 from smz_rover.world.model import Scenario, parse_scenario
 
@@ -60,6 +61,19 @@ ARDUPILOT_LIMITS = {
     "turn_max_g": 0.6,
 }
 FRONT_RANGEFINDER = {"orientation": 0, "max_range_m": 7.0, "fov_deg": 10.0, "rate_hz": 10.0}
+
+
+def _pose_rate(sc: Scenario) -> float:
+    """What the service asks the pose for in this scenario (its default timeouts)."""
+    cfg = parse_config({"guidance": {"rate_hz": sc.guidance.rate_hz}})
+    return ask_rate(sc.guidance.rate_hz, cfg.service.pose_timeout_s, 40.0)
+
+
+def _range_interval_us() -> float:
+    """DISTANCE_SENSOR as the service asks for it: the rangefinders' 10 Hz, raised for
+    range_timeout_s 0.5 to survive a reset during a transfer (ask_rate): 22.5 Hz, in a
+    multiple of 10: 30 Hz."""
+    return interval_us(ask_rate(10.0, parse_config({}).service.range_timeout_s, 40.0))
 
 
 def _driving(ap: Autopilot) -> bool:
@@ -144,8 +158,8 @@ def test_rangefinders_of_the_autopilot_are_asked_for(tmp_path: Path) -> None:
         sim, svc = await _start(sc, tmp_path)
         ap = await _to_the_end(sim, svc)
         asked = [us for _t, msg_id, us in sim.intervals if msg_id == 132]
-        assert asked and asked[0] == pytest.approx(1e5), sim.intervals  # 10 Hz
-        assert ap.interval_of(132) == pytest.approx(0.1)
+        assert asked and asked[0] == pytest.approx(_range_interval_us()), sim.intervals
+        assert ap.interval_of(132) == pytest.approx(_range_interval_us() * 1e-6)
         first_drive = next(k.t for k in svc.ticks if k.decision.action.value == "drive")
         stale = [k for k in svc.ticks if k.t > first_drive and "range" in k.decision.reason]
         assert stale == [], stale[:3]
@@ -288,7 +302,8 @@ def test_ground_station_stream_reset_is_undone_within_a_second(
         ap = await _to_the_end(sim, svc)
         again = [t for t, msg_id, _us in sim.intervals if msg_id == 32 and t > t_reset - EPS]
         assert again and again[0] - t_reset <= 1.0, sim.intervals
-        assert ap.interval_of(32) == pytest.approx(0.05)  # the service's 20 Hz again
+        # The service's rate again: 40 Hz for the 0.3 s pose timeout (ask_rate), 25 ms.
+        assert ap.interval_of(32) == pytest.approx(interval_us(_pose_rate(sc)) * 1e-6)
         service = svc.service
         assert service is not None
         assert service.status()["counters"]["stream_reasks"] >= 2  # pose and attitude
@@ -299,17 +314,22 @@ def test_ground_station_stream_reset_is_undone_within_a_second(
 
     with caplog.at_level(logging.WARNING, logger="smz_rover.service"):
         run_async(main, 120.0)
-    low = [r for r in caplog.records if "LOCAL_POSITION_NED arrives at" in r.getMessage()]
-    assert len(low) == 1, [r.getMessage() for r in low]
+    low = [
+        r.getMessage()
+        for r in caplog.records
+        if r.getMessage().startswith("LOCAL_POSITION_NED") and "asking again" in r.getMessage()
+    ]
+    assert len(low) == 1, low
 
 
 # ---------------------------------------------- 7: DENIED and the x4 slowdown
 
 
 def test_denied_rate_falls_back_to_one_the_autopilot_takes(tmp_path: Path) -> None:
-    """An autopilot on a 20 Hz loop (SCHED_LOOP_RATE 20) DENIES a 20 Hz stream
+    """An autopilot on a 20 Hz loop (SCHED_LOOP_RATE 20) DENIES anything above 16 Hz
     (set_message_interval: faster than 0.8 x the loop rate, with a STATUSTEXT); the
-    service halves the rate until it is accepted, and the pose arrives at that.
+    service halves its 40 Hz until it is accepted (10 Hz), and the pose arrives at
+    that.
     (Before: "refused" was logged and the pose stayed at Rover's 1 Hz default.)"""
     sc = scenario("box")
 
@@ -325,8 +345,9 @@ def test_denied_rate_falls_back_to_one_the_autopilot_takes(tmp_path: Path) -> No
         await svc.close()
         assert any("too fast. Increase SCHED_LOOP_RATE" in t for _, t in ap.statustexts)
         assert service.ap.streams.denied >= 2
-        assert ap.interval_of(32) == pytest.approx(0.1)  # 10 Hz, accepted
-        assert rates["LOCAL_POSITION_NED"] >= 8.0, rates
+        accepted = _pose_rate(sc) / 4.0  # two halvings
+        assert ap.interval_of(32) == pytest.approx(interval_us(accepted) * 1e-6)
+        assert rates["LOCAL_POSITION_NED"] >= 0.8 * accepted, rates
 
     run_async(main, 60.0)
 
@@ -335,9 +356,11 @@ def test_parameter_download_does_not_trip_the_pose_failsafe(tmp_path: Path) -> N
     """A ground station starting up on the service's channel downloads every parameter;
     streams go 4x slower meanwhile (GCS_Common.cpp get_reschedule_interval_ms; Rover's
     ~1000 parameters take ~20 s). With the guidance at 10 Hz the service asks for the
-    pose at 4 / (0.8 pose_timeout) = 16.7 Hz, so that a 4x slower pose is still fresh:
-    no "pose stale" tick during the download, and the goal is reached. (Before: pose
-    asked at 10 Hz, 2.5 Hz during the download, older than pose_timeout 0.3 s: stops.)"""
+    pose at 4 x 2.25 / (0.8 pose_timeout) = 37.5 Hz, a multiple of 10: 40 Hz
+    (service/streams.py ask_rate), so
+    that a 4x slower pose is still fresh: no "pose stale" tick during the download,
+    and the goal is reached. (Before: pose asked at 10 Hz, 2.5 Hz during the download,
+    older than pose_timeout 0.3 s: stops.)"""
     sc = _with(scenario("box"), guidance={"rate_hz": 10.0})
 
     async def main() -> None:
@@ -356,12 +379,17 @@ def test_parameter_download_does_not_trip_the_pose_failsafe(tmp_path: Path) -> N
 def test_mavproxy_start_up_on_the_service_channel(tmp_path: Path) -> None:
     """MAVProxy starting on the service's channel does both at once: a parameter
     download (4x slower streams) and REQUEST_DATA_STREAM(ALL, 4 Hz) (mavproxy.py
-    set_stream_rates): the pose comes at 1 Hz until the service asks again. Measured:
-    how many ticks the rover is stopped for ("pose stale"), and that it then drives on
-    to the goal. (Before: stopped to the end of the download and beyond.)"""
+    set_stream_rates): the pose would come at 1 Hz until the service asks again. The
+    service answers the gap at once (1.25 slowed periods without a pose) and asks at
+    40 Hz, so the pose stays within pose_timeout_s: no "pose stale" tick. The reset
+    is repeated at 8 phases across one slowed pose period (13 ms apart modulo 100 ms)
+    while the download runs, so the worst phase is among them.
+    (Before: 3 pose-stale ticks on the first reset. Broken on purpose: with the gap
+    rule off (GAP_FACTOR 1e9) 5 stale ticks; with the pose asked at 20 Hz, 21 stale
+    ticks.)"""
     sc = scenario("box")
 
-    async def main() -> int:
+    async def main() -> tuple[int, float]:
         sim, svc = await _start(sc, tmp_path)
         t_drive = await within(sim.when(_driving), 30.0, "the rover driving")
 
@@ -370,14 +398,18 @@ def test_mavproxy_start_up_on_the_service_channel(tmp_path: Path) -> None:
             gcs_stream_reset(ap)
 
         t_gcs = await within(sim.at(t_drive + 0.5, start_up), 30.0, "MAVProxy")
+        for k in range(1, 8):
+            sim.at(t_gcs + 1.013 * k, gcs_stream_reset)
         ap = await _to_the_end(sim, svc)
+        assert ap.param_transfer_s > 8 * 1.013  # every reset fell within the download
         at_goal(ap, sc)
         stale = [k for k in svc.ticks if k.t >= t_gcs and k.decision.reason == "pose stale"]
-        return len(stale)
+        ages = [k.t - t_gcs for k in stale]
+        return len(stale), max(ages, default=0.0)
 
-    stale = run_async(main, 120.0)
-    print(f"\nMAVProxy start-up: {stale} pose-stale ticks")
-    assert stale <= 10  # under half a second stopped, then on to the goal
+    stale, _ = run_async(main, 120.0)
+    print(f"\nMAVProxy start-up, 8 resets during the download: {stale} pose-stale ticks")
+    assert stale == 0
 
 
 # --------------------------------------------------------------- 8: mission download
@@ -502,15 +534,22 @@ def test_bad_autopilot_input_is_one_line(doc: dict[str, Any], expected: str) -> 
 def test_rate_ceiling_follows_the_autopilot_loop() -> None:
     """The config's guidance-rate ceiling is 0.8 x autopilot.loop_rate_hz (what
     set_message_interval accepts, GCS_Common.cpp): 40 Hz is taken on Rover's 50 Hz
-    loop, 40.5 Hz is not, 50 Hz is with SCHED_LOOP_RATE 100. (Before: 50 Hz on a 50 Hz
-    loop was a warning, the guidance ticking faster than the pose it is phase-locked
-    to.)"""
+    loop, 40.5 Hz is not, 50 Hz is with SCHED_LOOP_RATE 100; and a pose timeout too
+    short for a reset during a transfer at that ceiling is a design warning.
+    (Before: 50 Hz on a 50 Hz loop was a warning, the guidance ticking faster than the
+    pose it is phase-locked to.)"""
     assert parse_config({"guidance": {"rate_hz": 40}}).guidance.rate_hz == 40
     with pytest.raises(ConfigError, match=re.escape("guidance.rate_hz = 40.5")):
         parse_config({"guidance": {"rate_hz": 40.5}})
     cfg = parse_config({"guidance": {"rate_hz": 50}, "autopilot": {"loop_rate_hz": 100}})
     assert cfg.autopilot.stream_rate_max_hz == 80
     assert sensor_warnings(cfg, report_for(cfg)) == []
+    short = parse_config({"service": {"pose_timeout_s": 0.2}})
+    warned = sensor_warnings(short, report_for(short))
+    assert any(w.startswith("service.pose_timeout_s = 0.2 s") for w in warned), warned
+    # The boundary: 9 / (0.8 x 0.28125) = 40 Hz, just what Rover's loop streams.
+    edge = parse_config({"service": {"pose_timeout_s": 0.28125}})
+    assert sensor_warnings(edge, report_for(edge)) == []
 
 
 def test_design_prints_the_turn_g_limit() -> None:
@@ -548,7 +587,7 @@ def test_end_to_end_as_on_a_real_rover(name: str, limits: str, tmp_path: Path) -
         # The rangefinder asked at its rate, and again within a second of each reset
         # (one at the very end may not have been answered yet).
         asked = [(t, us) for t, msg_id, us in sim.intervals if msg_id == 132]
-        assert asked and {us for _t, us in asked} == {100_000}, asked  # 10 Hz, its rate
+        assert asked and {us for _t, us in asked} == {_range_interval_us()}, asked
         for t_reset in (t for t in resets if t + 1.0 <= ap.now):
             assert any(t_reset - EPS <= t <= t_reset + 1.0 for t, _us in asked), t_reset
         return at_goal(ap, sc)

@@ -36,6 +36,7 @@ from svc_harness import (
     within,
 )
 
+from smz_rover.service.streams import ask_rate, interval_us
 from smz_rover.service.supervisor import Action
 from smz_rover.sim.autopilot import GUIDED, GUIDED_TIMEOUT_S, HOLD, Autopilot
 from smz_rover.sim.faults import parse_fault
@@ -165,16 +166,23 @@ def test_autopilot_reboot_idles_at_once_and_drives_only_when_engaged_again(
         w_max = sc.vehicle.wheel_speed_max_rad_s
         assert _max_wheel(ap, t_reboot + MOTOR_SETTLE_S, t_engage) < 0.02 * w_max
 
-        # Session set-up again: the streams at the guidance rate, asked after the reboot.
+        # Session set-up again: the pose streams at their rate, asked after the reboot.
+        pose_us = interval_us(
+            ask_rate(
+                cfg.guidance.rate_hz,
+                cfg.service.pose_timeout_s,
+                cfg.autopilot.stream_rate_max_hz,
+            )
+        )
         pose_ids = {
             msg_id
             for t, msg_id, us in sim.intervals
-            if t >= t_reboot - EPS and math.isclose(us, 1e6 / cfg.guidance.rate_hz)
+            if t >= t_reboot - EPS and math.isclose(us, pose_us)
         }
         assert {32, 30} <= pose_ids, sim.intervals  # LOCAL_POSITION_NED, ATTITUDE
         assert any("autopilot restarted" in text for t, text in sim.texts if t >= t_reboot - EPS)
         interval = ap.interval_of(32)
-        assert interval is not None and math.isclose(interval, 1.0 / cfg.guidance.rate_hz)
+        assert interval is not None and math.isclose(interval, pose_us * 1e-6)
 
         # Drives again only in GUIDED + armed, after the operator, with fresh data.
         moving = [sp for sp in sim.setpoints if sp.t >= t_reboot - EPS and sp.motion]

@@ -153,8 +153,8 @@ DOC_FIGURES = re.compile(
 def test_the_latency_figures_are_what_docs_service_md_says(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """docs/service.md: "u-trap with 200 ms injected: clearance 1.069 m with the growth,
-    0.733 m without". Both runs, both figures (to 5 mm: lockstep runs are repeatable),
+    """docs/service.md: "u-trap with 200 ms injected: clearance 1.100 m with the growth,
+    0.688 m without". Both runs, both figures (to 5 mm: lockstep runs are repeatable),
     both >= B_S: without the r_S growth the SMZ's intrusion bound no longer holds, but the
     safety filter, whose dead time includes the measured latency, still keeps B_S; the
     growth is the margin above it. (Before the filter: 0.836 / 0.341 m, below B_S.)
@@ -162,7 +162,7 @@ def test_the_latency_figures_are_what_docs_service_md_says(
     Without the growth = the service measuring the latency (its freshness checks and the
     filter still add it) but keeping r_S: ``_on_round_trip`` patched for this test only.
     Break and fail (observed): the growth removed from the daemon (r_S + 0 x excess) ->
-    the first run's clearance is 0.733 m, not 1.069 m."""
+    the first run's clearance is 0.688 m, not 1.100 m."""
     found = DOC_FIGURES.search(" ".join(DOC.read_text(encoding="utf-8").split()))
     assert found is not None, "docs/service.md no longer states the u-trap figures"
     with_growth, without_growth = float(found.group(1)), float(found.group(2))

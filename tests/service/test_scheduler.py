@@ -113,3 +113,22 @@ def test_between_the_ticks_a_pose_is_not_kept_for_the_next_one() -> None:
     assert len(ticks) == 1  # waits for this pose's attitude
     sched.pose_arrived(2 * T, attitude=True)
     assert ticks[-1] == pytest.approx(2 * T)
+
+
+@pytest.mark.parametrize("pose_hz", [20.0, 40.0])
+def test_a_left_over_attitude_does_not_complete_the_next_position(pose_hz: float) -> None:
+    """The halves of a complete pose are of one instant (within half a pose period). An
+    attitude left over from an earlier instant (here: it streams before the position
+    does) must not pair with the next position, or every tick after runs on an attitude
+    one pose period old (what test_telemetry_service caught at 40 Hz). (Broken on purpose
+    by pairing any two new halves: the tick runs on the position of 2T alone.)"""
+    ticks: list[float] = []
+    sched, clock = _scheduler(pose_hz, ticks)
+    clock.advance_to(1.3 * T)  # the tick of T ran at its deadline, without a pose
+    assert ticks == [pytest.approx(1.25 * T)]
+    sched.pose_arrived(1.3 * T, attitude=True)  # no position yet: left over
+    clock.advance_to(2 * T)
+    sched.pose_arrived(2 * T, position=True)
+    assert len(ticks) == 1  # waits for this instant's attitude
+    sched.pose_arrived(2 * T, attitude=True)
+    assert len(ticks) == 2 and ticks[-1] == pytest.approx(2 * T)
