@@ -83,19 +83,6 @@ class RangeSensors:
 
     # --------------------------------------------------------------- messages
 
-    def obstacle_distance(
-        self,
-        time_usec: int,
-        north: float,
-        east: float,
-        heading: float,
-        t: float,
-        frame: int = mavlink.MAV_FRAME_BODY_FRD,
-    ) -> MAVLinkMessage | None:
-        """One OBSTACLE_DISTANCE (the first of a scan's messages), or None for a dropout."""
-        scan = self.obstacle_scan(time_usec, north, east, heading, t, frame)
-        return scan[0] if scan else None
-
     def obstacle_scan(
         self,
         time_usec: int,

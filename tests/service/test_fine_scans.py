@@ -76,12 +76,11 @@ def test_a_part_not_renewed_within_a_scan_and_a_half_is_gone() -> None:
 
 def test_up_to_72_sectors_a_scan_is_the_one_message_it_was() -> None:
     cfg = _sensors()
-    a, b = RangeSensors(cfg, WORLD, seed=3), RangeSensors(cfg, WORLD, seed=3)
-    scan = a.obstacle_scan(5, 0.0, 0.0, 0.3, 0.0)
-    one = b.obstacle_distance(5, 0.0, 0.0, 0.3, 0.0)
-    assert len(scan) == 1 and one is not None
-    assert scan[0].pack(M.MAVLink(None, 1, 158)) == one.pack(M.MAVLink(None, 1, 158))
-    assert scan[0].angle_offset == 0.0 and len(scan[0].distances) == 72
+    scan = RangeSensors(cfg, WORLD, seed=3).obstacle_scan(5, 0.0, 0.0, 0.3, 0.0)
+    assert len(scan) == 1
+    (msg,) = _wire(scan)  # through real bytes: one message covering the whole scan
+    assert msg.angle_offset == 0.0 and len(msg.distances) == 72
+    assert msg.increment_f == pytest.approx(cfg.lidar.increment_deg)
 
 
 def test_over_72_sectors_the_scan_must_fit_in_a_turn() -> None:
