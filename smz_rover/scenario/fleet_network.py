@@ -48,6 +48,9 @@ class FleetView:
     def offer_ranges(self, points_ne: Any) -> None:
         self.inner.offer_ranges(points_ne)
 
+    def offer_plan(self, snapshot: Any) -> None:
+        self.inner.offer_plan(snapshot)
+
     def publish_path(self, polyline_ne: list[tuple[float, float]], closed: bool) -> None:
         self.inner.publish_path(polyline_ne, closed)
 

@@ -23,7 +23,8 @@ from smz_rover.world.model import FleetScenario, Scenario
 def write_outputs(
     result: RunResult, scenario: Scenario, out_dir: FsPath, plot: bool = True
 ) -> None:
-    """summary.json, trajectory.csv and (with matplotlib) trajectory.png."""
+    """summary.json, trajectory.csv, with the planner plans.json (its routes and last
+    map) and (with matplotlib) trajectory.png."""
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "summary.json").write_text(
         json.dumps(_finite(result.summary()), indent=2) + "\n", encoding="utf-8"
@@ -33,6 +34,10 @@ def write_outputs(
         out.writerow(TRAJECTORY_FIELDS)
         for row in result.rows:
             out.writerow([_cell(getattr(row, name)) for name in TRAJECTORY_FIELDS])
+    if result.final_plan is not None:
+        (out_dir / "plans.json").write_text(
+            json.dumps(_finite(result.planner_views())) + "\n", encoding="utf-8"
+        )
     if plot:
         from smz_rover.scenario.plots import plot_run
 

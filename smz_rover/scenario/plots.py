@@ -11,26 +11,37 @@ matplotlib.use("Agg")  # no display on a companion computer or in CI
 import itertools
 
 import matplotlib.pyplot as plt
-from matplotlib.collections import LineCollection
+from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.patches import Circle, Polygon
 
 from smz_rover.world.model import FleetScenario, Obstacle, Scenario
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
     from smz_rover.scenario.results import FleetResult, RunResult
 
 FOLLOW = "#1f77b4"
 AVOID = "#d62728"
+PLAN = "#2ca02c"  # the planner's routes (thin), the last one thick
+MAP = "0.7"  # the planner's occupied cells (light: they lie on the dark obstacles)
 
 
 def plot_run(scenario: Scenario, result: RunResult, path: FsPath) -> None:
+    fig = run_figure(scenario, result)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def run_figure(scenario: Scenario, result: RunResult) -> Figure:
+    """trajectory.png's figure (the caller saves and closes it)."""
     fig, ax = plt.subplots(figsize=(9, 6), dpi=110)
     # Axes: east to the right, north up, as a map.
     _draw_obstacles(ax, scenario.world.obstacles, result.duration_s)
     line = scenario.build_path().polyline_ne(0.1)
     ax.plot([e for _, e in line], [n for n, _ in line], "--", color="0.55", lw=1, label="path")
+    _draw_planner(ax, result)
     rows = result.rows
     if len(rows) > 1:
         segs = [[(a.east, a.north), (b.east, b.north)] for a, b in itertools.pairwise(rows)]
@@ -65,8 +76,29 @@ def plot_run(scenario: Scenario, result: RunResult, path: FsPath) -> None:
     )
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    return fig
+
+
+def _draw_planner(ax: Axes, result: RunResult) -> None:
+    """The planner's last map (its occupied cells, to scale), the routes the run kept
+    (thin) and the last route (thick); nothing without the planner."""
+    if result.map_ne:
+        h = 0.5 * result.map_cell_m
+        cells = [[(e - h, n - h), (e + h, n - h), (e + h, n + h), (e - h, n + h)]
+                 for n, e in result.map_ne]  # fmt: skip
+        # An edge as wide as a pixel or two: 5 cm cells stay visible on a 30 m map.
+        ax.add_collection(PolyCollection(cells, facecolors=MAP, edgecolors=MAP, linewidths=0.6,
+                                         zorder=2.5))  # fmt: skip
+        ax.plot([], [], "s", color=MAP, ms=5, label="planner map (last)")
+    routes = [p.waypoints_ne for p in result.plans if len(p.waypoints_ne) > 1]
+    if routes:
+        segs = [[(e, n) for n, e in r] for r in routes]
+        ax.add_collection(LineCollection(segs, colors=PLAN, linewidths=0.7, alpha=0.45, zorder=2.6))
+        ax.plot([], [], color=PLAN, lw=0.7, alpha=0.6, label="planned routes")
+    final = result.final_plan
+    if final is not None and len(final.waypoints_ne) > 1:
+        ax.plot([e for _, e in final.waypoints_ne], [n for n, _ in final.waypoints_ne],
+                color=PLAN, lw=2.2, zorder=3.5, label=f"last plan ({final.status})")  # fmt: skip
 
 
 TRACK_SNAPSHOTS = 6  # a moving obstacle drawn this many times along its track

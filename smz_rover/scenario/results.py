@@ -55,6 +55,16 @@ class TickRow:
 
 
 @dataclass
+class PlanTrace:
+    """One of the planner's routes (issue 18): when it was made, its status, its
+    waypoints [north, east]."""
+
+    t: float
+    status: str
+    waypoints_ne: list[tuple[float, float]]
+
+
+@dataclass
 class RunResult:
     name: str
     outcome: str  # reached | collision | timeout | stopped
@@ -83,11 +93,30 @@ class RunResult:
     barn: dict[str, Any] | None = None
     safety_margin_m: float = math.nan  # B_S the service used (the scenario's or --config's)
     rows: list[TickRow] = field(default_factory=list, repr=False)
+    # The planner's (planner.enabled only; empty otherwise): some of its routes (every
+    # k-th, bounded), the last route, and the last map's occupied cells [north, east].
+    plans: list[PlanTrace] = field(default_factory=list, repr=False)
+    final_plan: PlanTrace | None = field(default=None, repr=False)
+    map_ne: list[tuple[float, float]] = field(default_factory=list, repr=False)
+    map_cell_m: float = field(default=0.0, repr=False)
 
     def summary(self) -> dict[str, Any]:
         data = asdict(self)
-        data.pop("rows")
+        for name in ("rows", *PLANNER_FIELDS):
+            data.pop(name)
         return data
+
+    def planner_views(self) -> dict[str, Any]:
+        """What plans.json holds: the kept routes, the last one and the last map."""
+        return {
+            "plans": [asdict(p) for p in self.plans],
+            "final_plan": asdict(self.final_plan) if self.final_plan is not None else None,
+            "map_cell_m": self.map_cell_m,
+            "map_ne": [list(c) for c in self.map_ne],
+        }
+
+
+PLANNER_FIELDS = ("plans", "final_plan", "map_ne", "map_cell_m")
 
 
 SEPARATION_FIELDS = ("t", "min_distance_m", "min_gap_m", "pair")

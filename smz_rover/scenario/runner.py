@@ -21,8 +21,9 @@ from typing import Any
 from smz_rover.config import Config, foxglove_available, parse_config
 from smz_rover.core.guidance import TARGET_NONE, Command
 from smz_rover.mavlink.protocol import mode_name
-from smz_rover.scenario.results import RunResult, TickRow
+from smz_rover.scenario.results import PlanTrace, RunResult, TickRow
 from smz_rover.service.daemon import Service
+from smz_rover.service.planning import Snapshot
 from smz_rover.service.supervisor import Action, Decision
 from smz_rover.sim.autopilot import Autopilot
 from smz_rover.sim.run import run_sim
@@ -34,9 +35,48 @@ STILL_SPEED_M_S = 0.02
 STILL_FOR_S = 10.0
 TLOG_FILE = "mavlink.tlog"  # every MAVLink frame of the run (mavlogdump.py, MAVExplorer)
 MCAP_FILE = "telemetry.mcap"  # the telemetry in Foxglove's schemas (foxglove-sdk)
+PLANS_KEPT = 40  # the planner's routes a run keeps for trajectory.png, at most
 
 
 Progress = Callable[[float, float], None]  # (sim time, timeout)
+
+
+class PlanKeeper:
+    """The planner's routes of a run: every k-th new plan (k doubles whenever more than
+    ``keep`` are held, so they stay spread over the run), and the last snapshot."""
+
+    def __init__(self, keep: int = PLANS_KEPT) -> None:
+        self.keep = keep
+        self.every = 1
+        self.seen = 0
+        self.plans: list[PlanTrace] = []
+        self.last: Snapshot | None = None
+
+    def offer(self, snap: Snapshot | None) -> None:
+        if snap is None or snap is self.last:
+            return
+        self.last = snap
+        if self.seen % self.every == 0:
+            self.plans.append(plan_trace(snap))
+            if len(self.plans) > self.keep:
+                self.plans = self.plans[::2]
+                self.every *= 2
+        self.seen += 1
+
+    def into(self, result: RunResult) -> RunResult:
+        """``result`` with the kept routes, the last route and the last map."""
+        if self.last is not None:
+            result.plans = list(self.plans)
+            result.final_plan = plan_trace(self.last)
+            result.map_ne = [(float(n), float(e)) for n, e in self.last.occupied_ne]
+            result.map_cell_m = self.last.occupied_cell_m
+        return result
+
+
+def plan_trace(snap: Snapshot) -> PlanTrace:
+    return PlanTrace(
+        snap.made_at, snap.status, [(float(n), float(e)) for n, e in snap.waypoints_ne]
+    )
 
 
 def run_config(scenario: Scenario, rate_hz: float | None, base: Config | None) -> Config:
@@ -111,8 +151,12 @@ async def run_scenario(
         for ob in scenario.world.obstacles
     )
 
+    plans = PlanKeeper()
+
     def on_tick(now: float, decision: Decision, cmd: Command | None) -> None:
         record_tick(ap, now, decision, cmd, rows, engagements)
+        if service.planning is not None:
+            plans.offer(service.planning.latest)
         if sink is not None:
             sink.offer_world(now, ap.world.geometry_at(now), moving_world)
         speed = ap.vehicle.speed
@@ -144,7 +188,8 @@ async def run_scenario(
         await svc_task
     wall = time.perf_counter() - wall0
     outcome = ended[0] if ended else ("collision" if ap.collision else "timeout")
-    return run_result(scenario, cfg, service, ap, rows, engagements, outcome, wall, seed)
+    result = run_result(scenario, cfg, service, ap, rows, engagements, outcome, wall, seed)
+    return plans.into(result)
 
 
 def _recording(cfg: Config, record_dir: FsPath, max_bytes: int) -> tuple[Config, Any]:

@@ -42,7 +42,7 @@ from smz_rover.service.fleet import fleet_stamp
 from smz_rover.service.latency import LatencyMonitor
 from smz_rover.service.mission import MissionDownload
 from smz_rover.service.notify import Notifier
-from smz_rover.service.planning import PlanningWorker
+from smz_rover.service.planning import PlanningWorker, Snapshot
 from smz_rover.service.reports import Counters, Situation, status_report, telemetry_state
 from smz_rover.service.scheduler import LoopStats, TickScheduler
 from smz_rover.service.sensing import PoseTracker, RangeTracker
@@ -65,6 +65,7 @@ class Telemetry(Protocol):
     def start(self) -> bool: ...
     def offer_state(self, state: dict[str, Any]) -> None: ...
     def offer_ranges(self, points_ne: Any) -> None: ...
+    def offer_plan(self, snapshot: Snapshot | None) -> None: ...  # the planner's latest
     def publish_path(self, polyline_ne: list[tuple[float, float]], closed: bool) -> None: ...
     def event(self, kind: str, text: str, **fields: Any) -> None: ...
     def set_status_provider(self, fn: Callable[[], dict[str, Any]]) -> None: ...
@@ -730,6 +731,8 @@ class Service:
             sent=sent,
         )
         self.telemetry.offer_state(state)
+        if self.planning is not None:
+            self.telemetry.offer_plan(self.planning.latest)
         if points is not None:
             self.telemetry.offer_ranges(points[:, ::-1])  # planar (x, y) -> (n, e)
 

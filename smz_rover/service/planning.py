@@ -22,7 +22,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -37,6 +37,7 @@ from smz_rover.planner.config import PlannerConfig
 FloatArray = npt.NDArray[np.float64]
 TABLE_SPEEDS = 6
 HOLD_STUB_M = 0.05  # the route of a rover held at the mouth of an enclosed goal
+VIEW_CELLS_MAX = 2500  # occupied cells a snapshot carries for views (telemetry, plots)
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,6 +69,10 @@ class Snapshot:
     r_s_m: FloatArray
     waypoints_ne: tuple[tuple[float, float], ...]
     search_s: float  # wall time of the re-planning (map, search, profile)
+    # The map for views: occupied cells' centres [north, east] (K, 2), at most
+    # VIEW_CELLS_MAX of them, merged into cells of ``occupied_cell_m`` when more.
+    occupied_ne: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    occupied_cell_m: float = 0.0
 
     def governed(self, s: float) -> tuple[float, float]:
         """(speed, r_S) at abscissa ``s`` of the route."""
@@ -108,6 +113,22 @@ def governor_table(cfg: Config, count: int = TABLE_SPEEDS) -> SpeedTable:
         cfg.guidance.y_max_source,
         cfg.sensing_response(),
     )
+
+
+def view_cells(
+    cells_ne: FloatArray, res_m: float, count: int = VIEW_CELLS_MAX
+) -> tuple[FloatArray, float]:
+    """At most ``count`` of the occupied cells for views, and their size: as they are,
+    or merged into the coarser cells (a whole multiple of ``res_m``) that hold any."""
+    factor = 1
+    out = np.asarray(cells_ne, dtype=np.float64).reshape(-1, 2)
+    while out.shape[0] > count:
+        factor = max(factor + 1, math.ceil(factor * math.sqrt(out.shape[0] / count)))
+        ij = np.floor(cells_ne / (factor * res_m)).astype(np.int64)
+        key = np.unique((ij[:, 0] << 32) + (ij[:, 1] & 0xFFFFFFFF))
+        ij = np.stack([key >> 32, (key & 0xFFFFFFFF).astype(np.int32)], axis=1)
+        out = (ij + 0.5) * (factor * res_m)
+    return out, factor * res_m
 
 
 class Replanner:
@@ -182,6 +203,8 @@ class Replanner:
             self.decel,
             scan.extra_lag_s,
         )
+        search_s = time.perf_counter() - t0
+        occupied_ne, occupied_cell_m = view_cells(grid.occupied_ne(), grid.res)
         return Snapshot(
             made_at=scan.now,
             status=route.status,
@@ -191,7 +214,9 @@ class Replanner:
             speed_m_s=profile.speed_m_s,
             r_s_m=profile.r_s_m,
             waypoints_ne=route.waypoints_ne,
-            search_s=time.perf_counter() - t0,
+            search_s=search_s,
+            occupied_ne=occupied_ne,
+            occupied_cell_m=occupied_cell_m,
         )
 
 

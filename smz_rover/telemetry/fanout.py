@@ -25,6 +25,10 @@ class TelemetryFanout:
         for sink in self.sinks:
             sink.offer_ranges(points_ne)
 
+    def offer_plan(self, snapshot: Any) -> None:
+        for sink in self.sinks:
+            sink.offer_plan(snapshot)
+
     def publish_path(self, polyline_ne: list[tuple[float, float]], closed: bool) -> None:
         for sink in self.sinks:
             sink.publish_path(polyline_ne, closed)

@@ -202,6 +202,9 @@ class FoxgloveSink:
     def offer_ranges(self, points_ne: PointsNE) -> None:
         self._ranges = points_ne
 
+    def offer_plan(self, snapshot: Any) -> None:
+        pass  # the planner's route and map are not recorded (the zenoh dashboard draws them)
+
     def publish_path(self, polyline_ne: Sequence[tuple[float, float]], closed: bool) -> None:
         path = {"closed": bool(closed), "points_ne": [[float(n), float(e)] for n, e in polyline_ne]}
         self._put("path", path)

@@ -15,6 +15,8 @@ PATH = "path"
 EVENTS = "events"
 ALIVE = "alive"
 STATUS = "status"
+PLAN = "planner/plan"  # the planner's current route (planner.enabled only)
+MAP = "planner/map"  # the planner's occupied cells (planner.enabled only)
 FLEET_STATE_KEY = f"{ROOT}/*/{STATE}"  # every rover's state (a fleet's own id excluded)
 
 # The state message carries exactly these fields, in this order, whatever else the

@@ -20,7 +20,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -29,6 +29,9 @@ from smz_rover import __version__
 from smz_rover.config import FleetConfig, TelemetryConfig
 from smz_rover.telemetry import keys
 
+if TYPE_CHECKING:
+    from smz_rover.service.planning import Snapshot
+
 PointsNE = Sequence[tuple[float, float]] | Sequence[Sequence[float]] | npt.NDArray[np.float64]
 
 PATH_RESEND_S = 5.0  # late joiners get the path within this, queryable aside
@@ -36,6 +39,9 @@ HEALTH_CHECK_S = 1.0
 _ERROR_LOG_EVERY = 1000
 _DUE_MAX = 4096  # samples held by an injected delay (10 s at 50 Hz, with room)
 _NEIGHBOUR_FIELDS = ("stamp", "north", "east", "footprint_m")
+MAP_PERIOD_S = 1.0  # the planner's map at most this often (service time)
+_MAP_EARLY_S = 0.05  # a map due within this counts as due (plans come on ticks)
+PROFILE_POINTS_MAX = 64  # samples of the governed speed along a published route
 _NEIGHBOURS_MAX = 256  # rovers remembered; a fleet is far smaller
 # What fleet_stats counts (docs/telemetry.md): every one is in fleet_counters().
 FLEET_COUNTERS = ("received", "bad", "not_own", "out_of_order", "forgotten")
@@ -76,6 +82,11 @@ class TelemetryPublisher:
         self._event_seq = 0
         self._state_seq = 0
         self._status_provider: Callable[[], dict[str, Any]] | None = None
+        # The planner's latest snapshot (the tick's reference) and the last one sent.
+        self._plan: Snapshot | None = None
+        self._plan_offered = False
+        self._plan_sent: Snapshot | None = None
+        self._next_map_t = -math.inf
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -193,6 +204,14 @@ class TelemetryPublisher:
     def offer_ranges(self, points_ne: PointsNE) -> None:
         self._ranges = points_ne
 
+    def offer_plan(self, snapshot: Snapshot | None) -> None:
+        """Every tick with the planner on: its latest snapshot (a reference); a new one
+        wakes the worker, which publishes the route and, at most every MAP_PERIOD_S of
+        service time, the map (one message per plan: at most the re-planning rate)."""
+        if snapshot is not self._plan or not self._plan_offered:
+            self._plan, self._plan_offered = snapshot, True
+            self._wake.set()
+
     def publish_path(self, polyline_ne: Sequence[tuple[float, float]], closed: bool) -> None:
         self._path_rev += 1
         self._path = {
@@ -278,6 +297,7 @@ class TelemetryPublisher:
                 self._put(keys.PATH, self._path)
                 next_path = now + PATH_RESEND_S
             self._publish_due()
+            self._publish_plan()
             if now >= next_health:
                 next_health = now + HEALTH_CHECK_S
                 self._check_health()
@@ -298,6 +318,28 @@ class TelemetryPublisher:
             if ranges is not None and ranges is not sent_ranges:
                 sent_ranges = ranges
                 self._put(keys.RANGES, self._ranges_message(ranges, state))
+
+    def _publish_plan(self) -> None:
+        """The planner's newest snapshot, if not sent yet (none: an empty route)."""
+        snap = self._plan
+        if not self._plan_offered or (snap is self._plan_sent and keys.PLAN in self._publishers):
+            return
+        self._plan_sent = snap
+        if keys.PLAN not in self._publishers:  # declared only once the planner plans
+            try:
+                for leaf in (keys.PLAN, keys.MAP):
+                    self._publishers[leaf] = self._session.declare_publisher(
+                        self.key(leaf), encoding=_json_encoding()
+                    )
+            except Exception as exc:
+                self.stats["errors"] += 1
+                self.log.warning("telemetry: declaring the planner's keys failed: %s", exc)
+                return
+        state = self._state
+        self._put(keys.PLAN, plan_report(snap, state.get("t") if state is not None else None))
+        if snap is not None and snap.made_at >= self._next_map_t - _MAP_EARLY_S:
+            self._next_map_t = snap.made_at + MAP_PERIOD_S
+            self._put(keys.MAP, map_report(snap))
 
     def _drain_events(self) -> None:
         while self._events:
@@ -428,6 +470,40 @@ def ranges_report(ranges: PointsNE, state: dict[str, Any] | None) -> dict[str, A
         "t": state.get("t") if state is not None else None,
         "points_ne": np.round(pts, 3).tolist(),  # mm is plenty and halves the JSON
     }
+
+
+def plan_report(snap: Snapshot | None, t: float | None = None) -> dict[str, Any]:
+    """The plan message of docs/telemetry.md: the route, its status and its governed
+    speed (at most PROFILE_POINTS_MAX samples); no snapshot: an empty route at ``t``."""
+    if snap is None:
+        return {"t": t, "status": "none", "final": False, "waypoints_ne": [], "s_m": [],
+                "speed_m_s": [], "search_ms": None}  # fmt: skip
+    n = snap.s_m.size
+    pick = np.unique(np.linspace(0, n - 1, min(n, PROFILE_POINTS_MAX)).round().astype(int))
+    return {
+        "t": snap.made_at,
+        "status": snap.status,
+        "final": snap.final,
+        "waypoints_ne": np.round(np.asarray(snap.waypoints_ne).reshape(-1, 2), 3).tolist(),
+        "s_m": np.round(snap.s_m[pick], 2).tolist() if n else [],
+        "speed_m_s": np.round(snap.speed_m_s[pick], 3).tolist() if n else [],
+        "search_ms": round(snap.search_s * 1e3, 2),
+    }
+
+
+def map_report(snap: Snapshot) -> dict[str, Any]:
+    """The map message of docs/telemetry.md: the occupied cells' centres and size."""
+    return {
+        "t": snap.made_at,
+        "cell_m": snap.occupied_cell_m,
+        "cells_ne": np.round(snap.occupied_ne, 3).tolist(),
+    }
+
+
+def _json_encoding() -> Any:
+    import zenoh
+
+    return zenoh.Encoding.APPLICATION_JSON
 
 
 def _neighbour_ok(message: object) -> bool:
