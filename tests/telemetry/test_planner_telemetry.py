@@ -1,0 +1,208 @@
+"""The planner's views over zenoh (issue 18, item 5): the occupied cells a snapshot
+carries (bounded), the plan and map messages the publisher puts (one plan message per
+new plan, the map at most every MAP_PERIOD_S of service time), and the access rules
+that cover the new keys as the rover's others.
+
+The snapshots are real: ``Replanner`` on a scan of a wall (the scan rows as the
+service's sensing makes them). Zenoh: multicast scouting off, tcp/127.0.0.1."""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from smz_rover.config import AccessControlConfig, TelemetryConfig, parse_config
+from smz_rover.core.governor import SpeedTable
+from smz_rover.core.path import Path
+from smz_rover.service.planning import VIEW_CELLS_MAX, Replanner, ScanInput, Snapshot, view_cells
+from smz_rover.telemetry import keys
+from smz_rover.telemetry.acl import access_control_block
+from smz_rover.telemetry.publisher import MAP_PERIOD_S, TelemetryPublisher, map_report
+
+TABLE = SpeedTable((0.1, 0.5, 1.0), (0.02, 0.06, 0.1), (0.5, 0.65, 0.9))
+HALF = math.radians(0.5)
+WAIT_S = 20.0
+WALL_EAST = 2.0
+
+
+def wall_scan() -> tuple[Path, np.ndarray, np.ndarray]:
+    """A mission 4.5 m east, a wall across it 2 m ahead: (mission, rows, wall points)."""
+    y = np.arange(-1.0, 1.0 + 1e-9, 0.05)
+    wall = np.stack([np.full(y.shape, WALL_EAST), y], axis=1)  # planar (x east, y north)
+    n = wall.shape[0]
+    rows = np.stack(
+        [
+            np.zeros(n),
+            np.zeros(n),
+            np.arctan2(wall[:, 1], wall[:, 0]),
+            np.full(n, HALF),
+            np.hypot(wall[:, 0], wall[:, 1]),
+        ],
+        axis=1,
+    )
+    return Path([(0.0, 0.0), (0.0, 4.5)], 0.2), rows, wall
+
+
+def snapshots(times: list[float]) -> list[Snapshot]:
+    cfg = parse_config(
+        {
+            "sensors": {"lidar": {"enabled": False}},
+            "planner": {"enabled": True, "max_speed_m_s": 1.0},
+        }
+    )
+    rp = Replanner(cfg, TABLE)
+    mission, rows, _ = wall_scan()
+    return [rp.replan(mission, ScanInput(t, 0.0, 0.0, rows, 0.0)) for t in times]
+
+
+# -- the cells a snapshot carries ----------------------------------------------------------
+
+
+def test_a_snapshot_carries_the_occupied_cells_of_what_was_seen() -> None:
+    (snap,) = snapshots([0.0])
+    _, _, wall = wall_scan()
+    cells = snap.occupied_ne
+    assert snap.occupied_cell_m == pytest.approx(0.05) and cells.shape[0] >= 30
+    # Each cell holds a wall point ([north, east] = planar [y, x]), and each wall point
+    # is in a cell: centres within half a cell of the points (Chebyshev).
+    pts = wall[:, ::-1]
+    gap = np.abs(cells[:, None, :] - pts[None, :, :]).max(axis=2)
+    assert gap.min(axis=1).max() <= 0.5 * snap.occupied_cell_m + 1e-9
+    assert gap.min(axis=0).max() <= 0.5 * snap.occupied_cell_m + 1e-9
+
+
+@pytest.mark.parametrize("count", [10_000, 300])
+def test_many_cells_are_merged_into_coarser_ones_within_the_bound(count: int) -> None:
+    rng = np.random.default_rng(7)
+    res = 0.05
+    ij = np.unique(rng.integers(-400, 400, size=(count, 2)), axis=0)
+    fine = (ij + 0.5) * res
+    out, cell = view_cells(fine, res, 500)
+    assert out.shape[0] <= 500
+    if fine.shape[0] <= 500:
+        assert cell == res and np.array_equal(out, fine)
+        return
+    factor = round(cell / res)
+    assert factor >= 2 and cell == pytest.approx(factor * res)
+    # Every fine cell inside a coarse one, and every coarse one holds a fine one.
+    gap = np.abs(fine[:, None, :] - out[None, :, :]).max(axis=2)
+    assert gap.min(axis=1).max() <= 0.5 * (cell - res) + 1e-9
+    assert gap.min(axis=0).max() <= 0.5 * (cell - res) + 1e-9
+    # The coarsest that is needed: one factor less would hold more than the bound.
+    prev = np.unique(np.floor(fine / ((factor - 1) * res)), axis=0)
+    assert prev.shape[0] > 500 or factor == 2
+
+
+def test_the_default_bound_keeps_a_full_window_cheap() -> None:
+    res = 0.05
+    i, j = np.meshgrid(np.arange(600), np.arange(600), indexing="ij")  # 30 m, all occupied
+    fine = (np.stack([i.ravel(), j.ravel()], axis=1) + 0.5) * res
+    out, _ = view_cells(fine, res)
+    assert 0 < out.shape[0] <= VIEW_CELLS_MAX
+
+
+# -- the messages over zenoh ---------------------------------------------------------------
+
+
+def test_one_plan_message_per_new_plan_and_the_map_at_most_once_a_second(
+    open_session: Any, endpoint: str
+) -> None:
+    times = [round(0.2 * k, 3) for k in range(11)]  # re-planning at 5 Hz for 2 s
+    snaps = snapshots(times)
+    sub = open_session(connect=[endpoint])
+    got: queue.Queue[tuple[str, dict[str, Any]]] = queue.Queue()
+    sub.declare_subscriber(
+        "smz/r1/**", lambda s: got.put((str(s.key_expr), json.loads(s.payload.to_bytes())))
+    )
+    pub = TelemetryPublisher(TelemetryConfig(enabled=True, rate_hz=20.0, listen=[endpoint]), "r1")
+    seen: list[tuple[str, dict[str, Any]]] = []
+
+    def wait_for(key: str, t: float | None) -> None:
+        while True:
+            k, v = got.get(timeout=WAIT_S)
+            seen.append((k, v))
+            if k == key and v["t"] == t:
+                return
+
+    try:
+        assert pub.start()
+        # The subscriber is known to the publisher once the path gets through (put at
+        # once, again every PATH_RESEND_S until then).
+        pub.publish_path([(0.0, 0.0), (0.0, 4.5)], False)
+        _wait_key(got, seen, "smz/r1/path")
+        for snap in snaps:
+            pub.offer_plan(snap)
+            wait_for("smz/r1/planner/plan", snap.made_at)
+            pub.offer_plan(snap)  # the same plan on the next tick: nothing new
+        pub.offer_plan(snaps[-1])
+        pub.offer_state({"t": 2.05})
+        pub.offer_plan(None)  # the planner forgot its plan (a frame change)
+        wait_for("smz/r1/planner/plan", 2.05)
+        if not _has(seen, "smz/r1/planner/map", times[-1]):
+            wait_for("smz/r1/planner/map", times[-1])
+    finally:
+        pub.close()
+    plans = [v for k, v in seen if k == "smz/r1/planner/plan"]
+    assert [p["t"] for p in plans] == [*times, 2.05]
+    assert plans[-1]["status"] == "none" and plans[-1]["waypoints_ne"] == []
+    for p, snap in zip(plans, snaps, strict=False):
+        assert p["status"] == snap.status == "ok"
+        np.testing.assert_allclose(p["waypoints_ne"], snap.waypoints_ne, atol=5e-4)
+        assert p["speed_m_s"] and max(p["speed_m_s"]) <= 1.0 + 1e-9
+    maps = [v for k, v in seen if k == "smz/r1/planner/map"]
+    assert [m["t"] for m in maps] == [0.0, 1.0, 2.0]
+    assert MAP_PERIOD_S == 1.0
+    for m, snap in zip(maps, [snaps[0], snaps[5], snaps[10]], strict=True):
+        assert m == json.loads(json.dumps(map_report(snap)))
+        assert len(m["cells_ne"]) == snap.occupied_ne.shape[0] > 0
+
+
+def _wait_key(got: queue.Queue[tuple[str, dict[str, Any]]], seen: list[Any], key: str) -> None:
+    while True:
+        k, v = got.get(timeout=WAIT_S)
+        seen.append((k, v))
+        if k == key:
+            return
+
+
+def _has(seen: list[tuple[str, dict[str, Any]]], key: str, t: float) -> bool:
+    return any(k == key and v["t"] == t for k, v in seen)
+
+
+def test_without_plans_the_publisher_declares_no_planner_key(
+    open_session: Any, endpoint: str
+) -> None:
+    pub = TelemetryPublisher(TelemetryConfig(enabled=True, listen=[endpoint]), "r1")
+    try:
+        assert pub.start()
+        pub.offer_state({"t": 0.0})
+        assert keys.PLAN not in pub._publishers and keys.MAP not in pub._publishers
+    finally:
+        pub.close()
+
+
+# -- the access rules ----------------------------------------------------------------------
+
+
+def test_the_planner_keys_are_a_rovers_own_as_its_other_keys() -> None:
+    block = access_control_block(AccessControlConfig(rovers=["r1", "r2"], dashboards=["dash"]))
+    rules = {r["id"]: r for r in block["rules"]}
+
+    def allows(rule: str, key: str, message: str) -> bool:
+        r = rules[rule]
+        return message in r["messages"] and any(
+            zenoh.KeyExpr(e).includes(zenoh.KeyExpr(key)) for e in r["key_exprs"]
+        )
+
+    for leaf in (keys.PLAN, keys.MAP):
+        own, other = keys.vehicle_key("r1", leaf), keys.vehicle_key("r2", leaf)
+        assert allows("r1-publishes", own, "put") and not allows("r1-publishes", other, "put")
+        assert allows("dashboard-is-sent", own, "put")
+        # The other rovers are sent states only: a map is none of their business.
+        assert not allows("rover-is-sent-states", own, "put")
