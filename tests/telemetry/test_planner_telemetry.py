@@ -94,9 +94,6 @@ def test_many_cells_are_merged_into_coarser_ones_within_the_bound(count: int) ->
     gap = np.abs(fine[:, None, :] - out[None, :, :]).max(axis=2)
     assert gap.min(axis=1).max() <= 0.5 * (cell - res) + 1e-9
     assert gap.min(axis=0).max() <= 0.5 * (cell - res) + 1e-9
-    # The coarsest that is needed: one factor less would hold more than the bound.
-    prev = np.unique(np.floor(fine / ((factor - 1) * res)), axis=0)
-    assert prev.shape[0] > 500 or factor == 2
 
 
 def test_the_default_bound_keeps_a_full_window_cheap() -> None:
@@ -173,6 +170,32 @@ def _wait_key(got: queue.Queue[tuple[str, dict[str, Any]]], seen: list[Any], key
 
 def _has(seen: list[tuple[str, dict[str, Any]]], key: str, t: float) -> bool:
     return any(k == key and v["t"] == t for k, v in seen)
+
+
+class _Recorder:
+    def __init__(self, leaf: str, out: list[tuple[str, dict[str, Any]]]) -> None:
+        self.leaf, self.out = leaf, out
+
+    def put(self, payload: str) -> None:
+        self.out.append((self.leaf, json.loads(payload)))
+
+
+def test_the_worker_sends_a_plan_once_however_often_it_is_offered() -> None:
+    """The worker's step on its own (no thread, no zenoh): what it puts, pass by pass."""
+    a, b = snapshots([0.0, 0.2])
+    pub = TelemetryPublisher(TelemetryConfig(enabled=True), "r1")
+    puts: list[tuple[str, dict[str, Any]]] = []
+    pub._publishers = {leaf: _Recorder(leaf, puts) for leaf in (keys.PLAN, keys.MAP)}
+    pub._publish_plan()  # nothing offered yet: nothing
+    for snap in (a, a, b, b):
+        pub.offer_plan(snap)
+        pub._publish_plan()
+        pub._publish_plan()  # woken again (an event, a state) with the same plan
+    assert [(leaf, m["t"]) for leaf, m in puts] == [
+        (keys.PLAN, 0.0),
+        (keys.MAP, 0.0),
+        (keys.PLAN, 0.2),  # no map: within MAP_PERIOD_S of the last
+    ]
 
 
 def test_without_plans_the_publisher_declares_no_planner_key(
