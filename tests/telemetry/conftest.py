@@ -216,3 +216,49 @@ def remote_capture() -> Iterator[dict[str, Any]]:
         for e in entities:
             e.undeclare()
         session.close()
+
+
+class WallPlans:
+    """Real planner snapshots (``Replanner``, a small r_S table) of a rover at the origin
+    with a mission 4.5 m east and a wall across it 2 m ahead, seen by 1 deg sectors;
+    ``wall``: the wall's points, planar (x east, y north)."""
+
+    TABLE = (0.1, 0.5, 1.0), (0.02, 0.06, 0.1), (0.5, 0.65, 0.9)
+
+    def __init__(self) -> None:
+        import numpy as np
+
+        y = np.arange(-1.0, 1.0 + 1e-9, 0.05)
+        self.wall = np.stack([np.full(y.shape, 2.0), y], axis=1)
+        n = self.wall.shape[0]
+        self.rows = np.stack(
+            [
+                np.zeros(n),
+                np.zeros(n),
+                np.arctan2(self.wall[:, 1], self.wall[:, 0]),
+                np.full(n, np.radians(0.5)),
+                np.hypot(self.wall[:, 0], self.wall[:, 1]),
+            ],
+            axis=1,
+        )
+
+    def __call__(self, times: list[float]) -> list[Any]:
+        from smz_rover.config import parse_config
+        from smz_rover.core.governor import SpeedTable
+        from smz_rover.core.path import Path
+        from smz_rover.service.planning import Replanner, ScanInput
+
+        cfg = parse_config(
+            {
+                "sensors": {"lidar": {"enabled": False}},
+                "planner": {"enabled": True, "max_speed_m_s": 1.0},
+            }
+        )
+        rp = Replanner(cfg, SpeedTable(*self.TABLE))
+        mission = Path([(0.0, 0.0), (0.0, 4.5)], 0.2)
+        return [rp.replan(mission, ScanInput(t, 0.0, 0.0, self.rows, 0.0)) for t in times]
+
+
+@pytest.fixture
+def wall_plans() -> WallPlans:
+    return WallPlans()

@@ -3,13 +3,12 @@ carries (bounded), the plan and map messages the publisher puts (one plan messag
 new plan, the map at most every MAP_PERIOD_S of service time), and the access rules
 that cover the new keys as the rover's others.
 
-The snapshots are real: ``Replanner`` on a scan of a wall (the scan rows as the
-service's sensing makes them). Zenoh: multicast scouting off, tcp/127.0.0.1."""
+The snapshots are real: ``Replanner`` on a scan of a wall (conftest's ``wall_plans``).
+Zenoh: multicast scouting off, tcp/127.0.0.1."""
 
 from __future__ import annotations
 
 import json
-import math
 import queue
 from typing import Any
 
@@ -17,56 +16,20 @@ import numpy as np
 import pytest
 import zenoh
 
-from smz_rover.config import AccessControlConfig, TelemetryConfig, parse_config
-from smz_rover.core.governor import SpeedTable
-from smz_rover.core.path import Path
-from smz_rover.service.planning import VIEW_CELLS_MAX, Replanner, ScanInput, Snapshot, view_cells
+from smz_rover.config import AccessControlConfig, TelemetryConfig
+from smz_rover.service.planning import VIEW_CELLS_MAX, view_cells
 from smz_rover.telemetry import keys
 from smz_rover.telemetry.acl import access_control_block
 from smz_rover.telemetry.publisher import MAP_PERIOD_S, TelemetryPublisher, map_report
 
-TABLE = SpeedTable((0.1, 0.5, 1.0), (0.02, 0.06, 0.1), (0.5, 0.65, 0.9))
-HALF = math.radians(0.5)
 WAIT_S = 20.0
-WALL_EAST = 2.0
-
-
-def wall_scan() -> tuple[Path, np.ndarray, np.ndarray]:
-    """A mission 4.5 m east, a wall across it 2 m ahead: (mission, rows, wall points)."""
-    y = np.arange(-1.0, 1.0 + 1e-9, 0.05)
-    wall = np.stack([np.full(y.shape, WALL_EAST), y], axis=1)  # planar (x east, y north)
-    n = wall.shape[0]
-    rows = np.stack(
-        [
-            np.zeros(n),
-            np.zeros(n),
-            np.arctan2(wall[:, 1], wall[:, 0]),
-            np.full(n, HALF),
-            np.hypot(wall[:, 0], wall[:, 1]),
-        ],
-        axis=1,
-    )
-    return Path([(0.0, 0.0), (0.0, 4.5)], 0.2), rows, wall
-
-
-def snapshots(times: list[float]) -> list[Snapshot]:
-    cfg = parse_config(
-        {
-            "sensors": {"lidar": {"enabled": False}},
-            "planner": {"enabled": True, "max_speed_m_s": 1.0},
-        }
-    )
-    rp = Replanner(cfg, TABLE)
-    mission, rows, _ = wall_scan()
-    return [rp.replan(mission, ScanInput(t, 0.0, 0.0, rows, 0.0)) for t in times]
-
 
 # -- the cells a snapshot carries ----------------------------------------------------------
 
 
-def test_a_snapshot_carries_the_occupied_cells_of_what_was_seen() -> None:
-    (snap,) = snapshots([0.0])
-    _, _, wall = wall_scan()
+def test_a_snapshot_carries_the_occupied_cells_of_what_was_seen(wall_plans: Any) -> None:
+    (snap,) = wall_plans([0.0])
+    wall = wall_plans.wall
     cells = snap.occupied_ne
     assert snap.occupied_cell_m == pytest.approx(0.05) and cells.shape[0] >= 30
     # Each cell holds a wall point ([north, east] = planar [y, x]), and each wall point
@@ -108,10 +71,10 @@ def test_the_default_bound_keeps_a_full_window_cheap() -> None:
 
 
 def test_one_plan_message_per_new_plan_and_the_map_at_most_once_a_second(
-    open_session: Any, endpoint: str
+    open_session: Any, endpoint: str, wall_plans: Any
 ) -> None:
     times = [round(0.2 * k, 3) for k in range(11)]  # re-planning at 5 Hz for 2 s
-    snaps = snapshots(times)
+    snaps = wall_plans(times)
     sub = open_session(connect=[endpoint])
     got: queue.Queue[tuple[str, dict[str, Any]]] = queue.Queue()
     sub.declare_subscriber(
@@ -180,9 +143,9 @@ class _Recorder:
         self.out.append((self.leaf, json.loads(payload)))
 
 
-def test_the_worker_sends_a_plan_once_however_often_it_is_offered() -> None:
+def test_the_worker_sends_a_plan_once_however_often_it_is_offered(wall_plans: Any) -> None:
     """The worker's step on its own (no thread, no zenoh): what it puts, pass by pass."""
-    a, b = snapshots([0.0, 0.2])
+    a, b = wall_plans([0.0, 0.2])
     pub = TelemetryPublisher(TelemetryConfig(enabled=True), "r1")
     puts: list[tuple[str, dict[str, Any]]] = []
     pub._publishers = {leaf: _Recorder(leaf, puts) for leaf in (keys.PLAN, keys.MAP)}
