@@ -203,14 +203,16 @@ def test_plain_tcp_cannot_connect(fleet_dir: Path, router: str, sessions: list[A
 
 
 def test_rover2_cannot_publish_as_rover1(
-    fleet_dir: Path, router: str, endpoint: str, sessions: list[Any]
+    fleet_dir: Path, router: str, endpoint: str, sessions: list[Any], wall_plans: Any
 ) -> None:
     """rover2's credentials put on smz/rover1/**: the router denies it, and rover1's
     neighbours (rover3's service subscriber, and a dashboard) never see it, while
     rover2's own states, put after the forged ones on the same link, reach them.
     In the last round rover1 itself is silent, so a forgery let through would be
     rover3's latest rover1 state when rover2's marker (put after it, same links) has
-    arrived: the check cannot miss it between two genuine states.
+    arrived: the check cannot miss it between two genuine states. The planner's keys
+    (plan, map) are rover1's own like the others: its plan reaches the dashboard, the
+    forged ones do not.
     Break: drop ``access_control`` from router_settings -> rover3 hears the forged
     rover1 at north = -99 (observed)."""
     rover1 = TelemetryPublisher(
@@ -239,7 +241,7 @@ def test_rover2_cannot_publish_as_rover1(
             if rover1_speaks:
                 rover1.offer_state(_state(t[0], "rover1", north=5.0))
             rover3.offer_state(_state(t[0], "rover3", north=-5.0))
-            for leaf in (keys.STATE, keys.EVENTS, "anything"):
+            for leaf in (keys.STATE, keys.EVENTS, keys.PLAN, keys.MAP, "anything"):
                 forger.put(
                     keys.vehicle_key("rover1", leaf),
                     json.dumps(_state(t[0], "rover1", north=-99.0)),
@@ -271,9 +273,16 @@ def test_rover2_cannot_publish_as_rover1(
         assert heard()["rover1"]["north"] == 5.0
         assert heard()["rover1"]["t"] == pytest.approx(rover1_last)
         assert rover3.fleet_stats["not_own"] == 0
-        dash_seen = []
-        while not seen.empty():
-            dash_seen.append(seen.get())
+        dash_seen: list[tuple[str, Any]] = []
+
+        def rover1_planned() -> bool:
+            while not seen.empty():
+                dash_seen.append(seen.get())
+            return any(k == keys.vehicle_key("rover1", keys.MAP) for k, _ in dash_seen)
+
+        rover1.offer_plan(wall_plans([t[0]])[0])
+        wait_for("rover1's own plan and map reach the dashboard", rover1_planned)
+        assert any(k == keys.vehicle_key("rover1", keys.PLAN) for k, _ in dash_seen)
         assert any(k.startswith("smz/rover2/") for k, _ in dash_seen)
         forged = [k for k, m in dash_seen if isinstance(m, dict) and m.get("north") == -99.0]
         assert forged == []
