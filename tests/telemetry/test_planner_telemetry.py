@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import queue
+import re
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,6 +25,8 @@ from smz_rover.telemetry.acl import access_control_block
 from smz_rover.telemetry.publisher import MAP_PERIOD_S, TelemetryPublisher, map_report
 
 WAIT_S = 20.0
+DOC = Path(__file__).resolve().parents[2] / "docs" / "telemetry.md"
+EXAMPLE = re.compile(r"<!-- planner example: (\S+) -->\s*```json\n(.*?)```", re.S)
 
 # -- the cells a snapshot carries ----------------------------------------------------------
 
@@ -192,3 +196,28 @@ def test_the_planner_keys_are_a_rovers_own_as_its_other_keys() -> None:
         assert allows("dashboard-is-sent", own, "put")
         # The other rovers are sent states only: a map is none of their business.
         assert not allows("rover-is-sent-states", own, "put")
+
+
+# -- the docs ------------------------------------------------------------------------------
+
+
+def _shape(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _shape(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_shape(x[0])] if x else []
+    return "number" if isinstance(x, int | float) and not isinstance(x, bool) else type(x)
+
+
+def test_the_docs_examples_are_the_messages_put(wall_plans: Any) -> None:
+    from smz_rover.telemetry.publisher import plan_report
+
+    examples = {leaf: json.loads(body) for leaf, body in EXAMPLE.findall(DOC.read_text())}
+    assert set(examples) == {keys.PLAN, keys.MAP}
+    (snap,) = wall_plans([1.0])
+    real = {keys.PLAN: plan_report(snap), keys.MAP: map_report(snap)}
+    for leaf, example in examples.items():
+        assert _shape(example) == _shape(json.loads(keys.dumps(real[leaf]))), leaf
+        for name in example:
+            assert f"`{name}`" in DOC.read_text(), f"{leaf} field {name} is not described"
+    assert f"`{keys.vehicle_key('<id>', keys.PLAN)}`" in DOC.read_text()
