@@ -20,6 +20,7 @@ from smz_rover.telemetry import keys
 from smz_rover.telemetry.foxglove_sink import FoxgloveOut, RoverView
 
 _MAX_ROVERS = 256  # as the publisher's neighbour table: a fleet is far smaller
+BRIDGED = (keys.STATE, keys.RANGES, keys.PATH, keys.EVENTS, keys.PLAN, keys.MAP)
 
 
 class FoxgloveBridge:
@@ -55,7 +56,7 @@ class FoxgloveBridge:
 
     def _on_sample(self, sample: Any) -> None:
         parts = str(sample.key_expr).split("/", 2)
-        if len(parts) != 3 or parts[2] not in (keys.STATE, keys.RANGES, keys.PATH, keys.EVENTS):
+        if len(parts) != 3 or parts[2] not in BRIDGED:
             return  # status replies, liveliness: not channels
         vehicle_id, leaf = parts[1], parts[2]
         try:
@@ -87,6 +88,10 @@ class FoxgloveBridge:
                 topics = view.on_ranges(report, state)
             elif leaf == keys.PATH:
                 topics = view.on_path(report)
+            elif leaf == keys.PLAN:
+                topics = view.on_plan(report)
+            elif leaf == keys.MAP:
+                topics = view.on_map(report)
             else:
                 topics = view.on_event(report)
             self._out.log(topics, fmap.stamp_ns(view.log_stamp(report)))

@@ -21,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 from foxglove.messages import (
     Color,
+    CubePrimitive,
     CylinderPrimitive,
     FrameTransform,
     LinePrimitive,
@@ -54,6 +55,9 @@ PATH_COLOR = Color(r=0.55, g=0.55, b=0.55, a=1.0)
 SMZ_COLOR = Color(r=0.84, g=0.15, b=0.16, a=0.9)
 TARGET_COLOR = Color(r=0.12, g=0.47, b=0.71, a=1.0)
 OBSTACLE_COLOR = Color(r=0.25, g=0.25, b=0.25, a=1.0)
+PLAN_COLOR = Color(r=0.17, g=0.63, b=0.17, a=1.0)  # the planner's route
+MAP_COLOR = Color(r=0.49, g=0.52, b=0.55, a=0.85)  # the planner's occupied cells
+_MAP_HEIGHT_M = 0.05
 
 Message = Any  # a foxglove.messages object, or a dict for a JSON channel
 Topics = list[tuple[str, Message]]
@@ -258,6 +262,41 @@ def path_message(vehicle_id: str, path: dict[str, Any], stamp: float) -> Topics:
         lines=[LinePrimitive(type=kind, thickness=0.05, points=points, color=PATH_COLOR)],
     )
     return [(topic(vehicle_id, keys.PATH), SceneUpdate(entities=[entity]))]
+
+
+def plan_message(vehicle_id: str, plan: dict[str, Any], stamp: float) -> Topics:
+    """The planner's route (a plan report) as a line in the 3D scene (none: no line)."""
+    points = [enu(n, e) for n, e in plan.get("waypoints_ne") or []]
+    lines = [
+        LinePrimitive(
+            type=LinePrimitiveLineType.LineStrip, thickness=0.06, points=points, color=PLAN_COLOR
+        )
+    ]
+    entity = SceneEntity(
+        timestamp=_timestamp(stamp),
+        frame_id=MAP_FRAME,
+        id=f"{vehicle_id}/plan",
+        lines=lines if len(points) > 1 else [],
+    )
+    return [(topic(vehicle_id, keys.PLAN), SceneUpdate(entities=[entity]))]
+
+
+def map_message(vehicle_id: str, planner_map: dict[str, Any], stamp: float) -> Topics:
+    """The planner's occupied cells (a map report) as flat squares of their size."""
+    side = float(planner_map.get("cell_m") or 0.0)
+    size = Vector3(x=side, y=side, z=_MAP_HEIGHT_M)
+    cubes = [
+        CubePrimitive(
+            pose=Pose(position=Vector3(x=float(e), y=float(n), z=0.5 * _MAP_HEIGHT_M)),
+            size=size,
+            color=MAP_COLOR,
+        )
+        for n, e in planner_map.get("cells_ne") or []
+    ]
+    entity = SceneEntity(
+        timestamp=_timestamp(stamp), frame_id=MAP_FRAME, id=f"{vehicle_id}/map", cubes=cubes
+    )
+    return [(topic(vehicle_id, keys.MAP), SceneUpdate(entities=[entity]))]
 
 
 def event_message(vehicle_id: str, event: dict[str, Any], stamp: float) -> Topics:

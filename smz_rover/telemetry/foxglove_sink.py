@@ -23,7 +23,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import foxglove
 from foxglove import channels as fox_channels
@@ -32,7 +32,17 @@ from foxglove.mcap import MCAPWriteOptions
 from smz_rover.mavlink.tlog import rotate
 from smz_rover.telemetry import foxglove_map as fmap
 from smz_rover.telemetry import keys
-from smz_rover.telemetry.publisher import PointsNE, ranges_report, state_report
+from smz_rover.telemetry.publisher import (
+    PointsNE,
+    map_due,
+    map_report,
+    plan_report,
+    ranges_report,
+    state_report,
+)
+
+if TYPE_CHECKING:
+    from smz_rover.service.planning import Snapshot
 
 QUEUE_SIZE = 4096  # samples waiting for the worker (minutes of a stalled disk at 20 Hz)
 TRAIL_POSES = 500
@@ -134,6 +144,12 @@ class RoverView:
         self._path_at = stamp
         return fmap.path_message(self.vehicle_id, self.path, stamp)
 
+    def on_plan(self, plan: dict[str, Any]) -> fmap.Topics:
+        return fmap.plan_message(self.vehicle_id, plan, self.log_stamp())
+
+    def on_map(self, planner_map: dict[str, Any]) -> fmap.Topics:
+        return fmap.map_message(self.vehicle_id, planner_map, self.log_stamp())
+
     def on_event(self, event: dict[str, Any]) -> fmap.Topics:
         return fmap.event_message(self.vehicle_id, event, self.log_stamp(event))
 
@@ -180,6 +196,8 @@ class FoxgloveSink:
         self._last_state: dict[str, Any] | None = None
         self._world: tuple[bool, WorldGeometry] | None = None  # (moving, geometry)
         self._world_at = -math.inf
+        self._plan: Snapshot | None = None
+        self._map_at = -math.inf  # made_at of the last map logged
         self._writer: Any = None
         self._server: Any = None
         self._wake = threading.Event()
@@ -202,8 +220,11 @@ class FoxgloveSink:
     def offer_ranges(self, points_ne: PointsNE) -> None:
         self._ranges = points_ne
 
-    def offer_plan(self, snapshot: Any) -> None:
-        pass  # the planner's route and map are not recorded (the zenoh dashboard draws them)
+    def offer_plan(self, snapshot: Snapshot | None) -> None:
+        """The planner's latest snapshot (every tick, a reference): a new one is queued."""
+        if snapshot is not self._plan:
+            self._plan = snapshot
+            self._put("plan", snapshot)
 
     def publish_path(self, polyline_ne: Sequence[tuple[float, float]], closed: bool) -> None:
         path = {"closed": bool(closed), "points_ne": [[float(n), float(e)] for n, e in polyline_ne]}
@@ -358,10 +379,21 @@ class FoxgloveSink:
                 self._out.log(view.on_path(a), fmap.stamp_ns(view.log_stamp()))
             elif kind == "event":
                 self._out.log(view.on_event(a), fmap.stamp_ns(view.log_stamp(a)))
+            elif kind == "plan":
+                self._out.log(self._plan_topics(a), fmap.stamp_ns(view.log_stamp()))
             else:  # world
                 stamp = view.stamp if math.isfinite(view.stamp) else float(a)
                 self._out.log(self._world_now(stamp, b), fmap.stamp_ns(stamp))
             self.stats["messages"] += 1
+
+    def _plan_topics(self, snap: Snapshot | None) -> fmap.Topics:
+        """The route, and the map when due (as the zenoh publisher puts them)."""
+        view = self._view
+        topics = view.on_plan(plan_report(snap, view.stamp))
+        if snap is not None and map_due(snap.made_at, self._map_at):
+            self._map_at = snap.made_at
+            topics += view.on_map(map_report(snap))
+        return topics
 
     def _world_now(self, stamp: float, geometry: WorldGeometry) -> fmap.Topics:
         self._world_at = stamp

@@ -86,7 +86,7 @@ class TelemetryPublisher:
         self._plan: Snapshot | None = None
         self._plan_offered = False
         self._plan_sent: Snapshot | None = None
-        self._next_map_t = -math.inf
+        self._map_at = -math.inf  # made_at of the last map put
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -337,8 +337,8 @@ class TelemetryPublisher:
                 return
         state = self._state
         self._put(keys.PLAN, plan_report(snap, state.get("t") if state is not None else None))
-        if snap is not None and snap.made_at >= self._next_map_t - _MAP_EARLY_S:
-            self._next_map_t = snap.made_at + MAP_PERIOD_S
+        if snap is not None and map_due(snap.made_at, self._map_at):
+            self._map_at = snap.made_at
             self._put(keys.MAP, map_report(snap))
 
     def _drain_events(self) -> None:
@@ -489,6 +489,12 @@ def plan_report(snap: Snapshot | None, t: float | None = None) -> dict[str, Any]
         "speed_m_s": np.round(snap.speed_m_s[pick], 3).tolist() if n else [],
         "search_ms": round(snap.search_s * 1e3, 2),
     }
+
+
+def map_due(made_at: float, last_map_at: float) -> bool:
+    """A plan made at ``made_at`` carries the map: MAP_PERIOD_S after the last one (a
+    plan comes on a tick: one due within _MAP_EARLY_S counts)."""
+    return made_at >= last_map_at + MAP_PERIOD_S - _MAP_EARLY_S
 
 
 def map_report(snap: Snapshot) -> dict[str, Any]:

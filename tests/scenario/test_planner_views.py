@@ -16,16 +16,18 @@ import numpy as np
 import pytest
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.lines import Line2D
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 from smz_rover.config import load_config
 from smz_rover.planner.grid import LOG_MAX, OCCUPIED_LOG
 from smz_rover.scenario import plots
 from smz_rover.scenario.outputs import write_outputs
 from smz_rover.scenario.results import PLANNER_FIELDS, RunResult
-from smz_rover.scenario.runner import PLANS_KEPT, PlanKeeper, run_scenario
-from smz_rover.service.planning import Snapshot
+from smz_rover.scenario.runner import MCAP_FILE, PLANS_KEPT, PlanKeeper, run_scenario
 from smz_rover.sim.world import World
-from smz_rover.telemetry.foxglove_sink import FoxgloveSink
+from smz_rover.telemetry import keys
+from smz_rover.telemetry.publisher import MAP_PERIOD_S
 from smz_rover.world.model import Scenario, load_scenario
 
 REPO = Path(__file__).resolve().parents[2]
@@ -43,47 +45,58 @@ def _run(scenario: Scenario, **kwargs: Any) -> RunResult:
         log.setLevel(level)
 
 
+Scene = list[tuple[int, Any]]  # (log time, the SceneUpdate's one entity)
+
+
+def _scenes(mcap: Path, topics: set[str]) -> dict[str, Scene]:
+    """The SceneUpdates of ``topics`` in a recording, decoded from its own schemas."""
+    out: dict[str, Scene] = {t: [] for t in topics}
+    with mcap.open("rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages(topics=list(topics)):
+            update = DecoderFactory().decoder_for("protobuf", schema)(message.data)
+            out[channel.topic].append((message.log_time, update.entities[0]))
+    return out
+
+
 @pytest.fixture(scope="module")
-def box_on(
-    tmp_path_factory: pytest.TempPathFactory,
-) -> tuple[Scenario, RunResult, Path, list[Snapshot]]:
-    """box with the planner; the snapshots the service offered its telemetry (the
-    recording sink's offer_plan, which draws nothing itself)."""
+def box_on(tmp_path_factory: pytest.TempPathFactory) -> tuple[Scenario, RunResult, Path, Path]:
+    """box with the planner, recorded (the service's telemetry: the MCAP sink)."""
     scenario = load_scenario(BOX)
     cfg = load_config(REPO / "sitl" / "planner.yaml")
-    offered: list[Snapshot] = []
-    mp = pytest.MonkeyPatch()
-    mp.setattr(
-        FoxgloveSink,
-        "offer_plan",
-        lambda self, snap: offered.append(snap) if snap is not None else None,
-    )
-    try:
-        rec = tmp_path_factory.mktemp("box-rec")
-        result = _run(scenario, base_config=cfg, record_dir=rec)
-    finally:
-        mp.undo()
+    rec = tmp_path_factory.mktemp("box-rec")
+    result = _run(scenario, base_config=cfg, record_dir=rec)
     out = tmp_path_factory.mktemp("box-planner")
     write_outputs(result, scenario, out, plot=True)
-    return scenario, result, out, offered
+    return scenario, result, out, rec / MCAP_FILE
 
 
 def test_a_planner_run_keeps_routes_spread_over_it_and_the_last_one(
-    box_on: tuple[Scenario, RunResult, Path, list[Snapshot]],
+    box_on: tuple[Scenario, RunResult, Path, Path],
 ) -> None:
-    _, result, _, offered = box_on
+    _, result, _, mcap = box_on
     assert result.outcome == "reached"
     plans, final = result.plans, result.final_plan
     assert final is not None
-    # Every plan the service made reached its telemetry (distinct snapshots), in order.
-    made = [s for k, s in enumerate(offered) if k == 0 or s is not offered[k - 1]]
-    assert len(made) > PLANS_KEPT  # enough that keeping them all would break the bound
-    assert final.t == made[-1].made_at
+    # Every plan the service made reached its telemetry (the recording: one route each).
+    vid = load_config(REPO / "sitl" / "planner.yaml").vehicle_id
+    recorded = _scenes(mcap, {f"smz/{vid}/{keys.PLAN}"})[f"smz/{vid}/{keys.PLAN}"]
+    routes = [np.array([(p.y, p.x) for p in e.lines[0].points]) for _, e in recorded]
+    assert len(routes) > PLANS_KEPT  # enough that keeping them all would break the bound
     assert 1 < len(plans) <= PLANS_KEPT
-    times = [p.t for p in plans]
-    assert times == sorted(times) and set(times) <= {s.made_at for s in made}
+
+    def found(route: list[tuple[float, float]]) -> list[int]:
+        """Where the recording has this route (sent to the millimetre)."""
+        r = np.asarray(route)
+        return [k for k, x in enumerate(routes) if x.shape == r.shape and _mm(x, r)]
+
+    where = [found(p.waypoints_ne) for p in plans]
+    assert all(where), "a kept route the service never sent"
+    assert [w[0] for w in where] == sorted(w[0] for w in where)  # in order
+    assert len(routes) - 1 in found(final.waypoints_ne)  # the last route sent
     # Spread over the run, not the first PLANS_KEPT ones.
-    assert times[0] == made[0].made_at and times[-1] > made[-1].made_at - 0.25 * result.duration_s
+    times = [p.t for p in plans]
+    assert times == sorted(times) and where[0][0] == 0
+    assert times[-1] > final.t - 0.25 * result.duration_s
     # The last route starts where the rover was when it was made and ends at the goal
     # (reached): within a search cell's half diagonal plus a tick's travel.
     pc = load_config(REPO / "sitl" / "planner.yaml").planner
@@ -96,11 +109,15 @@ def test_a_planner_run_keeps_routes_spread_over_it_and_the_last_one(
     assert math.hypot(n1 - goal[0], e1 - goal[1]) <= 1e-6
 
 
+def _mm(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool(np.abs(a - b).max() <= 5e-4 + 1e-9)
+
+
 BOX_GOAL = tuple(float(v) for v in load_scenario(BOX).path.waypoints[-1])
 
 
 def test_the_last_map_lies_on_the_worlds_obstacles(
-    box_on: tuple[Scenario, RunResult, Path, list[Snapshot]],
+    box_on: tuple[Scenario, RunResult, Path, Path],
 ) -> None:
     scenario, result, _, _ = box_on
     cfg = load_config(REPO / "sitl" / "planner.yaml")
@@ -126,8 +143,25 @@ def test_the_last_map_lies_on_the_worlds_obstacles(
     assert np.mean(clearance <= cell) >= 0.8
 
 
+def test_the_recording_has_the_map_once_a_second_to_scale(
+    box_on: tuple[Scenario, RunResult, Path, Path],
+) -> None:
+    _, result, _, mcap = box_on
+    vid = load_config(REPO / "sitl" / "planner.yaml").vehicle_id
+    maps = _scenes(mcap, {f"smz/{vid}/{keys.MAP}"})[f"smz/{vid}/{keys.MAP}"]
+    assert result.final_plan is not None and result.plans
+    span = result.final_plan.t - result.plans[0].t
+    assert math.floor(span / MAP_PERIOD_S) <= len(maps) <= math.floor(span / MAP_PERIOD_S) + 1
+    gaps = np.diff([t for t, _ in maps]) / 1e9  # log times: the states' stamps, seconds
+    assert gaps.min() >= MAP_PERIOD_S - 0.05 - 1e-6  # a plan comes on a 20 Hz tick
+    for _, entity in maps:
+        assert entity.cubes and {(c.size.x, c.size.y) for c in entity.cubes} == {
+            (result.map_cell_m, result.map_cell_m)
+        }
+
+
 def test_plans_json_holds_the_routes_and_the_map(
-    box_on: tuple[Scenario, RunResult, Path, list[Snapshot]],
+    box_on: tuple[Scenario, RunResult, Path, Path],
 ) -> None:
     _, result, out, _ = box_on
     assert {p.name for p in out.iterdir()} == RUN_FILES | {"plans.json"}
@@ -158,7 +192,7 @@ def _is_plan(colors: Any) -> bool:
 
 
 def test_the_picture_draws_the_map_the_routes_and_the_last_route(
-    box_on: tuple[Scenario, RunResult, Path, list[Snapshot]],
+    box_on: tuple[Scenario, RunResult, Path, Path],
 ) -> None:
     import matplotlib.pyplot as plt
 
