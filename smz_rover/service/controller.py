@@ -24,6 +24,7 @@ from smz_rover.core.params import GuidanceParams
 from smz_rover.core.path import Path
 from smz_rover.core.readings import relative
 from smz_rover.core.safety import FloatArray, Shadows, concat_shadows, shadows
+from smz_rover.core.smz import SmzState
 from smz_rover.service.fleet import fleet_stamp, to_neighbours
 from smz_rover.service.planning import PlanningWorker, ScanInput, Snapshot, governed_params
 from smz_rover.service.reports import Counters
@@ -269,8 +270,11 @@ class GuidanceController:
         if snap is not self.plan:
             self.plan = snap
             if self.gstate is not None:
+                # The SMZ's memory (C_OA, the side, the wind gate's winding) lasts one
+                # plan: the planner chooses the way round, and a side kept from an
+                # earlier route would lead the rover along a wall away from this one.
                 s = snap.path.closest_s(pose.x, pose.y)
-                self.gstate = replace(self.gstate, s=s, reached=False)
+                self.gstate = replace(self.gstate, s=s, reached=False, smz=SmzState())
         u, r_s = snap.governed(self.gstate.s if self.gstate is not None else 0.0)
         return snap.path, governed_params(params, u, r_s), u, event
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -16,6 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from smz_rover.config import ConfigError, parse_config
 from smz_rover.core.governor import SpeedTable
 from smz_rover.core.path import Path
+from smz_rover.core.smz import SmzState
 from smz_rover.planner.config import PlannerConfig
 from smz_rover.service.controller import GuidanceController
 from smz_rover.service.daemon import Service
@@ -207,6 +209,42 @@ def test_the_controller_tracks_the_plan_at_its_speed_and_stops_at_an_enclosed_mo
     out = ctl.drive(t, params, 0.0, None)
     assert out.plan_event == "planner: route found" and ctl.plan is not None
     assert ctl.plan.final and out.cmd is not None and out.cmd.u > 0.0
+
+
+def test_a_new_plan_starts_the_smz_afresh_so_a_kept_side_cannot_lead_away_from_it() -> None:
+    # barn-270 with the planner: the SMZ engaged on a wall going south kept that side
+    # (the wind gate counts the turns: psi_OA wound round from psi_PF) while every plan
+    # led north, and the rover crept along the wall for 80 s. The plan chooses the way
+    # round; the SMZ's memory lasts one plan.
+    worker = PlanningWorker(_cfg(), LOG, inline=True, table_source=lambda: TABLE)
+    worker.start()
+    ctl, pose, ranges = _controller(worker)
+    ctl.set_path(Path([(0.0, 0.0), (0.0, 6.0)], 0.2))  # east
+    params = ctl.cfg.guidance_params(ctl.design.r_s_m)
+    wall = np.stack([np.arange(-1.0, 1.0, 0.05), np.full(40, 1.2)], axis=1)  # 1.2 m north
+    _feed_pose(pose, 1.0, 0.0, 0.0, math.pi / 2)  # facing east, along the mission
+    _scan(ranges, 1.0, wall)
+    first = ctl.drive(1.0, params, 0.0, None)
+    first_plan = ctl.plan
+    assert first_plan is not None and first.cmd is not None and not first.cmd.sigma_oa
+    assert ctl.gstate is not None
+    # Engaged on the wall, obstacle on the right, wound round to head west.
+    wound = SmzState(
+        has_impact=True,
+        c_x=0.0,
+        c_y=1.2,
+        c_bearing=math.pi / 2,
+        engaged=True,
+        side=-1,
+        phi_u=math.pi / 2,
+        psi_oa_u=math.pi,
+    )
+    ctl.gstate = replace(ctl.gstate, smz=wound)
+    _feed_pose(pose, 1.2, 0.0, 0.0, math.pi / 2)
+    _scan(ranges, 1.2, wall)
+    out = ctl.drive(1.2, params, 0.0, None)
+    assert ctl.plan is not first_plan and out.cmd is not None
+    assert not out.cmd.sigma_oa and out.cmd.target == "path"
 
 
 def test_a_stale_plan_gives_the_mission_path_back() -> None:
