@@ -39,3 +39,5 @@ planner:
   search_resolution_m: 0.05
   decay_s: 30.0
   preferred_clearance_m: 0.6
+  squeeze_clearance_m: 0.25
+  unknown_cost: 2.0

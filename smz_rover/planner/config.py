@@ -10,6 +10,8 @@
       max_speed_m_s: null     # the governor's cap; null: the vehicle's u_max
       crawl_speed_m_s: 0.1    # the governor's floor (and the narrowest passage's speed)
       clearance_margin_m: 0.05  # forbidden band: footprint radius + this
+      squeeze_clearance_m: null  # forbidden below this instead; the band costs its most
+      unknown_cost: 0.0       # added to an unknown cell's cost per length (still free)
       preferred_clearance_m: 0.8  # no clearance penalty beyond this
       clearance_gain: 4.0     # penalty weight against length
       fillet_radius_m: 0.2    # the planned path's fillets (core.path.Path)
@@ -41,6 +43,8 @@ class PlannerConfig:
     max_speed_m_s: float | None = None
     crawl_speed_m_s: float = 0.1
     clearance_margin_m: float = 0.05
+    squeeze_clearance_m: float | None = None
+    unknown_cost: float = 0.0
     preferred_clearance_m: float = 0.8
     clearance_gain: float = 4.0
     fillet_radius_m: float = 0.2
@@ -65,6 +69,8 @@ _RANGES: dict[str, tuple[float | None, float | None, bool]] = {
     "max_speed_m_s": (0.0, None, False),
     "crawl_speed_m_s": (0.0, None, False),
     "clearance_margin_m": (0.0, None, True),
+    "squeeze_clearance_m": (0.0, None, True),
+    "unknown_cost": (0.0, 100.0, True),
     "preferred_clearance_m": (0.0, None, False),
     "clearance_gain": (0.0, None, True),
     "fillet_radius_m": (0.0, None, False),
@@ -106,7 +112,7 @@ def parse_planner(data: Any) -> PlannerConfig:
             if not isinstance(value, bool):
                 raise _fail(key, value, "must be true or false")
             values[key] = value
-        elif key == "max_speed_m_s" and value is None:
+        elif key in ("max_speed_m_s", "squeeze_clearance_m") and value is None:
             values[key] = None
         else:
             values[key] = _number(str(key), value)
@@ -143,6 +149,11 @@ def check(cfg: PlannerConfig, u_max_m_s: float, guidance_hz: float, block_m: flo
         )
     if cfg.replan_hz > guidance_hz:
         out.append(f"planner.replan_hz = {cfg.replan_hz}: above guidance.rate_hz {guidance_hz}")
+    if cfg.squeeze_clearance_m is not None and cfg.squeeze_clearance_m > block_m:
+        out.append(
+            f"planner.squeeze_clearance_m = {cfg.squeeze_clearance_m}: above the "
+            f"footprint radius + clearance_margin_m ({block_m:.3f})"
+        )
     if cfg.preferred_clearance_m <= block_m:
         out.append(
             f"planner.preferred_clearance_m = {cfg.preferred_clearance_m}: must exceed the "

@@ -220,6 +220,10 @@ class LocalGrid:
     def known_free(self) -> BoolArray:
         return np.asarray(self.log_odds < -OCCUPIED_LOG)
 
+    def unknown(self) -> BoolArray:
+        """Cells neither occupied nor known free (never seen, or faded)."""
+        return np.asarray(np.abs(self.log_odds) <= OCCUPIED_LOG)
+
     def occupied_ne(self) -> FloatArray:
         """(K, 2) [north, east] centres of the occupied cells (for views)."""
         return self.center_of(np.argwhere(self.occupied()))

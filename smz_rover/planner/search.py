@@ -34,6 +34,7 @@ from smz_rover.core.path import Path
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
 Status = Literal["ok", "at_goal", "enclosed", "goal_blocked"]
 
 _MOVES = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
@@ -45,6 +46,11 @@ class SearchParams:
     prefer_m: float  # no penalty at or above this clearance
     gain: float = 4.0  # weight of the clearance penalty against length
     coarsen: int = 1  # search cells per map cell side
+    # Forbidden below this instead (None: block_m); between it and block_m a cell
+    # costs the full penalty: a passage the map shows narrower than the band is taken
+    # only when nothing wider leads to the goal.
+    squeeze_m: float | None = None
+    unknown_cost: float = 0.0  # added to an unknown cell's cost (still passable)
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.block_m < self.prefer_m) or not math.isfinite(self.prefer_m):
@@ -52,6 +58,17 @@ class SearchParams:
                 f"planner: block_m = {self.block_m}, prefer_m = {self.prefer_m}: "
                 "need 0 <= block_m < prefer_m"
             )
+        if self.squeeze_m is not None and not 0.0 <= self.squeeze_m <= self.block_m:
+            raise ValueError(
+                f"planner: squeeze_m = {self.squeeze_m}: need 0 <= squeeze_m <= block_m "
+                f"({self.block_m})"
+            )
+        if not (self.unknown_cost >= 0.0 and math.isfinite(self.unknown_cost)):
+            raise ValueError(f"planner: unknown_cost = {self.unknown_cost}: need >= 0")
+
+    @property
+    def forbid_m(self) -> float:
+        return self.block_m if self.squeeze_m is None else self.squeeze_m
         if self.coarsen < 1 or self.gain < 0.0:
             raise ValueError(
                 f"planner: coarsen = {self.coarsen}, gain = {self.gain}: "
@@ -117,6 +134,18 @@ def coarse_clearance(clearance: FloatArray, k: int) -> FloatArray:
     return out
 
 
+def coarse_any(mask: BoolArray, k: int) -> FloatArray:
+    """1.0 where any cell of a k x k block is set (cropped like coarse_clearance)."""
+    if k == 1:
+        return mask.astype(np.float64)
+    n = (mask.shape[0] // k) * k
+    out = np.zeros((n // k, n // k), dtype=bool)
+    for di in range(k):
+        for dj in range(k):
+            out |= mask[di:n:k, dj:n:k]
+    return out.astype(np.float64)
+
+
 def plan(
     clearance: FloatArray,
     corner_ne: tuple[float, float],
@@ -124,10 +153,13 @@ def plan(
     start_ne: tuple[float, float],
     goal_ne: tuple[float, float],
     params: SearchParams,
+    unknown: BoolArray | None = None,
 ) -> Plan:
     """Route from ``start_ne`` to ``goal_ne`` over a clearance field (``LocalGrid.
     clearance()``) whose cell (0, 0) has its corner at ``corner_ne``. The start and
-    the goal are clamped into the window (re-centre the map on the rover first)."""
+    the goal are clamped into the window (re-centre the map on the rover first).
+    ``unknown``: the map's cells never seen or faded (``LocalGrid.unknown()``), which
+    cost ``params.unknown_cost`` more."""
     k = params.coarsen
     c = coarse_clearance(np.asarray(clearance, dtype=np.float64), k)
     n = c.shape[0]
@@ -142,18 +174,20 @@ def plan(
     gi, gj = cell(goal_ne)
     start, goal = si * n + sj, gi * n + gj
     flat = c.ravel()
-    blocked = flat < params.block_m
+    blocked = flat < params.forbid_m
     if blocked[start]:
         # The rover is inside the band (pushed there, or the band grew): it may move
         # through cells near it that are no closer to an obstacle than it is.
         ii, jj = np.divmod(np.arange(n * n), n)
-        near = np.hypot(ii - si, jj - sj) * res <= params.block_m
+        near = np.hypot(ii - si, jj - sj) * res <= params.forbid_m
         blocked = blocked & ~(near & (flat >= flat[start]))
         blocked[start] = False
     span = params.prefer_m - params.block_m
     pen = np.clip((params.prefer_m - flat) / span, 0.0, 1.0) ** 2
     src, dst, length, indptr = _structure(n)
     node = 1.0 + params.gain * pen
+    if unknown is not None and params.unknown_cost > 0.0:
+        node += params.unknown_cost * coarse_any(np.asarray(unknown, dtype=bool), k).ravel()
     node[blocked] = np.inf  # an edge into or out of a forbidden cell costs inf: no edge
     weight = length * (0.5 * res) * (node[src] + node[dst])
     graph = csr_matrix((weight, dst, indptr), shape=(n * n, n * n))

@@ -28,7 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from smz_rover.config import Config
-from smz_rover.core.admissible import violation
+from smz_rover.core.admissible import u_max, violation
 from smz_rover.core.governor import SpeedTable, default_speeds, speed_profile, speed_table
 from smz_rover.core.params import GuidanceParams
 from smz_rover.core.path import Path
@@ -98,6 +98,15 @@ def governor_table(cfg: Config, count: int = TABLE_SPEEDS) -> SpeedTable:
         for u in default_speeds(cap, crawl, count)
         if violation(vehicle, gains.k3, gains.k_k, gains.k2, u) is None
     ]
+    top = min(cap, u_max(vehicle))
+    if (
+        speeds
+        and speeds[-1] < top
+        and violation(vehicle, gains.k3, gains.k_k, gains.k2, top) is None
+    ):
+        # The cap is beyond the law's u_max (10): the table ends at u_max instead of at
+        # the last admissible table speed (BARN's Jackal: 1.87 m/s, not 1.10).
+        speeds.append(top)
     if not speeds:
         raise ValueError(f"planner: no speed in [{crawl}, {cap}] m/s is admissible, (10)/(18)")
     return speed_table(
@@ -132,6 +141,8 @@ class Replanner:
             prefer_m=pc.preferred_clearance_m,
             gain=pc.clearance_gain,
             coarsen=pc.coarsen,
+            squeeze_m=pc.squeeze_clearance_m,
+            unknown_cost=pc.unknown_cost,
         )
         self.inset_m = block + pc.search_resolution_m
         self.stub_m = min(HOLD_STUB_M, 0.5 * cfg.guidance.goal_tolerance_m)
@@ -158,7 +169,8 @@ class Replanner:
         clearance = grid.clearance()
         n0, e0, _, _ = grid.window_ne
         goal = leg_goal(mission, scan.mission_s, grid.window_ne, self.inset_m)
-        route = plan(clearance, (n0, e0), grid.res, rover_ne, goal, self.params)
+        unknown = grid.unknown() if self.params.unknown_cost > 0.0 else None
+        route = plan(clearance, (n0, e0), grid.res, rover_ne, goal, self.params, unknown)
         path = route.path(self.pc.fillet_radius_m)
         if path is None and not route.reaches_goal:
             # No route and the rover at the mouth already: a stub towards the goal,

@@ -41,6 +41,9 @@ def test_a_full_block_is_read() -> None:
         ({"search_resolution_m": 0.07}, "planner.search_resolution_m = 0.07: must be a whole"),
         ({"window_m": 60, "resolution_m": 0.05}, "planner.window_m = 60.0: over 1000 cells"),
         ({"max_speed_m_s": 0.05}, "planner.crawl_speed_m_s = 0.1: must not exceed"),
+        ({"squeeze_clearance_m": -0.1}, "planner.squeeze_clearance_m = -0.1: must be >= 0.0"),
+        ({"unknown_cost": "high"}, "planner.unknown_cost = 'high': must be a number"),
+        ({"unknown_cost": 1000}, "planner.unknown_cost = 1000: must be <= 100.0"),
     ],
 )
 def test_a_mistake_is_one_line_naming_field_and_value(
@@ -61,7 +64,14 @@ def test_not_a_mapping() -> None:
 def test_cross_checks_against_the_rest_of_the_config() -> None:
     assert check(PlannerConfig(), u_max_m_s=1.87, guidance_hz=50.0, block_m=0.384) == []
     problems = check(
-        parse_planner({"max_speed_m_s": 3.0, "replan_hz": 30, "preferred_clearance_m": 0.3}),
+        parse_planner(
+            {
+                "max_speed_m_s": 3.0,
+                "replan_hz": 30,
+                "squeeze_clearance_m": 0.4,
+                "preferred_clearance_m": 0.3,
+            }
+        ),
         u_max_m_s=1.87,
         guidance_hz=20.0,
         block_m=0.384,
@@ -69,5 +79,8 @@ def test_cross_checks_against_the_rest_of_the_config() -> None:
     assert [p.split(" = ")[0] for p in problems] == [
         "planner.max_speed_m_s",
         "planner.replan_hz",
+        "planner.squeeze_clearance_m",
         "planner.preferred_clearance_m",
     ]
+    squeezed = parse_planner({"squeeze_clearance_m": None, "unknown_cost": 2})
+    assert squeezed.squeeze_clearance_m is None and squeezed.unknown_cost == 2.0

@@ -106,6 +106,57 @@ def test_a_gap_narrower_than_the_band_encloses_the_goal() -> None:
     assert run(walls(box), (-3.0, 0.0), (3.0, 0.0)).status == "ok"
 
 
+def _box_with_gap(half_gap: float) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+    return [
+        ((1.0, -2.0), (1.0, -half_gap)),
+        ((1.0, half_gap), (1.0, 2.0)),
+        ((1.0, 2.0), (5.0, 2.0)),
+        ((5.0, 2.0), (5.0, -2.0)),
+        ((5.0, -2.0), (1.0, -2.0)),
+    ]
+
+
+def test_a_squeeze_band_takes_a_gap_narrower_than_the_band_only_when_nothing_wider_leads() -> None:
+    # BARN with 5 degree sectors: a 0.80 m passage (0.40 m each side) is mapped narrower
+    # (a reading lies on its sector's centre line, up to 9 cm off at 2 m) and the band
+    # of the footprint enclosed the goal: the rover held at the mouth for 30 s at a time.
+    squeeze = SearchParams(BLOCK, 0.8, squeeze_m=0.25)
+    g = walls(_box_with_gap(0.35))  # a 0.7 m gap, less than 2 x BLOCK
+    assert run(g, (-3.0, 0.0), (3.0, 0.0)).status == "enclosed"
+    p = run(g, (-3.0, 0.0), (3.0, 0.0), squeeze)
+    assert p.status == "ok"
+    assert p.clearance_m.min() >= 0.25 - 2 * RES
+    # A gap narrower than 2 x squeeze_m stays closed.
+    assert run(walls(_box_with_gap(0.2)), (-3.0, 0.0), (3.0, 0.0), squeeze).status == "enclosed"
+    # A 0.7 m gap on the straight line and a 1.6 m one 2 m aside: the wide one.
+    g = walls([((0.0, -6.0), (0.0, -0.35)), ((0.0, 0.35), (0.0, 1.2)), ((0.0, 2.8), (0.0, 6.0))])
+    p = run(g, (-3.0, 0.0), (3.0, 0.0), squeeze)
+    assert p.status == "ok"
+    crossing = min(p.waypoints_ne, key=lambda q: abs(q[0]))
+    assert crossing[1] > 1.2
+
+
+def test_unknown_space_costs_more_so_a_route_through_seen_free_space_is_preferred() -> None:
+    # BARN: the field's walls, seen through 5 degree sectors at a grazing angle, are
+    # dotted with unknown gaps, and unknown space (free to the planner) outside the
+    # field gave routes round the walls that the rover drove to, saw closed, and left.
+    g = walls([])
+    unknown = np.zeros_like(g.log_odds, dtype=bool)
+    lo, hi = g.cell_of(np.array([[-1.0, -1.0], [1.0, 1.0]]))
+    unknown[lo[0] : hi[0], lo[1] : hi[1]] = True  # a 2 m square on the straight line
+    n0, e0, _, _ = g.window_ne
+    start, goal = (-3.0, 0.0), (3.0, 0.0)
+    for cost, detour in ((0.0, False), (3.0, True)):
+        params = SearchParams(BLOCK, 0.8, unknown_cost=cost)
+        p = plan(g.clearance(), (n0, e0), g.res, start, goal, params, unknown)
+        assert p.status == "ok"
+        widest = max(abs(q[1]) for q in p.waypoints_ne)
+        assert (widest > 1.0) is detour, (cost, p.waypoints_ne)
+    # Unknown, it is still free: a goal inside it is reached.
+    p = plan(g.clearance(), (n0, e0), g.res, start, (0.0, 0.0), params, unknown)
+    assert p.status == "ok"
+
+
 def test_a_goal_inside_the_band_is_reported_and_approached() -> None:
     g = walls([((2.0, -6.0), (2.0, 6.0))])
     p = run(g, (-3.0, 0.0), (2.1, 0.0))

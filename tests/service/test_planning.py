@@ -8,20 +8,22 @@ import logging
 import math
 import threading
 from dataclasses import replace
+from pathlib import Path as Path_
 from typing import Any
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from smz_rover.config import ConfigError, parse_config
+from smz_rover.config import ConfigError, load_config, parse_config
+from smz_rover.core.admissible import u_max
 from smz_rover.core.governor import SpeedTable
 from smz_rover.core.path import Path
 from smz_rover.core.smz import SmzState
 from smz_rover.planner.config import PlannerConfig
 from smz_rover.service.controller import GuidanceController
 from smz_rover.service.daemon import Service
-from smz_rover.service.planning import PlanningWorker, Replanner, ScanInput
+from smz_rover.service.planning import PlanningWorker, Replanner, ScanInput, governor_table
 from smz_rover.service.reports import Counters
 from smz_rover.service.sensing import PoseTracker, RangeTracker
 
@@ -319,6 +321,17 @@ def test_the_tick_never_waits_for_the_planner_and_stop_ends_its_thread() -> None
     assert worker._thread is None and not any(
         th.name == "smz-planner" for th in threading.enumerate()
     )
+
+
+def test_the_speed_table_ends_at_the_laws_top_speed_when_the_cap_is_beyond_it() -> None:
+    # BARN's Jackal: the cap is 2 m/s, the saturated law admits 1.87 m/s (10); the table
+    # ended at its last admissible speed (1.10 m/s) and the governor never went faster.
+    cfg = load_config(Path_(__file__).resolve().parents[2] / "sitl" / "barn-planner.yaml")
+    top = u_max(cfg.vehicle.core())
+    assert top < 2.0
+    table = governor_table(cfg, count=2)  # the crawl and the cap (inadmissible)
+    assert table.speeds_m_s[-1] == pytest.approx(top)
+    assert table.r_s_m[-1] > table.r_s_m[0]
 
 
 def test_design_prints_the_narrowest_passage_at_crawl_speed() -> None:
