@@ -23,3 +23,17 @@ def test_u_trap_with_the_planner_is_reached_sooner_and_keeps_b_s() -> None:
     # Routed round the U instead of into it and out along its walls: a shorter drive.
     assert on.duration_s < off.duration_s
     assert on.min_clearance_m >= on_cfg.guidance.safety_margin_m
+
+
+def test_corridor_narrow_is_reached_with_the_planner_and_keeps_b_s() -> None:
+    # The only door to the goal is a corridor narrower than 2 r_S at the design speed:
+    # the pure SMZ turns away at its mouth (the library expects a stop or a timeout).
+    # The governor drives it at the speed whose r_S fits; unknown space costing more than
+    # seen free space keeps the planner from routing round the room through walls it
+    # has not seen yet (with unknown_cost 0 it timed out).
+    scenario = load_scenario(REPO / "sitl" / "scenarios" / "corridor-narrow.yaml")
+    on_cfg = load_config(REPO / "sitl" / "planner.yaml")
+    assert on_cfg.planner.unknown_cost > 0.0
+    on = asyncio.run(run_scenario(scenario, base_config=on_cfg))
+    assert on.outcome == "reached"
+    assert on.min_clearance_m >= on_cfg.guidance.safety_margin_m
