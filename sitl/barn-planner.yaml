@@ -41,3 +41,4 @@ planner:
   preferred_clearance_m: 0.6
   squeeze_clearance_m: 0.25
   unknown_cost: 2.0
+  release_wound_smz: true

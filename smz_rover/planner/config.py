@@ -15,6 +15,7 @@
       preferred_clearance_m: 0.8  # no clearance penalty beyond this
       clearance_gain: 4.0     # penalty weight against length
       fillet_radius_m: 0.2    # the planned path's fillets (core.path.Path)
+      release_wound_smz: false  # a new plan releases an SMZ its wind gate alone holds
 
 Cross-field rules that need the rest of the config (crawl below the cap, the cap
 within the vehicle's u_max, replan_hz below the guidance rate) are in ``check``.
@@ -48,6 +49,7 @@ class PlannerConfig:
     preferred_clearance_m: float = 0.8
     clearance_gain: float = 4.0
     fillet_radius_m: float = 0.2
+    release_wound_smz: bool = False
 
     @property
     def coarsen(self) -> int:
@@ -108,7 +110,7 @@ def parse_planner(data: Any) -> PlannerConfig:
             raise _fail(str(key), data[key], f"unknown field (known: {', '.join(sorted(known))})")
     values: dict[str, Any] = {}
     for key, value in data.items():
-        if key == "enabled":
+        if key in ("enabled", "release_wound_smz"):
             if not isinstance(value, bool):
                 raise _fail(key, value, "must be true or false")
             values[key] = value

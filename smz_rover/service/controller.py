@@ -270,11 +270,18 @@ class GuidanceController:
         if snap is not self.plan:
             self.plan = snap
             if self.gstate is not None:
-                # The SMZ's memory (C_OA, the side, the wind gate's winding) lasts one
-                # plan: the planner chooses the way round, and a side kept from an
-                # earlier route would lead the rover along a wall away from this one.
+                # planner.release_wound_smz: an SMZ held engaged by its wind gate alone
+                # (psi_OA wound more than pi/2 from psi_PF: SPEC 4.4) is released at a
+                # new plan: the planner chooses the way round, and a side kept from an
+                # earlier route led the rover along a wall away from this one (BARN).
+                # Never while a moving object is tracked or C_OA is another rover.
                 s = snap.path.closest_s(pose.x, pose.y)
-                self.gstate = replace(self.gstate, s=s, reached=False, smz=SmzState())
+                smz, found, last = self.gstate.smz, self.gstate.tracks.found, self.last_command
+                moving = smz.c_moving or smz.c_rover or (found is not None and found.size > 0)
+                wound = last is not None and abs(smz.psi_oa_u - last.psi_pf) > 0.5 * math.pi
+                if self.cfg.planner.release_wound_smz and smz.engaged and wound and not moving:
+                    smz = SmzState()
+                self.gstate = replace(self.gstate, s=s, reached=False, smz=smz)
         u, r_s = snap.governed(self.gstate.s if self.gstate is not None else 0.0)
         return snap.path, governed_params(params, u, r_s), u, event
 

@@ -4,6 +4,7 @@ in lockstep, simulator and service, the planner inline at its rate of simulation
 from __future__ import annotations
 
 import asyncio
+from dataclasses import replace
 from pathlib import Path
 
 from smz_rover.config import load_config
@@ -25,15 +26,18 @@ def test_u_trap_with_the_planner_is_reached_sooner_and_keeps_b_s() -> None:
     assert on.min_clearance_m >= on_cfg.guidance.safety_margin_m
 
 
-def test_corridor_narrow_is_reached_with_the_planner_and_keeps_b_s() -> None:
+def test_corridor_narrow_is_reached_with_unknown_space_dearer_and_keeps_b_s() -> None:
     # The only door to the goal is a corridor narrower than 2 r_S at the design speed:
     # the pure SMZ turns away at its mouth (the library expects a stop or a timeout).
-    # The governor drives it at the speed whose r_S fits; unknown space costing more than
-    # seen free space keeps the planner from routing round the room through walls it
-    # has not seen yet (with unknown_cost 0 it timed out).
+    # With unknown space as cheap as seen free space the planner takes the unseen space
+    # round the room for cheaper than the narrow corridor, and times out; with it dearer
+    # (planner.unknown_cost) the governor drives the corridor at the speed whose r_S fits.
+    # sitl/planner.yaml keeps unknown_cost 0: at 0.5 the traps are slower than without
+    # the planner (docs/planner.md).
     scenario = load_scenario(REPO / "sitl" / "scenarios" / "corridor-narrow.yaml")
-    on_cfg = load_config(REPO / "sitl" / "planner.yaml")
-    assert on_cfg.planner.unknown_cost > 0.0
+    base = load_config(REPO / "sitl" / "planner.yaml")
+    assert base.planner.unknown_cost == 0.0
+    on_cfg = base.model_copy(update={"planner": replace(base.planner, unknown_cost=0.5)})
     on = asyncio.run(run_scenario(scenario, base_config=on_cfg))
     assert on.outcome == "reached"
     assert on.min_clearance_m >= on_cfg.guidance.safety_margin_m

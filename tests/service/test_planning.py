@@ -213,12 +213,24 @@ def test_the_controller_tracks_the_plan_at_its_speed_and_stops_at_an_enclosed_mo
     assert ctl.plan.final and out.cmd is not None and out.cmd.u > 0.0
 
 
-def test_a_new_plan_starts_the_smz_afresh_so_a_kept_side_cannot_lead_away_from_it() -> None:
+def test_a_new_plan_releases_an_smz_held_by_its_wind_gate_alone() -> None:
     # barn-270 with the planner: the SMZ engaged on a wall going south kept that side
     # (the wind gate counts the turns: psi_OA wound round from psi_PF) while every plan
-    # led north, and the rover crept along the wall for 80 s. The plan chooses the way
-    # round; the SMZ's memory lasts one plan.
-    worker = PlanningWorker(_cfg(), LOG, inline=True, table_source=lambda: TABLE)
+    # led north, and the rover crept along the wall for 80 s. With
+    # planner.release_wound_smz the plan chooses the way round (off by default: in
+    # moving-crossing a pillar the tracker had lost was C_OA, and releasing it led to a
+    # collision).
+    for release in (False, True):
+        out = _wound_smz_after_a_new_plan(release)
+        assert out.cmd is not None
+        assert out.cmd.sigma_oa is not release
+        assert (out.cmd.target == "path") is release
+
+
+def _wound_smz_after_a_new_plan(release: bool) -> Any:
+    worker = PlanningWorker(
+        _cfg({"release_wound_smz": release}), LOG, inline=True, table_source=lambda: TABLE
+    )
     worker.start()
     ctl, pose, ranges = _controller(worker)
     ctl.set_path(Path([(0.0, 0.0), (0.0, 6.0)], 0.2))  # east
@@ -245,8 +257,8 @@ def test_a_new_plan_starts_the_smz_afresh_so_a_kept_side_cannot_lead_away_from_i
     _feed_pose(pose, 1.2, 0.0, 0.0, math.pi / 2)
     _scan(ranges, 1.2, wall)
     out = ctl.drive(1.2, params, 0.0, None)
-    assert ctl.plan is not first_plan and out.cmd is not None
-    assert not out.cmd.sigma_oa and out.cmd.target == "path"
+    assert ctl.plan is not first_plan
+    return out
 
 
 def test_a_stale_plan_gives_the_mission_path_back() -> None:
