@@ -7,19 +7,23 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from dataclasses import replace
+from pathlib import Path as Path_
 from typing import Any
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from smz_rover.config import ConfigError, parse_config
+from smz_rover.config import ConfigError, load_config, parse_config
+from smz_rover.core.admissible import u_max
 from smz_rover.core.governor import SpeedTable
 from smz_rover.core.path import Path
+from smz_rover.core.smz import SmzState
 from smz_rover.planner.config import PlannerConfig
 from smz_rover.service.controller import GuidanceController
 from smz_rover.service.daemon import Service
-from smz_rover.service.planning import PlanningWorker, Replanner, ScanInput
+from smz_rover.service.planning import PlanningWorker, Replanner, ScanInput, governor_table
 from smz_rover.service.reports import Counters
 from smz_rover.service.sensing import PoseTracker, RangeTracker
 
@@ -209,6 +213,54 @@ def test_the_controller_tracks_the_plan_at_its_speed_and_stops_at_an_enclosed_mo
     assert ctl.plan.final and out.cmd is not None and out.cmd.u > 0.0
 
 
+def test_a_new_plan_releases_an_smz_held_by_its_wind_gate_alone() -> None:
+    # barn-270 with the planner: the SMZ engaged on a wall going south kept that side
+    # (the wind gate counts the turns: psi_OA wound round from psi_PF) while every plan
+    # led north, and the rover crept along the wall for 80 s. With
+    # planner.release_wound_smz the plan chooses the way round (off by default: in
+    # moving-crossing a pillar the tracker had lost was C_OA, and releasing it led to a
+    # collision).
+    for release in (False, True):
+        out = _wound_smz_after_a_new_plan(release)
+        assert out.cmd is not None
+        assert out.cmd.sigma_oa is not release
+        assert (out.cmd.target == "path") is release
+
+
+def _wound_smz_after_a_new_plan(release: bool) -> Any:
+    worker = PlanningWorker(
+        _cfg({"release_wound_smz": release}), LOG, inline=True, table_source=lambda: TABLE
+    )
+    worker.start()
+    ctl, pose, ranges = _controller(worker)
+    ctl.set_path(Path([(0.0, 0.0), (0.0, 6.0)], 0.2))  # east
+    params = ctl.cfg.guidance_params(ctl.design.r_s_m)
+    wall = np.stack([np.arange(-1.0, 1.0, 0.05), np.full(40, 1.2)], axis=1)  # 1.2 m north
+    _feed_pose(pose, 1.0, 0.0, 0.0, math.pi / 2)  # facing east, along the mission
+    _scan(ranges, 1.0, wall)
+    first = ctl.drive(1.0, params, 0.0, None)
+    first_plan = ctl.plan
+    assert first_plan is not None and first.cmd is not None and not first.cmd.sigma_oa
+    assert ctl.gstate is not None
+    # Engaged on the wall, obstacle on the right, wound round to head west.
+    wound = SmzState(
+        has_impact=True,
+        c_x=0.0,
+        c_y=1.2,
+        c_bearing=math.pi / 2,
+        engaged=True,
+        side=-1,
+        phi_u=math.pi / 2,
+        psi_oa_u=math.pi,
+    )
+    ctl.gstate = replace(ctl.gstate, smz=wound)
+    _feed_pose(pose, 1.2, 0.0, 0.0, math.pi / 2)
+    _scan(ranges, 1.2, wall)
+    out = ctl.drive(1.2, params, 0.0, None)
+    assert ctl.plan is not first_plan
+    return out
+
+
 def test_a_stale_plan_gives_the_mission_path_back() -> None:
     worker = PlanningWorker(_cfg(), LOG, inline=True, table_source=lambda: TABLE)
     worker.start()
@@ -281,6 +333,17 @@ def test_the_tick_never_waits_for_the_planner_and_stop_ends_its_thread() -> None
     assert worker._thread is None and not any(
         th.name == "smz-planner" for th in threading.enumerate()
     )
+
+
+def test_the_speed_table_ends_at_the_laws_top_speed_when_the_cap_is_beyond_it() -> None:
+    # BARN's Jackal: the cap is 2 m/s, the saturated law admits 1.87 m/s (10); the table
+    # ended at its last admissible speed (1.10 m/s) and the governor never went faster.
+    cfg = load_config(Path_(__file__).resolve().parents[2] / "sitl" / "barn-planner.yaml")
+    top = u_max(cfg.vehicle.core())
+    assert top < 2.0
+    table = governor_table(cfg, count=2)  # the crawl and the cap (inadmissible)
+    assert table.speeds_m_s[-1] == pytest.approx(top)
+    assert table.r_s_m[-1] > table.r_s_m[0]
 
 
 def test_design_prints_the_narrowest_passage_at_crawl_speed() -> None:
