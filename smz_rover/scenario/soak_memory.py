@@ -28,7 +28,11 @@ MIN_FIT_SPAN_S = 900.0
 
 LONG_MIN_FIT_SPAN_S = 120.0  # the long run's verdict is on counted bytes: no steps
 
-MEMORY_KEYS = ("rss_mb", "heap_mb", "py_mb")  # the verdict's; py_kblocks is reported only
+# The verdict's; rss_mb, py_free_mb and py_kblocks are reported only. RSS itself is not
+# judged: pymalloc frees a 1 MiB arena only when its last block dies, so a few lasting
+# objects made mid-run (a design cache entry) keep arenas of that run's garbage resident;
+# a 2 h soak's RSS moved 65.7 -> 70.4 MB in those 1 MiB steps with RSS - arenas flat.
+MEMORY_KEYS = ("rss_kept_mb", "heap_mb", "py_mb")
 
 
 class _MallInfo2(ctypes.Structure):
@@ -69,10 +73,10 @@ def _rss_bytes() -> int | None:
         return None
 
 
-def _pymalloc_bytes() -> int | None:
+def _pymalloc_bytes() -> tuple[int, int] | None:
     """Bytes in Python's small-object allocator's blocks in use (objects <= 512 B live
-    there, in mmap'ed arenas that malloc's statistics do not see). CPython only prints
-    it, to the C-level stderr, so it is read back through a temporary file."""
+    there, in mmap'ed arenas that malloc's statistics do not see) and in its arenas.
+    CPython only prints them, to the C-level stderr, read back through a temporary file."""
     debug = getattr(sys, "_debugmallocstats", None)
     if debug is None:
         return None
@@ -89,23 +93,32 @@ def _pymalloc_bytes() -> int | None:
             os.close(saved)
         fh.seek(0)
         text = fh.read().decode("ascii", "replace")
+    used = arenas = None
     for line in text.splitlines():
+        value = line.rsplit("=", 1)[-1].replace(",", "").strip()
         if line.startswith("# bytes in allocated blocks"):
-            return int(line.rsplit("=", 1)[1].replace(",", "").strip())
-    return None
+            used = int(value)
+        elif "bytes/arena" in line:  # "24 arenas * 1048576 bytes/arena = 25,165,824"
+            arenas = int(value)
+    return None if used is None or arenas is None else (used, arenas)
 
 
 def memory_sample() -> dict[str, float | None]:
     """This process now, after a full collection: RSS, the C heap in use (malloc), the
-    Python object heap in use (pymalloc), all in MB, and Python blocks alive (thousands)."""
+    Python object heap in use (pymalloc), pymalloc's arenas not in use, RSS less those,
+    all in MB, and Python blocks alive (thousands)."""
     gc.collect()
     rss = _rss_bytes()
     heap = _HEAP() if _HEAP is not None else None
     py = _pymalloc_bytes()
+    py_free = None if py is None else (py[1] - py[0]) / 2**20
+    rss_mb = None if rss is None else rss / 2**20
     return {
-        "rss_mb": None if rss is None else rss / 2**20,
+        "rss_mb": rss_mb,
+        "rss_kept_mb": None if rss_mb is None or py_free is None else rss_mb - py_free,
         "heap_mb": None if heap is None else heap / 2**20,
-        "py_mb": None if py is None else py / 2**20,
+        "py_mb": None if py is None else py[0] / 2**20,
+        "py_free_mb": py_free,
         "py_kblocks": sys.getallocatedblocks() / 1000.0,
     }
 

@@ -32,6 +32,7 @@ from matplotlib.path import Path as MplPath
 
 from smz_rover.cli import main
 from smz_rover.scenario import soak, soak_pool
+from smz_rover.scenario.soak_memory import MEMORY_KEYS
 from smz_rover.sim.world import World
 from smz_rover.world import geometry
 from smz_rover.world.model import Obstacle, load_scenario
@@ -177,6 +178,25 @@ def test_memory_sample_sees_an_allocation() -> None:
     assert after["py_kblocks"] - before["py_kblocks"] > 150  # type: ignore[operator]
     if before["py_mb"] is not None:
         assert after["py_mb"] - before["py_mb"] > 10  # type: ignore[operator]
+
+
+def test_arenas_pinned_by_a_few_objects_are_not_memory_kept() -> None:
+    # What the 2 h one-worker soak saw: objects made mid-run that last (design cache
+    # entries) keep pymalloc's 1 MiB arenas of the run's freed objects resident.
+    before = soak.memory_sample()
+    made = [[i] for i in range(300_000)]  # ~ 30 MB of small objects in fresh arenas
+    pinned = made[::2000]  # one lasting object per few arenas
+    del made
+    after = soak.memory_sample()
+    assert len(pinned) == 150
+    assert after["py_free_mb"] - before["py_free_mb"] > 10  # type: ignore[operator]
+    assert after["rss_mb"] - before["rss_mb"] > 10  # type: ignore[operator]
+    assert after["rss_kept_mb"] - before["rss_kept_mb"] < 2  # type: ignore[operator]
+    assert "rss_kept_mb" in MEMORY_KEYS and "rss_mb" not in MEMORY_KEYS
+    still = [[i] for i in range(300_000)]  # a real leak of the same size is kept
+    leaked = soak.memory_sample()
+    assert len(still) == 300_000
+    assert leaked["rss_kept_mb"] - after["rss_kept_mb"] > 10  # type: ignore[operator]
 
 
 def test_reachable_bytes_grow_with_what_an_object_keeps() -> None:
