@@ -191,7 +191,9 @@ def test_arenas_pinned_by_a_few_objects_are_not_memory_kept() -> None:
     assert len(pinned) == 150
     assert after["py_free_mb"] - before["py_free_mb"] > 10  # type: ignore[operator]
     assert after["rss_mb"] - before["rss_mb"] > 10  # type: ignore[operator]
-    assert after["rss_kept_mb"] - before["rss_kept_mb"] < 2  # type: ignore[operator]
+    # Kept: at most the list's pointer array (8 B an item, from malloc, not pymalloc) and
+    # one partly used arena.
+    assert after["rss_kept_mb"] - before["rss_kept_mb"] < 300_000 * 8 / 2**20 + 1  # type: ignore[operator]
     assert "rss_kept_mb" in MEMORY_KEYS and "rss_mb" not in MEMORY_KEYS
     still = [[i] for i in range(300_000)]  # a real leak of the same size is kept
     leaked = soak.memory_sample()
