@@ -29,9 +29,11 @@ MIN_FIT_SPAN_S = 900.0
 LONG_MIN_FIT_SPAN_S = 120.0  # the long run's verdict is on counted bytes: no steps
 
 # The verdict's; rss_mb, py_free_mb and py_kblocks are reported only. RSS itself is not
-# judged: pymalloc frees a 1 MiB arena only when its last block dies, so a few lasting
-# objects made mid-run (a design cache entry) keep arenas of that run's garbage resident;
-# a 2 h soak's RSS moved 65.7 -> 70.4 MB in those 1 MiB steps with RSS - arenas flat.
+# judged: pymalloc frees a 1 MiB arena only when its last block dies, so a few objects
+# made mid-run that last (e.g. bounded cache entries) keep arenas of that run's freed
+# objects resident, and RSS moves in 1 MiB steps that are no memory in use. RSS less
+# pymalloc's free arena space still sees a leak of Python objects, of C memory, or of
+# anything else mapped (thread stacks, buffers).
 MEMORY_KEYS = ("rss_kept_mb", "heap_mb", "py_mb")
 
 
