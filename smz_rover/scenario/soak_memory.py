@@ -28,12 +28,13 @@ MIN_FIT_SPAN_S = 900.0
 
 LONG_MIN_FIT_SPAN_S = 120.0  # the long run's verdict is on counted bytes: no steps
 
-# The verdict's; rss_mb, py_free_mb and py_kblocks are reported only. RSS itself is not
-# judged: pymalloc frees a 1 MiB arena only when its last block dies, so a few objects
+# The verdict's; rss_mb, the free spaces and py_kblocks are reported only. RSS itself is
+# not judged: pymalloc frees a 1 MiB arena only when its last block dies, so a few objects
 # made mid-run that last (e.g. bounded cache entries) keep arenas of that run's freed
-# objects resident, and RSS moves in 1 MiB steps that are no memory in use. RSS less
-# pymalloc's free arena space still sees a leak of Python objects, of C memory, or of
-# anything else mapped (thread stacks, buffers).
+# objects resident, and RSS moves in 1 MiB steps that are no memory in use; malloc keeps
+# the free chunks of its arena below its top the same way (malloc_trim(0) gives back
+# < 1 MB of them). RSS less the free space both allocators hold still sees a leak of
+# Python objects, of C memory, or of anything else mapped (thread stacks, buffers).
 MEMORY_KEYS = ("rss_kept_mb", "heap_mb", "py_mb")
 
 
@@ -47,7 +48,7 @@ class _MallInfo2(ctypes.Structure):
     ]  # fmt: skip
 
 
-def _mallinfo() -> Callable[[], int] | None:
+def _mallinfo() -> Callable[[], tuple[int, int]] | None:
     try:
         libc = ctypes.CDLL("libc.so.6")
         fn = libc.mallinfo2
@@ -55,11 +56,11 @@ def _mallinfo() -> Callable[[], int] | None:
         return None  # not glibc >= 2.33: the C heap is not reported
     fn.restype = _MallInfo2
 
-    def in_use() -> int:
+    def in_use_and_free() -> tuple[int, int]:
         info = fn()
-        return int(info.uordblks + info.hblkhd)
+        return int(info.uordblks + info.hblkhd), int(info.fordblks)
 
-    return in_use
+    return in_use_and_free
 
 
 _HEAP = _mallinfo()
@@ -107,18 +108,24 @@ def _pymalloc_bytes() -> tuple[int, int] | None:
 
 def memory_sample() -> dict[str, float | None]:
     """This process now, after a full collection: RSS, the C heap in use (malloc), the
-    Python object heap in use (pymalloc), pymalloc's arenas not in use, RSS less those,
-    all in MB, and Python blocks alive (thousands)."""
+    Python object heap in use (pymalloc), the free space both allocators hold (malloc's
+    in its arenas, pymalloc's in its arenas), RSS less that, all in MB, and Python
+    blocks alive (thousands)."""
     gc.collect()
     rss = _rss_bytes()
     heap = _HEAP() if _HEAP is not None else None
     py = _pymalloc_bytes()
     py_free = None if py is None else (py[1] - py[0]) / 2**20
+    c_free = None if heap is None else heap[1] / 2**20
     rss_mb = None if rss is None else rss / 2**20
+    kept = None
+    if rss_mb is not None and py_free is not None and c_free is not None:
+        kept = rss_mb - py_free - c_free
     return {
         "rss_mb": rss_mb,
-        "rss_kept_mb": None if rss_mb is None or py_free is None else rss_mb - py_free,
-        "heap_mb": None if heap is None else heap / 2**20,
+        "rss_kept_mb": kept,
+        "heap_mb": None if heap is None else heap[0] / 2**20,
+        "heap_free_mb": c_free,
         "py_mb": None if py is None else py[0] / 2**20,
         "py_free_mb": py_free,
         "py_kblocks": sys.getallocatedblocks() / 1000.0,

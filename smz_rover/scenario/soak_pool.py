@@ -280,7 +280,7 @@ def run_long(
     # leak), measured, not foreseen: latency_s fills only on ticks with a new pose.
     full_at = next((s["t"] for s in samples if s.get("bounds_full")), duration)
     warmup = max(long_warmup_s(LONG_RATE_HZ, duration), full_at)
-    keys = ["service_mb", *MEMORY_KEYS, "rss_mb", "py_free_mb", "py_kblocks"]
+    keys = ["service_mb", *MEMORY_KEYS, "rss_mb", "py_free_mb", "heap_free_mb", "py_kblocks"]
     if trace:
         keys += ["alloc_service_mb", "alloc_shared_mb", "alloc_harness_mb"]
     fit = fit_series(samples, "t", warmup, keys)

@@ -189,7 +189,7 @@ def _many_runs_memory(rows: list[dict[str, Any]]) -> dict[str, Any]:
     for r in rows:
         if "memory" in r:
             per_worker.setdefault(int(r["worker"]), []).append(r["memory"])
-    keys = [*MEMORY_KEYS, "rss_mb", "py_free_mb", "py_kblocks"]
+    keys = [*MEMORY_KEYS, "rss_mb", "py_free_mb", "heap_free_mb", "py_kblocks"]
     fits = []
     for pid, samples in per_worker.items():
         samples.sort(key=lambda s: s["sim_s"])
@@ -311,7 +311,7 @@ def summary_text(report: dict[str, Any]) -> str:
         lines.append(
             f"memory, worker {f['worker']} ({f['samples']} runs, {f['sim_h']:.2f} h): RSS "
             f"{_mb(f.get('rss_mb_start'))} -> {_mb(f.get('rss_mb_end'))}; slopes: RSS "
-            f"{_mb(f.get('rss_mb_per_h'), 'MB/h')} (less pymalloc's free arena space "
+            f"{_mb(f.get('rss_mb_per_h'), 'MB/h')} (less the allocators' free space "
             f"{_mb(f.get('rss_kept_mb_per_h'), 'MB/h')}), C heap "
             f"{_mb(f.get('heap_mb_per_h'), 'MB/h')}"
             f", Python heap {_mb(f.get('py_mb_per_h'), 'MB/h')}; flat: {_verdict(f['flat'])}"
