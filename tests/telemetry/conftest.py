@@ -18,10 +18,12 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 import zenoh
+from playwright import sync_api
 
 from smz_rover.config import TelemetryConfig
 from smz_rover.telemetry.zconfig import zenoh_config
@@ -145,6 +147,37 @@ class DashboardThread:
             self._loop.call_soon_threadsafe(self._stop.set)
         self._thread.join(timeout=15)
         assert not self._thread.is_alive(), "dashboard did not stop"
+
+
+# CI installs Debian's chromium (.ci/run); a missing browser is a failure, not a skip.
+CHROMIUM = Path("/usr/bin/chromium")
+
+
+@pytest.fixture
+def browser_page() -> Iterator[tuple[sync_api.Page, list[str]]]:
+    """A page of Debian's headless Chromium (driven by PyPI playwright, never its own
+    browser) and the list its console errors, warnings and page errors are put in."""
+    problems: list[str] = []
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(
+            executable_path=str(CHROMIUM),
+            args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
+        )
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 720})
+            page.on(
+                "console",
+                lambda m: (
+                    problems.append(f"console {m.type}: {m.text}")
+                    if m.type in ("error", "warning")
+                    else None
+                ),
+            )
+            page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+            yield page, problems
+            page.close()
+        finally:
+            browser.close()
 
 
 @pytest.fixture

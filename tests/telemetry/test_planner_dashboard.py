@@ -14,12 +14,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from playwright import sync_api
 
 from smz_rover.config import TelemetryConfig
 from smz_rover.telemetry.publisher import TelemetryPublisher
 
-CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(__file__).parent / "artifacts"
 WAIT_MS = 20_000
 ROVER_RGB = (0x1F, 0x77, 0xB4)  # the page's first colour: r1's
@@ -87,91 +85,67 @@ def _pixels(page: Any, points_ne: list[tuple[float, float]]) -> list[np.ndarray]
 
 
 def test_the_page_draws_the_planned_route_and_the_occupied_cells(
-    dashboard: Any, wall_plans: Any, tmp_path: Path
+    dashboard: Any, wall_plans: Any, tmp_path: Path, browser_page: Any
 ) -> None:
     dash, endpoint = dashboard
     pub = TelemetryPublisher(TelemetryConfig(enabled=True, rate_hz=20.0, connect=[endpoint]), "r1")
-    problems: list[str] = []
     assert pub.start()
     try:
         pub.publish_path([(0.0, 0.0), (0.0, 4.5)], False)
-        with sync_api.sync_playwright() as pw:
-            browser = pw.chromium.launch(
-                executable_path=str(CHROMIUM),
-                args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
-            )
-            try:
-                page = browser.new_page(viewport={"width": 1280, "height": 720})
-                page.on(
-                    "console",
-                    lambda m: (
-                        problems.append(f"console {m.type}: {m.text}")
-                        if m.type in ("error", "warning")
-                        else None
-                    ),
-                )
-                page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
-                page.goto(dash.url)
-                # States until the page has one: the dashboard's subscription is then
-                # known to the publisher, and the one plan message cannot be lost.
-                t = 0.0
-                deadline = time.monotonic() + WAIT_MS / 1e3
-                while not page.evaluate("!!(window.smz && smz.rovers.r1 && smz.rovers.r1.state)"):
-                    assert time.monotonic() < deadline, "the page never got a state"
-                    t += 0.05
-                    pub.offer_state(_state(t))
-                (snap,) = wall_plans([t])
-                pub.offer_plan(snap)
-                route = np.asarray(snap.waypoints_ne)
-                cells = snap.occupied_ne
-                page.wait_for_function(
-                    f"smz.rovers.r1.drawnPlan === {route.shape[0]}"
-                    f" && smz.rovers.r1.drawnCells === {cells.shape[0]}",
-                    timeout=WAIT_MS,
-                )
-                # The page holds the published plan and map.
-                got = page.evaluate("smz.rovers.r1.plan")
-                assert got["status"] == "ok" and got["t"] == snap.made_at
-                np.testing.assert_allclose(got["waypoints_ne"], route, atol=5e-4)
-                got_map = page.evaluate("smz.rovers.r1.map")
-                np.testing.assert_allclose(got_map["cells_ne"], cells, atol=5e-4)
-                assert got_map["cell_m"] == snap.occupied_cell_m
-                text = page.evaluate(
-                    'document.querySelector(\'[data-rover="r1"] [data-field="plan"]\').textContent'
-                )
-                assert text.startswith("plan ok") and f"map {cells.shape[0]} cells" in text
+        page, problems = browser_page
+        page.goto(dash.url)
+        # States until the page has one: the dashboard's subscription is then
+        # known to the publisher, and the one plan message cannot be lost.
+        t = 0.0
+        deadline = time.monotonic() + WAIT_MS / 1e3
+        while not page.evaluate("!!(window.smz && smz.rovers.r1 && smz.rovers.r1.state)"):
+            assert time.monotonic() < deadline, "the page never got a state"
+            t += 0.05
+            pub.offer_state(_state(t))
+        (snap,) = wall_plans([t])
+        pub.offer_plan(snap)
+        route = np.asarray(snap.waypoints_ne)
+        cells = snap.occupied_ne
+        page.wait_for_function(
+            f"smz.rovers.r1.drawnPlan === {route.shape[0]}"
+            f" && smz.rovers.r1.drawnCells === {cells.shape[0]}",
+            timeout=WAIT_MS,
+        )
+        # The page holds the published plan and map.
+        got = page.evaluate("smz.rovers.r1.plan")
+        assert got["status"] == "ok" and got["t"] == snap.made_at
+        np.testing.assert_allclose(got["waypoints_ne"], route, atol=5e-4)
+        got_map = page.evaluate("smz.rovers.r1.map")
+        np.testing.assert_allclose(got_map["cells_ne"], cells, atol=5e-4)
+        assert got_map["cell_m"] == snap.occupied_cell_m
+        text = page.evaluate(
+            'document.querySelector(\'[data-rover="r1"] [data-field="plan"]\').textContent'
+        )
+        assert text.startswith("plan ok") and f"map {cells.shape[0]} cells" in text
 
-                shot = tmp_path / "dashboard-planner.png"
-                page.screenshot(path=str(shot))
-                ARTIFACTS.mkdir(exist_ok=True)
-                shutil.copy(shot, ARTIFACTS / "dashboard-planner.png")
-                # Where they are drawn. A cell far from the route and the mission path:
-                segs = list(itertools.pairwise(route))
-                far = max(
-                    cells,
-                    key=lambda c: min(
-                        min(_segment_distance(c, a, b) for a, b in segs), abs(c[0]) + 0.0
-                    ),
-                )
-                assert min(_segment_distance(far, a, b) for a, b in segs) > 0.3
-                # The route: the middle of its longest leg, away from the rover's marker.
-                a, b = max(segs, key=lambda ab: float(np.hypot(*(ab[1] - ab[0]))))
-                mid = 0.5 * (a + b)
-                assert math.hypot(*mid) > 0.5
-                # And open ground beyond the wall, where neither is.
-                cell_px, route_px, open_px = _pixels(
-                    page,
-                    [(float(far[0]), float(far[1])), (float(mid[0]), float(mid[1])), (-1.35, 3.85)],
-                )
-                np.testing.assert_allclose(cell_px, _over_white(MAP_RGB, MAP_ALPHA), atol=RGB_TOL)
-                np.testing.assert_allclose(
-                    route_px, _over_white(ROVER_RGB, ROUTE_ALPHA), atol=RGB_TOL
-                )
-                np.testing.assert_allclose(open_px, WHITE, atol=RGB_TOL)
-
-                page.close()
-            finally:
-                browser.close()
+        shot = tmp_path / "dashboard-planner.png"
+        page.screenshot(path=str(shot))
+        ARTIFACTS.mkdir(exist_ok=True)
+        shutil.copy(shot, ARTIFACTS / "dashboard-planner.png")
+        # Where they are drawn. A cell far from the route and the mission path:
+        segs = list(itertools.pairwise(route))
+        far = max(
+            cells,
+            key=lambda c: min(min(_segment_distance(c, a, b) for a, b in segs), abs(c[0]) + 0.0),
+        )
+        assert min(_segment_distance(far, a, b) for a, b in segs) > 0.3
+        # The route: the middle of its longest leg, away from the rover's marker.
+        a, b = max(segs, key=lambda ab: float(np.hypot(*(ab[1] - ab[0]))))
+        mid = 0.5 * (a + b)
+        assert math.hypot(*mid) > 0.5
+        # And open ground beyond the wall, where neither is.
+        cell_px, route_px, open_px = _pixels(
+            page,
+            [(float(far[0]), float(far[1])), (float(mid[0]), float(mid[1])), (-1.35, 3.85)],
+        )
+        np.testing.assert_allclose(cell_px, _over_white(MAP_RGB, MAP_ALPHA), atol=RGB_TOL)
+        np.testing.assert_allclose(route_px, _over_white(ROVER_RGB, ROUTE_ALPHA), atol=RGB_TOL)
+        np.testing.assert_allclose(open_px, WHITE, atol=RGB_TOL)
     finally:
         pub.close()
     assert problems == []
