@@ -48,6 +48,12 @@ class AvoidanceTarget:
     y: float
 
 
+def wound(psi_oa_u: float, psi_pf: float) -> bool:
+    """The wind gate (SPEC 4.4): the unbounded avoidance heading psi_OA is more than pi/2
+    from psi_PF, not yet unwound, so the SMZ stays engaged whatever the cone says."""
+    return abs(psi_oa_u - psi_pf) > HALF_PI
+
+
 def update_impact(
     state: SmzState,
     x: float,
@@ -213,7 +219,7 @@ def engagement(
         # the path psi_PF = psi_F -+ theta_A (= pi/2): the cone only fails once psi_OA is
         # past psi_PF by the hysteresis, i.e. beyond the pi/2 gate round psi_F, so the
         # rover could never leave and orbited a thin wall for ever (sitl/soak/wall-orbit).
-        wound_away = abs(psi_oa_u - psi_pf) > HALF_PI  # not yet unwound
+        wound_away = wound(psi_oa_u, psi_pf)
         if cone or wound_away:
             return replace(state, phi_u=phi_u, psi_oa_u=psi_oa_u), dist, phi
         return replace(state, engaged=False, side=0, phi_u=phi_u, psi_oa_u=psi_oa_u), dist, phi

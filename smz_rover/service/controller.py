@@ -24,7 +24,7 @@ from smz_rover.core.params import GuidanceParams
 from smz_rover.core.path import Path
 from smz_rover.core.readings import relative
 from smz_rover.core.safety import FloatArray, Shadows, concat_shadows, shadows
-from smz_rover.core.smz import SmzState
+from smz_rover.core.smz import SmzState, wound
 from smz_rover.service.fleet import fleet_stamp, to_neighbours
 from smz_rover.service.planning import PlanningWorker, ScanInput, Snapshot, governed_params
 from smz_rover.service.reports import Counters
@@ -278,8 +278,8 @@ class GuidanceController:
                 s = snap.path.closest_s(pose.x, pose.y)
                 smz, found, last = self.gstate.smz, self.gstate.tracks.found, self.last_command
                 moving = smz.c_moving or smz.c_rover or (found is not None and found.size > 0)
-                wound = last is not None and abs(smz.psi_oa_u - last.psi_pf) > 0.5 * math.pi
-                if self.cfg.planner.release_wound_smz and smz.engaged and wound and not moving:
+                held = last is not None and wound(smz.psi_oa_u, last.psi_pf)
+                if self.cfg.planner.release_wound_smz and smz.engaged and held and not moving:
                     smz = SmzState()
                 self.gstate = replace(self.gstate, s=s, reached=False, smz=smz)
         u, r_s = snap.governed(self.gstate.s if self.gstate is not None else 0.0)
