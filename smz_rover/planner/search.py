@@ -65,15 +65,15 @@ class SearchParams:
             )
         if not (self.unknown_cost >= 0.0 and math.isfinite(self.unknown_cost)):
             raise ValueError(f"planner: unknown_cost = {self.unknown_cost}: need >= 0")
-
-    @property
-    def forbid_m(self) -> float:
-        return self.block_m if self.squeeze_m is None else self.squeeze_m
         if self.coarsen < 1 or self.gain < 0.0:
             raise ValueError(
                 f"planner: coarsen = {self.coarsen}, gain = {self.gain}: "
                 "need coarsen >= 1 and gain >= 0"
             )
+
+    @property
+    def forbid_m(self) -> float:
+        return self.block_m if self.squeeze_m is None else self.squeeze_m
 
 
 @dataclass(frozen=True, slots=True)

@@ -252,3 +252,19 @@ def test_straightening_keeps_the_clearance_the_cost_bought() -> None:
     assert p.status == "ok"
     assert p.clearance_m.min() >= 0.65
     assert p.length_m <= 6.0 * 1.02
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"coarsen": 0}, "coarsen = 0"),
+        ({"gain": -1.0}, "gain = -1.0"),
+        ({"squeeze_m": BLOCK + 0.1}, "squeeze_m ="),
+        ({"unknown_cost": -0.5}, "unknown_cost = -0.5"),
+    ],
+)
+def test_search_params_refuse_each_bad_value_naming_it(
+    kwargs: dict[str, float], field: str
+) -> None:
+    with pytest.raises(ValueError, match=field):
+        SearchParams(BLOCK, 0.8, **kwargs)  # type: ignore[arg-type]
