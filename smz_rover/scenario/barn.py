@@ -49,13 +49,16 @@ def widest_passage_m(
 ) -> float:
     """Width (2 x the bottleneck clearance) of the widest free passage from start to goal.
 
-    A maximin (widest-path) search on a grid of the clearance to the cylinders: the
-    SMZ method can only guarantee a way through where this is at least 2 r_S.
+    The maximin (widest-path) value on a grid of the clearance to the cylinders: the
+    largest clearance c such that start and goal are 4-connected through cells of
+    clearance >= c, found by bisection over the grid's clearance values with
+    scipy.ndimage.label, the clearance from k-d trees (scipy.spatial): compiled, where
+    a Python search over the cells took a second per world.
+    The SMZ method can only guarantee a way through where this is at least 2 r_S.
     ``circles`` are (north, east, radius); the grid spans start, goal and the circles.
     """
-    import heapq
-
     import numpy as np
+    from scipy import ndimage, spatial  # type: ignore[import-untyped]
 
     pts = np.array([(n, e) for n, e, _ in circles] + [start, goal])
     lo = pts.min(axis=0) - margin_m
@@ -64,9 +67,13 @@ def widest_passage_m(
     ns = lo[0] + cell_m * np.arange(shape[0])
     es = lo[1] + cell_m * np.arange(shape[1])
     grid_n, grid_e = np.meshgrid(ns, es, indexing="ij")
+    cells = np.column_stack([grid_n.ravel(), grid_e.ravel()])
     clear = np.full(grid_n.shape, np.inf)
-    for n, e, r in circles:
-        np.minimum(clear, np.hypot(grid_n - n, grid_e - e) - r, out=clear)
+    # Per radius, the nearest circle is the one of nearest centre (a k-d tree query).
+    for r in sorted({c[2] for c in circles}):
+        centres = np.array([(n, e) for n, e, radius in circles if radius == r])
+        nearest, _ = spatial.cKDTree(centres).query(cells)
+        np.minimum(clear, nearest.reshape(clear.shape) - r, out=clear)
     # Leaving the area round the field is not a way through: the border is blocked.
     clear[0, :] = clear[-1, :] = clear[:, 0] = clear[:, -1] = 0.0
 
@@ -74,21 +81,18 @@ def widest_passage_m(
         return (round((p[0] - lo[0]) / cell_m), round((p[1] - lo[1]) / cell_m))
 
     s, g = cell(start), cell(goal)
-    best = np.full(clear.shape, -1.0)
-    best[s] = clear[s]
-    heap = [(-float(clear[s]), s)]
-    while heap:
-        neg, (i, j) = heapq.heappop(heap)
-        width = -neg
-        if (i, j) == g:
-            return 2.0 * width
-        if width < best[i, j]:
-            continue
-        for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-            a, b = i + di, j + dj
-            if 0 <= a < shape[0] and 0 <= b < shape[1]:
-                w = min(width, float(clear[a, b]))
-                if w > best[a, b]:
-                    best[a, b] = w
-                    heapq.heappush(heap, (-w, (a, b)))
-    return 0.0
+    # A path's width is its lowest cell, start and goal included.
+    values = np.unique(clear[clear <= min(clear[s], clear[g])])
+
+    def connected(c: float) -> bool:
+        labels, _ = ndimage.label(clear >= c)
+        return bool(labels[s] == labels[g])
+
+    ok, bad = 0, values.shape[0]  # values[ok] connects (the lowest always does)
+    while bad - ok > 1:
+        mid = (ok + bad) // 2
+        if connected(float(values[mid])):
+            ok = mid
+        else:
+            bad = mid
+    return 2.0 * float(values[ok])

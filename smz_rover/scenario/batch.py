@@ -37,6 +37,8 @@ COLUMNS = (
     "min_gap_m",  # fleets: the closest pair's distance minus their footprints
 )
 
+_log = logging.getLogger(__name__)
+
 
 def scenario_files(items: Iterable[str]) -> list[FsPath]:
     """Files and directories (their *.yaml, sorted) in the order given."""
@@ -86,7 +88,11 @@ def run_one(
         ]
         goal = scenario.path.waypoints[-1]
         start = (scenario.start.north, scenario.start.east)
-        result.barn["passage_m"] = barn.widest_passage_m(circles, start, (goal[0], goal[1]))
+        try:
+            result.barn["passage_m"] = barn.widest_passage_m(circles, start, (goal[0], goal[1]))
+        except ImportError:
+            _log.warning("BARN's widest passage needs scipy: pip install 'smz-rover[planner]'")
+            result.barn["passage_m"] = None
     if out_dir is not None:
         write_outputs(result, scenario, FsPath(out_dir), plot=plot)
     summary = result.summary()
