@@ -626,6 +626,10 @@ def _short(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+# libyaml's safe loader where PyYAML has it (a BARN world parses in 10 ms, not 330).
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
 def read_yaml(path: str | FsPath) -> Any:
     """Parse a YAML file; unreadable or malformed files become one-line ConfigErrors."""
     try:
@@ -635,7 +639,7 @@ def read_yaml(path: str | FsPath) -> Any:
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not UTF-8 text") from None
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_SAFE_LOADER)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark is not None else ""
