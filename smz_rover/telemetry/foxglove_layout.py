@@ -19,8 +19,9 @@ from smz_rover.telemetry import keys
 
 
 def layout(vehicle_id: str = "rover1") -> fl.Layout:
-    """A 3D map following the rover (path, trail, ranges, SMZ scene, world) beside
-    plots of speeds, wheels against +-w_max, clearance and the flags, and the log."""
+    """A 3D map following the rover (path, trail, ranges, SMZ scene, the planner's
+    route and map, world) beside plots of speeds, wheels against +-w_max, clearance
+    and the flags, and the log."""
 
     def t(leaf: str) -> str:
         return fmap.topic(vehicle_id, leaf)
@@ -40,6 +41,8 @@ def layout(vehicle_id: str = "rover1") -> fl.Layout:
                 ),
                 t("telemetry/smz"): fl.BaseRendererSceneUpdateTopicSettings(visible=True),
                 t(keys.PATH): fl.BaseRendererSceneUpdateTopicSettings(visible=True),
+                t(keys.PLAN): fl.BaseRendererSceneUpdateTopicSettings(visible=True),
+                t(keys.MAP): fl.BaseRendererSceneUpdateTopicSettings(visible=True),
                 fmap.WORLD_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(visible=True),
             },
         ),
