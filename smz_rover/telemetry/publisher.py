@@ -14,6 +14,7 @@ With ``fleet.enabled`` the same session subscribes to the other rovers' states;
 from __future__ import annotations
 
 import collections
+import functools
 import json
 import logging
 import math
@@ -87,6 +88,10 @@ class TelemetryPublisher:
         self._plan_offered = False
         self._plan_sent: Snapshot | None = None
         self._map_at = -math.inf  # made_at of the last map put
+        # The last plan and map messages put, which the planner's queryables answer
+        # with (a late joiner's); the lock keeps a reply and a put in the order sent.
+        self._planner_sent: dict[str, dict[str, Any]] = {}
+        self._planner_lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -331,15 +336,27 @@ class TelemetryPublisher:
                     self._publishers[leaf] = self._session.declare_publisher(
                         self.key(leaf), encoding=_json_encoding()
                     )
+                    self._declared.append(
+                        self._session.declare_queryable(
+                            self.key(leaf), functools.partial(self._on_planner, leaf=leaf)
+                        )
+                    )
             except Exception as exc:
                 self.stats["errors"] += 1
                 self.log.warning("telemetry: declaring the planner's keys failed: %s", exc)
                 return
         state = self._state
-        self._put(keys.PLAN, plan_report(snap, state.get("t") if state is not None else None))
+        self._put_latest(
+            keys.PLAN, plan_report(snap, state.get("t") if state is not None else None)
+        )
         if snap is not None and map_due(snap.made_at, self._map_at):
             self._map_at = snap.made_at
-            self._put(keys.MAP, map_report(snap))
+            self._put_latest(keys.MAP, map_report(snap))
+
+    def _put_latest(self, leaf: str, message: dict[str, Any]) -> None:
+        with self._planner_lock:
+            self._planner_sent[leaf] = message
+            self._put(leaf, message)
 
     def _drain_events(self) -> None:
         while self._events:
@@ -442,6 +459,13 @@ class TelemetryPublisher:
     def _on_path(self, query: Any) -> None:
         if self._path is not None:
             self._reply(query, keys.PATH, self._path)
+
+    def _on_planner(self, query: Any, leaf: str) -> None:
+        """The last plan or map message put, for a subscriber that came after it."""
+        with self._planner_lock:
+            message = self._planner_sent.get(leaf)
+            if message is not None:
+                self._reply(query, leaf, message)
 
     def _reply(self, query: Any, leaf: str, message: dict[str, Any]) -> None:
         import zenoh

@@ -7,7 +7,8 @@ kind (``PUT``/``DELETE``) whose data is ``{"key", "value", "encoding", "time"}``
 without it, the same GET is a zenoh query answered as a JSON array of those.
 On top of REST, this server replays the latest sample of each key to a new browser
 and forwards the liveliness tokens ``smz/*/alive`` (PUT when a rover appears,
-DELETE when it goes).
+DELETE when it goes); what was put before it started (a rover's path, plan and map)
+it asks the rovers' queryables for.
 """
 
 from __future__ import annotations
@@ -35,6 +36,9 @@ RECENT_EVENTS = 30
 CLIENT_QUEUE = 512
 KEEPALIVE_S = 15.0
 QUERY_TIMEOUT_S = 3.0
+# What a rover keeps for late joiners (its queryables answer with the last one put):
+# asked for when the dashboard starts and when a rover appears.
+LATEST_LEAVES = (keys.PATH, keys.PLAN, keys.MAP)
 
 
 def sample_json(key: str, payload: str, encoding: str, time: str) -> str:
@@ -95,8 +99,8 @@ class Dashboard:
         self._entities.append(
             s.liveliness().declare_subscriber(ALIVE_KEY, self._on_alive, history=True)
         )
-        # Paths published before we started: ask the rovers' queryables.
-        self._query_paths(f"{keys.ROOT}/*/{keys.PATH}")
+        # Paths, plans and maps published before we started: ask the rovers' queryables.
+        self._query_latest(f"{keys.ROOT}/*")
 
         app = web.Application()
         app.router.add_get("/", self._index)
@@ -137,15 +141,17 @@ class Dashboard:
         key, kind, data = _from_sample(sample)
         self._post(key, sse_frame(kind, data))
         if kind == "PUT":
-            self._query_paths(key.rsplit("/", 1)[0] + "/" + keys.PATH)
+            self._query_latest(key.rsplit("/", 1)[0])
 
     def _on_reply(self, reply: zenoh.Reply) -> None:
         if reply.ok is not None:
             self._on_sample(reply.ok)
 
-    def _query_paths(self, selector: str) -> None:
+    def _query_latest(self, rovers: str) -> None:
+        """Ask ``rovers`` (``smz/<id>`` or ``smz/*``) for their latest of LATEST_LEAVES."""
         if self._session is not None:
-            self._session.get(selector, self._on_reply, timeout=QUERY_TIMEOUT_S)
+            for leaf in LATEST_LEAVES:
+                self._session.get(f"{rovers}/{leaf}", self._on_reply, timeout=QUERY_TIMEOUT_S)
 
     def _post(self, key: str, frame: str) -> None:
         loop = self._loop
