@@ -709,8 +709,59 @@ def check_planner(cfg: Config) -> None:
         raise ConfigError(errors[0])
 
 
+EXTENDS = "extends"  # a config file's top-level key naming the file it builds on
+
+
+def deep_merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``extra`` on top: mappings merged key by key, anything else (a
+    list, a number, null) replaced."""
+    out = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def read_config_file(path: str | FsPath) -> dict[str, Any]:
+    """A config file's document with its ``extends`` chain resolved: the named file
+    (relative to the one naming it; it may extend another), this file's blocks deep-merged
+    on top. A missing file, a cycle or a document that is not a mapping is a one-line
+    ConfigError naming ``extends`` and its value."""
+    return _read_extending(FsPath(path), ())
+
+
+def _read_extending(path: FsPath, chain: tuple[FsPath, ...]) -> dict[str, Any]:
+    data = read_yaml(path)
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping, got {type(data).__name__}")
+    if EXTENDS not in data:
+        return data
+    data = dict(data)
+    name = data.pop(EXTENDS)
+    where = f"{path}: {EXTENDS} = {_short(name)}"
+    if not isinstance(name, str) or not name.strip():
+        raise ConfigError(f"{where}: expected a file name (relative to this file)")
+    base = path.parent / name
+    seen = (*chain, path.resolve())
+    if base.resolve() in seen:
+        cycle = " -> ".join(str(p) for p in (*seen, base.resolve()))
+        raise ConfigError(f"{where}: a cycle of extends ({cycle})")
+    if not base.is_file():
+        raise ConfigError(f"{where}: no such file ({base})")
+    try:
+        base_data = _read_extending(base, seen)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    return deep_merge(base_data, data)
+
+
 def load_config(path: str | FsPath | None = None) -> Config:
-    """Load a service config file (or the defaults with ``None``)."""
+    """Load a service config file, its ``extends`` chain resolved (or the defaults with
+    ``None``)."""
     if path is None:
         return parse_config({}, "defaults")
-    return parse_config(read_yaml(path), str(path))
+    return parse_config(read_config_file(path), str(path))

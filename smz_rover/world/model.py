@@ -34,6 +34,7 @@ from smz_rover.config import (
     SensorsConfig,
     VehicleConfig,
     check_admissible,
+    deep_merge,
     format_validation_error,
     parse_config,
     read_yaml,
@@ -121,7 +122,9 @@ class Scenario(_Strict):
         keys this file sets in its vehicle, guidance, sensors and autopilot blocks on top."""
         data = (base or Config()).model_dump()
         for block in ("vehicle", "guidance", "sensors", "autopilot"):
-            data[block] = _merge(data[block], getattr(self, block).model_dump(exclude_unset=True))
+            data[block] = deep_merge(
+                data[block], getattr(self, block).model_dump(exclude_unset=True)
+            )
         data["path"] = self.path.model_dump()
         return parse_config(data, f"scenario {self.name}")
 
@@ -152,7 +155,7 @@ def _validated(model: type[_M], data: Any, source: str, overrides: dict[str, Any
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: top level must be a mapping")
     if overrides:
-        data = _merge(data, overrides)
+        data = deep_merge(data, overrides)
     try:
         return model.model_validate(data)
     except ValidationError as exc:
@@ -176,16 +179,6 @@ def parse_scenario(
 
 def load_scenario(path: str | FsPath, overrides: dict[str, Any] | None = None) -> Scenario:
     return parse_scenario(read_yaml(path), str(path), overrides)
-
-
-def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for key, value in extra.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
-    return out
 
 
 # -- fleets (docs/fleet.md) ------------------------------------------------------------
@@ -241,7 +234,7 @@ class FleetScenario(_Strict):
         if name == "fleet" and "enabled" not in common:
             common["enabled"] = True  # the fleet file's default
         own = getattr(self.rovers[index], name).model_dump(exclude_unset=True)
-        return _merge(common, own)
+        return deep_merge(common, own)
 
     def rover_scenario(self, index: int) -> Scenario:
         """Rover ``index`` as a single-rover scenario: what its simulator runs."""
