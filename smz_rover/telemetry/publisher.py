@@ -89,7 +89,8 @@ class TelemetryPublisher:
         self._plan_sent: Snapshot | None = None
         self._map_at = -math.inf  # made_at of the last map put
         # The last plan and map messages put, which the planner's queryables answer
-        # with (a late joiner's); the lock keeps a reply and a put in the order sent.
+        # with (a late joiner's); under the lock, no reply is handed to zenoh with a
+        # message older than one already put.
         self._planner_sent: dict[str, dict[str, Any]] = {}
         self._planner_lock = threading.Lock()
         self._wake = threading.Event()
