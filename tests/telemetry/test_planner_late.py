@@ -25,8 +25,11 @@ from smz_rover.telemetry import keys
 from smz_rover.telemetry.acl import access_control_block
 from smz_rover.telemetry.publisher import TelemetryPublisher, map_report, plan_report
 from smz_rover.telemetry.webapp import Dashboard
+from tests.telemetry import test_fleet_security as fleet
 
 WAIT_S = 20.0
+# The fleet's credentials and router (loopback, mutual TLS, the generated access control).
+fleet_dir, router, sessions = fleet.fleet_dir, fleet.router, fleet.sessions
 PLAN_KEY, MAP_KEY = keys.vehicle_key("r1", keys.PLAN), keys.vehicle_key("r1", keys.MAP)
 
 
@@ -169,3 +172,37 @@ def test_the_access_rules_let_a_dashboard_query_a_rovers_planner_keys_only() -> 
             assert not any(
                 rules[r]["flows"] == [flow] and allows(r, own, message) for r in rover_rules
             ), (message, flow)
+
+
+def test_through_the_fleets_router_a_dashboard_gets_the_plan_another_rover_does_not(
+    fleet_dir: Any, router: str, sessions: list[Any], wall_plans: Any
+) -> None:
+    """Mutual TLS and the generated access control on the fleet's router (loopback): a
+    dashboard's query of rover1's plan is answered; rover2's is not, while rover2's
+    query of rover1's status, on the same links and after it, is (the positive control:
+    the refusal is not a link that is down)."""
+    (snap,) = wall_plans([0.0])
+    pub = TelemetryPublisher(fleet.telemetry(fleet_dir, "rover1", connect=[router]), "rover1")
+    plan_key = keys.vehicle_key("rover1", keys.PLAN)
+    status_key = keys.vehicle_key("rover1", keys.STATUS)
+    try:
+        assert pub.start()
+        pub.offer_plan(snap)
+        dash = fleet.member(fleet_dir, fleet.DASHBOARD, router, sessions)
+        got: list[dict[str, Any]] = []
+        deadline = time.monotonic() + WAIT_S
+        while not got and time.monotonic() < deadline:  # the plan put, the queryable known
+            got = [json.loads(r.ok.payload.to_bytes()) for r in dash.get(plan_key, timeout=2.0)
+                   if r.ok is not None]  # fmt: skip
+        assert got == [json.loads(json.dumps(plan_report(snap)))]
+        rover2 = fleet.member(fleet_dir, "rover2", router, sessions)
+        status: list[Any] = []
+        refused: list[Any] = []
+        deadline = time.monotonic() + WAIT_S
+        while not status and time.monotonic() < deadline:
+            refused += [r for r in rover2.get(plan_key, timeout=2.0) if r.ok is not None]
+            status = [r.ok for r in rover2.get(status_key, timeout=2.0) if r.ok is not None]
+        assert status, "rover2's status query was never answered"
+        assert refused == []
+    finally:
+        pub.close()
