@@ -30,16 +30,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg = TelemetryConfig(mode="client", connect=args.connect)
     done = threading.Event()
     seen = [0]
+    # zenoh may call back from several threads, and samples keep coming until the
+    # subscriber is undeclared: --count N prints exactly N.
+    printing = threading.Lock()
 
     def on_sample(sample: Any) -> None:
         try:
             text = sample.payload.to_string()
         except Exception:
             text = repr(sample.payload.to_bytes())
-        print(f"{sample.key_expr} {text}", flush=True)
-        seen[0] += 1
-        if args.count and seen[0] >= args.count:
-            done.set()
+        with printing:
+            if args.count and seen[0] >= args.count:
+                return
+            print(f"{sample.key_expr} {text}", flush=True)
+            seen[0] += 1
+            if args.count and seen[0] >= args.count:
+                done.set()
 
     try:
         session: Any = zenoh.open(zenoh_config(cfg))
