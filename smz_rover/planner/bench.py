@@ -1,29 +1,39 @@
-"""``python -m smz_rover.planner.bench``: map update and re-planning times on BARN-like clutter.
+"""``python -m smz_rover.bench planner``: re-planning times on BARN's worlds or BARN-like clutter.
 
-A 12 m window at 5 cm (240 x 240 cells) filled by scans of a 720-beam, 270 deg lidar
-(6 m range) ray-cast against BARN's cylinders (0.075 m radius on a 0.15 m lattice,
-random fill, seeded); then, from random rover positions towards a goal 10 m ahead,
-A kinematic rover scans, re-plans and moves a step along its plan (BARN's worlds given
-as files, or random clutter); one re-plan = the clearance field (EDT) + the search +
-the polyline. Prints median, p99 and max (ms) of each stage, for the search at 2x the
-map's cell and at the map's cell, and how the drives ended.
-"""
+A kinematic rover drives each world (BARN's scenario files, or random cylinders of
+0.075 m radius on a 0.15 m lattice, seeded): it scans with a 720-beam, 270 deg lidar
+(6 m range) ray-cast against the cylinders, re-plans with the worker's own
+``service.planning.Replanner`` (the config's planner: by default BARN's), and moves a
+step along its plan. One re-plan is everything the worker does: the scan into the map
+(insert), the clearance field (EDT), the search and its straightening, the speed
+profile and the occupied cells for views. Prints median, p99 and max (ms) of each
+stage (wall time) and of the whole re-plan's CPU time (the worker thread's: what the
+re-plan costs, without the waits of a loaded machine), and how the drives ended. ``--check`` re-plans each scan also with the
+whole-window Dijkstra (``plan(reference=True)``) and counts the re-plans whose route
+or speed differs (exit status 1 if any)."""
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
+from dataclasses import replace
+from pathlib import Path as FsPath
 
 import numpy as np
 import numpy.typing as npt
 
-from smz_rover.planner.grid import LocalGrid
-from smz_rover.planner.search import SearchParams, plan
+from smz_rover.config import load_config
+from smz_rover.core.path import Path
+from smz_rover.service.planning import Replanner, ScanInput, Snapshot, governor_table
 
 FloatArray = npt.NDArray[np.float64]
 CYLINDER_M = 0.075
 LATTICE_M = 0.15
+BEAMS = 720
+FOOTPRINT_M = 0.334  # BARN's Jackal: a collision below this gap to a cylinder
+BARN_CONFIG = FsPath(__file__).resolve().parents[2] / "sitl" / "barn-planner.yaml"
 
 
 def clutter(rng: np.random.Generator, fill: float) -> FloatArray:
@@ -82,40 +92,49 @@ def drive(
     radii: FloatArray,
     start: tuple[float, float],
     goal: tuple[float, float],
-    params: SearchParams,
+    planners: list[Replanner],
     step_m: float,
     times: dict[str, list[float]],
+    differ: list[int],
 ) -> str:
-    """A kinematic rover that scans, re-plans and moves ``step_m`` along its plan, until
-    it is within 0.5 m of the goal; returns how it ended."""
-    grid = LocalGrid(12.0, 0.05, decay_s=5.0, center_ne=start)
+    """A kinematic rover that scans, re-plans (each of ``planners`` on the same scan:
+    the first is followed, any other is compared with it, counting in ``differ`` the
+    re-plans where they disagree) and moves ``step_m`` along its plan, until it is
+    within 0.5 m of the goal; returns how it ended."""
+    mission = Path([start, goal], 0.2)
+    half = math.radians(270.0) / (2 * (BEAMS - 1))  # each beam's half sector
+    for rp in planners:
+        rp.reset()
     pos = np.asarray(start, dtype=np.float64)
     heading = math.atan2(goal[1] - start[1], goal[0] - start[0])
-    for _ in range(int(4.0 * math.dist(start, goal) / step_m)):
-        grid.recenter((float(pos[0]), float(pos[1])))
-        hits, free = cast(pos, heading, centres, radii, 720, math.radians(270.0), 6.0)
-        t0 = time.perf_counter()
-        grid.decay(step_m / 1.0)
-        grid.insert((float(pos[0]), float(pos[1])), hits, free, math.radians(0.1875))
-        t1 = time.perf_counter()
-        clear = grid.clearance()
-        t2 = time.perf_counter()
-        n0, e0, n1, e1 = grid.window_ne
-        inset = 0.5
-        target = (
-            min(max(goal[0], n0 + inset), n1 - inset),
-            min(max(goal[1], e0 + inset), e1 - inset),
+    for k in range(int(4.0 * math.dist(start, goal) / step_m)):
+        hits, _ = cast(pos, heading, centres, radii, BEAMS, math.radians(270.0), 6.0)
+        rel = hits - pos
+        # The service's world sector rows: origin x east, y north, bearing CCW from east.
+        rows = np.empty((rel.shape[0], 5))
+        rows[:, 0], rows[:, 1] = pos[1], pos[0]
+        rows[:, 2] = np.arctan2(rel[:, 0], rel[:, 1])
+        rows[:, 3] = half
+        rows[:, 4] = np.hypot(rel[:, 0], rel[:, 1])
+        scan = ScanInput(
+            k * step_m,
+            float(pos[1]),
+            float(pos[0]),
+            rows,
+            mission.closest_s(float(pos[1]), float(pos[0])),
         )
-        result = plan(clear, (n0, e0), grid.res, (float(pos[0]), float(pos[1])), target, params)
-        t3 = time.perf_counter()
-        times["insert"].append(1e3 * (t1 - t0))
-        times["clearance"].append(1e3 * (t2 - t1))
-        times["search"].append(1e3 * (t3 - t2))
-        times["re-plan"].append(1e3 * (t3 - t1))
+        cpu = time.thread_time()
+        snaps = [planners[0].replan(mission, scan)]
+        times["re-plan CPU"].append(1e3 * (time.thread_time() - cpu))
+        snaps += [rp.replan(mission, scan) for rp in planners[1:]]
+        for name, sec in planners[0].stages.items():
+            times[name].append(1e3 * sec)
+        differ[0] += any(not _same(snaps[0], other) for other in snaps[1:])
+        result = snaps[0]
         if math.dist(pos, goal) < 0.5:
             return "reached"
         way = np.array(result.waypoints_ne)
-        if way.shape[0] < 2 or (not result.reaches_goal and result.length_m < step_m):
+        if way.shape[0] < 2 or (result.status not in ("ok", "at_goal") and result.s_m[-1] < step_m):
             return result.status  # stopped at the mouth
         d = way[1] - way[0]
         length = float(np.hypot(*d))
@@ -123,19 +142,33 @@ def drive(
         heading = math.atan2(d[1], d[0])
         pos = pos + d / length * move
         gap = np.hypot(*(centres - pos).T) - radii
-        if gap.size and gap.min() < 0.334:
+        if gap.size and gap.min() < FOOTPRINT_M:
             return "collision"
     return "timeout"
 
 
+def _same(a: Snapshot, b: Snapshot) -> bool:
+    return (
+        a.status == b.status
+        and a.waypoints_ne == b.waypoints_ne
+        and np.array_equal(a.s_m, b.s_m)
+        and np.array_equal(a.speed_m_s, b.speed_m_s)
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m smz_rover.planner.bench")
+    ap = argparse.ArgumentParser(prog="python -m smz_rover.bench planner")
     ap.add_argument("worlds", nargs="*", help="scenario files (e.g. BARN's); none: random clutter")
-    ap.add_argument("--coarsen", type=int, nargs="+", default=[2, 1])
+    ap.add_argument("--config", default=str(BARN_CONFIG), help="the planner's config")
+    ap.add_argument("--coarsen", type=int, nargs="+", default=[1], help="search cells per map cell")
     ap.add_argument("--fill", type=float, default=0.04, help="random clutter: lattice share")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--step", type=float, default=0.25, help="metres driven per re-plan")
-    ap.add_argument("--block", type=float, default=0.384, help="footprint + margin, m")
+    ap.add_argument(
+        "--check",
+        action="store_true",
+        help="also re-plan with the whole-window search and count the re-plans that differ",
+    )
     args = ap.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     if args.worlds:
@@ -143,30 +176,42 @@ def main(argv: list[str] | None = None) -> int:
     else:
         c = clutter(rng, args.fill)
         worlds = [(c, np.full(c.shape[0], CYLINDER_M), (-1.0, 0.0), (10.5, 0.0))]
+    cfg = load_config(args.config)
+    table = governor_table(cfg)
+    pc = cfg.planner
     print(
-        f"{len(worlds)} world(s), a 12 m window at 0.05 m (240 x 240 cells), 720-beam "
-        f"270 deg lidar, a re-plan every {args.step} m"
+        f"{len(worlds)} world(s), {args.config}: a {pc.window_m:g} m window at "
+        f"{pc.resolution_m:g} m, {BEAMS}-beam 270 deg lidar, a re-plan every {args.step} m"
     )
     for k in args.coarsen:
-        params = SearchParams(block_m=args.block, prefer_m=args.block + 0.4, coarsen=k)
+        search_m = k * pc.resolution_m
+        kcfg = cfg.model_copy(update={"planner": replace(pc, search_resolution_m=search_m)})
+        planners = [Replanner(kcfg, table) for _ in range(2 if args.check else 1)]
+        if args.check:
+            planners[1].reference = True
         times: dict[str, list[float]] = {
-            n: [] for n in ("insert", "clearance", "search", "re-plan")
+            n: []
+            for n in ("insert", "clearance", "search", "profile", "views", "re-plan", "re-plan CPU")
         }
         ends: dict[str, int] = {}
+        differ = [0]
         for centres, radii, start, goal in worlds:
-            end = drive(centres, radii, start, goal, params, args.step, times)
+            end = drive(centres, radii, start, goal, planners, args.step, times, differ)
             ends[end] = ends.get(end, 0) + 1
+        size = planners[0].grid.size // k
         print(
-            f"search cell {0.05 * k:.2f} m ({240 // k}^2 nodes): "
+            f"search cell {search_m:.2f} m ({size}^2 nodes): "
             f"{len(times['re-plan'])} re-plans; ends {dict(sorted(ends.items()))}"
+            + (f"; differing from the whole-window search: {differ[0]}" if args.check else "")
         )
         for name, xs in times.items():
             a = np.asarray(xs)
             print(
-                f"  {name:9s} median {np.median(a):6.2f} ms  p99 {np.percentile(a, 99):6.2f} ms"
+                f"  {name:11s} median {np.median(a):6.2f} ms  p99 {np.percentile(a, 99):6.2f} ms"
                 f"  max {a.max():6.2f} ms"
             )
-    return 0
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    return 1 if differ[0] else 0
 
 
 if __name__ == "__main__":

@@ -22,11 +22,13 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
+from scipy import ndimage  # type: ignore[import-untyped]
 from scipy.sparse import csr_matrix  # type: ignore[import-untyped]
 from scipy.sparse.csgraph import dijkstra  # type: ignore[import-untyped]
 
@@ -154,12 +156,15 @@ def plan(
     goal_ne: tuple[float, float],
     params: SearchParams,
     unknown: BoolArray | None = None,
+    *,
+    reference: bool = False,
 ) -> Plan:
     """Route from ``start_ne`` to ``goal_ne`` over a clearance field (``LocalGrid.
     clearance()``) whose cell (0, 0) has its corner at ``corner_ne``. The start and
     the goal are clamped into the window (re-centre the map on the rover first).
     ``unknown``: the map's cells never seen or faded (``LocalGrid.unknown()``), which
-    cost ``params.unknown_cost`` more."""
+    cost ``params.unknown_cost`` more. ``reference``: Dijkstra over the whole window
+    instead of the bounded search (``_search``), to check that they agree."""
     k = params.coarsen
     c = coarse_clearance(np.asarray(clearance, dtype=np.float64), k)
     n = c.shape[0]
@@ -184,28 +189,11 @@ def plan(
         blocked[start] = False
     span = params.prefer_m - params.block_m
     pen = np.clip((params.prefer_m - flat) / span, 0.0, 1.0) ** 2
-    src, dst, length, indptr = _structure(n)
     node = 1.0 + params.gain * pen
     if unknown is not None and params.unknown_cost > 0.0:
         node += params.unknown_cost * coarse_any(np.asarray(unknown, dtype=bool), k).ravel()
     node[blocked] = np.inf  # an edge into or out of a forbidden cell costs inf: no edge
-    weight = length * (0.5 * res) * (node[src] + node[dst])
-    graph = csr_matrix((weight, dst, indptr), shape=(n * n, n * n))
-    dist, pred, _ = dijkstra(
-        graph, directed=True, indices=start, return_predecessors=True, min_only=True
-    )
-
-    status: Status = "ok"
-    target = goal
-    if start == goal:
-        status = "at_goal"
-    elif not math.isfinite(dist[goal]):
-        status = "goal_blocked" if blocked[goal] else "enclosed"
-        reach = np.flatnonzero(np.isfinite(dist))
-        ri, rj = np.divmod(reach, n)
-        far = np.hypot(ri - gi, rj - gj)
-        # Nearest the goal; among equals the cheapest to get to.
-        target = int(reach[np.lexsort((dist[reach], far))[0]])
+    status, target, dist, pred = _search(node, blocked, n, res, start, goal, gi, gj, reference)
     nodes = [target]
     while nodes[-1] != start:
         nodes.append(int(pred[nodes[-1]]))
@@ -229,6 +217,200 @@ def plan(
         s_m=s,
         clearance_m=cl,
     )
+
+
+_SLACK = 1e-9  # relative: a bound keeps every cell within rounding of an optimal route
+_BOUND_RATIOS = (
+    1.1,
+    1.6,
+    8.0,
+)  # the first bound over the last cost ratio, the next's factor, the cap
+_BOUND_TRIES = 3  # bounded searches before the whole window
+_LIMIT = float(np.finfo(np.float64).max)  # finite: scipy then never queues an inf edge
+
+
+class _Graph:
+    """The n x n grid's 8-connected graph for the bounded search, built once per thread
+    and size: each cell has its eight edges in ``_MOVES`` order (the reference's order),
+    a move off the grid leading to an extra cell N = n^2 at an infinite cost (under a
+    finite limit scipy never queues it), so that the weights are whole-array slices.
+    Each search writes the weights of the edges out of the rows it lets Dijkstra scan;
+    the others keep stale values, which it never reads (their cells are never reached)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        idx = np.arange(n * n, dtype=np.int32).reshape(n, n)
+        dst = np.full((n, n, len(_MOVES)), n * n, dtype=np.int32)
+        for m, (di, dj) in enumerate(_MOVES):
+            rows, cols = _valid(n, di, dj)
+            dst[rows, cols, m] = idx[
+                rows.start + di : rows.stop + di, cols.start + dj : cols.stop + dj
+            ]
+        count = n * n * len(_MOVES)
+        indptr = np.concatenate([np.arange(0, count + 1, len(_MOVES)), [count]]).astype(np.int32)
+        self.matrix = csr_matrix(
+            (np.full(count, np.inf), dst.ravel(), indptr), shape=(n * n + 1, n * n + 1)
+        )
+        self.data = self.matrix.data[:count].reshape(n, n, len(_MOVES))
+        # The last bounded search's cost over its lower bound: where the next starts
+        # (consecutive re-plans are alike). It only sets how fast a search is.
+        self.ratio = _BOUND_RATIOS[0]
+
+    def fill(self, res: float, node: FloatArray, rows: tuple[int, int]) -> None:
+        """Weights, for the (n, n) node costs ``node``, of the edges out of the cells of
+        rows ``rows[0]`` to ``rows[1]``: length x res / 2 x (sum of the end cells' costs),
+        bit for bit the reference's."""
+        for m, (di, dj) in enumerate(_MOVES):
+            r, c = _valid(self.n, di, dj)
+            r = slice(max(r.start, rows[0]), min(r.stop, rows[1] + 1))
+            if r.start >= r.stop:
+                continue
+            half = math.hypot(di, dj) * (0.5 * res)
+            self.data[r, c, m] = half * (
+                node[r, c] + node[r.start + di : r.stop + di, c.start + dj : c.stop + dj]
+            )
+
+    def dijkstra(self, start: int, limit: float) -> tuple[FloatArray, IntArray]:
+        dist, pred, _ = dijkstra(
+            self.matrix,
+            directed=True,
+            indices=start,
+            return_predecessors=True,
+            min_only=True,
+            limit=limit,
+        )
+        return dist[:-1], pred[:-1]
+
+
+def _valid(n: int, di: int, dj: int) -> tuple[slice, slice]:
+    """The rows and columns of the cells whose move (di, dj) stays on the n x n grid."""
+    return slice(max(-di, 0), n - max(di, 0)), slice(max(-dj, 0), n - max(dj, 0))
+
+
+def _reference(node: FloatArray, n: int, res: float, start: int) -> tuple[FloatArray, IntArray]:
+    """Dijkstra from ``start`` over the whole window, its graph built afresh."""
+    src, dst, length, indptr = _structure(n)
+    weight = length * (0.5 * res) * (node[src] + node[dst])
+    graph = csr_matrix((weight, dst, indptr), shape=(n * n, n * n))
+    dist, pred, _ = dijkstra(
+        graph, directed=True, indices=start, return_predecessors=True, min_only=True
+    )
+    return dist, pred
+
+
+_graphs = threading.local()
+
+
+def _graph(n: int) -> _Graph:
+    cache: dict[int, _Graph] = _graphs.__dict__.setdefault("by_size", {})
+    if n not in cache:
+        cache.clear()
+        cache[n] = _Graph(n)
+    return cache[n]
+
+
+def _search(
+    node: FloatArray,
+    blocked: BoolArray,
+    n: int,
+    res: float,
+    start: int,
+    goal: int,
+    gi: int,
+    gj: int,
+    reference: bool,
+) -> tuple[Status, int, FloatArray, IntArray]:
+    """(status, the route's last cell, distances, predecessors) of the search from
+    ``start``: the route's cells and their distances are those of Dijkstra over the
+    whole window (``reference``), found by a bounded search (``_bounded``) to the goal
+    or, when connected components show the goal unreachable, to the reachable cell
+    nearest it."""
+    if reference or start == goal:
+        dist, pred = _reference(node, n, res, start)
+        if start == goal:
+            return "at_goal", goal, dist, pred
+        if math.isfinite(dist[goal]):
+            return "ok", goal, dist, pred
+        return (*_nearest(blocked, n, gi, gj, dist, np.flatnonzero(np.isfinite(dist))), dist, pred)
+    free = ~blocked.reshape(n, n)
+    labels, _ = ndimage.label(free, structure=np.ones((3, 3), dtype=bool))
+    flat = labels.ravel()
+    if flat[goal] == flat[start] and not blocked[goal]:
+        return ("ok", goal, *_bounded(_graph(n), node, n, res, start, goal))
+    reach = np.flatnonzero(flat == flat[start])
+    ri, rj = np.divmod(reach, n)
+    far = np.hypot(ri - gi, rj - gj)
+    nearest = reach[far == far.min()]
+    if nearest.size > 1:  # equally near: the cheapest to get to, as the reference picks
+        dist, pred = _reference(node, n, res, start)
+        return (*_nearest(blocked, n, gi, gj, dist, reach), dist, pred)
+    status: Status = "goal_blocked" if blocked[goal] else "enclosed"
+    target = int(nearest[0])
+    return (status, target, *_bounded(_graph(n), node, n, res, start, target))
+
+
+def _nearest(
+    blocked: BoolArray, n: int, gi: int, gj: int, dist: FloatArray, reach: IntArray
+) -> tuple[Status, int]:
+    """The goal is unreachable: why, and the reachable cell nearest it (among equals
+    the cheapest to get to, then the first)."""
+    status: Status = "goal_blocked" if blocked[gi * n + gj] else "enclosed"
+    ri, rj = np.divmod(reach, n)
+    far = np.hypot(ri - gi, rj - gj)
+    return status, int(reach[np.lexsort((dist[reach], far))[0]])
+
+
+def _bounded(
+    graph: _Graph, node: FloatArray, n: int, res: float, start: int, target: int
+) -> tuple[FloatArray, IntArray]:
+    """Dijkstra from ``start`` to a reachable ``target`` over the cells that can lie on
+    a route of cost at most a bound B, tried at a few multiples of the target's lower
+    bound and then over the whole window. A cell v can when octile(start, v) +
+    octile(v, target), in cells x res, is at most B: every edge costs at least its
+    length x res (node costs are >= 1). If the target's distance comes out at most
+    B, every optimal route lies within the set (each of its cells has that sum at most
+    the optimal cost), so the route's cells and distances are the whole window's."""
+    si, sj = divmod(start, n)
+    ti, tj = divmod(target, n)
+    low = _octile(abs(si - ti), abs(sj - tj)) * res
+    first, step, cap = _BOUND_RATIOS
+    ratio = max(graph.ratio * first, 1.0)
+    grid_node = node.reshape(n, n)
+    for _ in range(_BOUND_TRIES if ratio <= cap else 0):
+        bound = low * ratio
+        limit = bound * (1.0 + _SLACK)
+        span = limit / res + 1.0
+        # |i - si| + |i - ti| <= span bounds the rows (and the columns) of the set.
+        i0 = max(math.ceil((si + ti - span) / 2), 0)
+        i1 = min(math.floor((si + ti + span) / 2), n - 1)
+        j0 = max(math.ceil((sj + tj - span) / 2), 0)
+        j1 = min(math.floor((sj + tj + span) / 2), n - 1)
+        ii = np.arange(i0, i1 + 1)[:, None]
+        jj = np.arange(j0, j1 + 1)[None, :]
+        sum_lb = (
+            _octile(np.abs(ii - si), np.abs(jj - sj)) + _octile(np.abs(ii - ti), np.abs(jj - tj))
+        ) * res
+        masked = np.full((n, n), np.inf)
+        box = masked[i0 : i1 + 1, j0 : j1 + 1]
+        inside = sum_lb <= limit
+        box[inside] = grid_node[i0 : i1 + 1, j0 : j1 + 1][inside]
+        graph.fill(res, masked, (i0, i1))
+        dist, pred = graph.dijkstra(start, limit)
+        if dist[target] <= bound:
+            graph.ratio = float(dist[target]) / low if low > 0.0 else graph.ratio
+            return dist, pred
+        if ratio >= cap:
+            break
+        ratio = min(ratio * step, cap)
+    graph.fill(res, grid_node, (0, n - 1))
+    dist, pred = graph.dijkstra(start, _LIMIT)
+    graph.ratio = float(dist[target]) / low if low > 0.0 else graph.ratio
+    return dist, pred
+
+
+def _octile(a: Any, b: Any) -> Any:
+    """The shortest 8-connected length, in cells, of a (a, b) cell offset (a, b >= 0)."""
+    return np.maximum(a, b) + (math.sqrt(2.0) - 1.0) * np.minimum(a, b)
 
 
 def _dedup(pts: FloatArray) -> FloatArray:

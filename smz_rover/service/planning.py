@@ -169,6 +169,8 @@ class Replanner:
         self.stub_m = min(HOLD_STUB_M, 0.5 * cfg.guidance.goal_tolerance_m)
         self.grid = LocalGrid(pc.window_m, pc.resolution_m, pc.decay_s)
         self.last_t: float | None = None
+        self.reference = False  # the whole-window search (bench --check: the same plans)
+        self.stages: dict[str, float] = {}  # the last re-planning's stages, seconds
 
     def reset(self) -> None:
         """Forget the map (the local frame changed)."""
@@ -187,11 +189,23 @@ class Replanner:
             grid.decay(scan.now - self.last_t)
         self.last_t = scan.now
         grid.insert_sectors(sector_rows_ne(scan.sectors))
+        t1 = time.perf_counter()
         clearance = grid.clearance()
+        t2 = time.perf_counter()
         n0, e0, _, _ = grid.window_ne
         goal = leg_goal(mission, scan.mission_s, grid.window_ne, self.inset_m)
         unknown = grid.unknown() if self.params.unknown_cost > 0.0 else None
-        route = plan(clearance, (n0, e0), grid.res, rover_ne, goal, self.params, unknown)
+        route = plan(
+            clearance,
+            (n0, e0),
+            grid.res,
+            rover_ne,
+            goal,
+            self.params,
+            unknown,
+            reference=self.reference,
+        )
+        t3 = time.perf_counter()
         path = route.path(self.pc.fillet_radius_m)
         if path is None and not route.reaches_goal:
             # No route and the rover at the mouth already: a stub towards the goal,
@@ -215,8 +229,18 @@ class Replanner:
             self.decel,
             scan.extra_lag_s,
         )
-        search_s = time.perf_counter() - t0
+        t4 = time.perf_counter()
+        search_s = t4 - t0
         occupied_ne, occupied_cell_m = view_cells(grid.occupied_ne(), grid.res)
+        t5 = time.perf_counter()
+        self.stages = {
+            "insert": t1 - t0,
+            "clearance": t2 - t1,
+            "search": t3 - t2,
+            "profile": t4 - t3,
+            "views": t5 - t4,
+            "re-plan": t5 - t0,
+        }
         return Snapshot(
             made_at=scan.now,
             status=route.status,
