@@ -1,0 +1,115 @@
+"""The bounded search returns the whole-window Dijkstra's plans, bit for bit.
+
+The fast path (``plan``) searches only the cells whose octile lower bounds fit a cost
+bound, on a graph built once whose weights each search overwrites in part; the
+reference (``plan(reference=True)``) is the original search, Dijkstra over the whole
+window on a graph built afresh. On scans of BARN-like clutter, with BARN's planner
+tuning, the clearance penalty alone and a coarse search, from many starts to many goals
+(reachable, enclosed, inside the band, the rover inside the band), run one after
+another on the same cached graph, every plan must be the reference's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from smz_rover.planner import search
+from smz_rover.planner.bench import CYLINDER_M, cast, clutter
+from smz_rover.planner.grid import LocalGrid
+from smz_rover.planner.search import Plan, SearchParams, plan
+
+BARN = SearchParams(block_m=0.334, prefer_m=0.6, squeeze_m=0.25, unknown_cost=2.0)
+PENALTY = SearchParams(block_m=0.384, prefer_m=0.784)
+COARSE = SearchParams(block_m=0.384, prefer_m=0.784, coarsen=2, unknown_cost=0.5)
+
+
+def scanned(seed: int, fill: float) -> LocalGrid:
+    """A 12 m, 5 cm map of a BARN-like field after a few lidar scans from its start."""
+    rng = np.random.default_rng(seed)
+    centres = clutter(rng, fill)
+    radii = np.full(centres.shape[0], CYLINDER_M)
+    grid = LocalGrid(12.0, 0.05, decay_s=30.0, center_ne=(3.0, 0.0))
+    for north in (-1.0, 0.0, 1.0):
+        pos = np.array([north, 0.0])
+        hits, free = cast(pos, 0.0, centres, radii, 720, math.radians(270.0), 6.0)
+        grid.insert((north, 0.0), hits, free, math.radians(0.1875))
+    # A closed ring of radius 0.8 m round (6, 3): a goal inside it is enclosed.
+    ring = np.linspace(0.0, 2.0 * math.pi, 400)
+    cells = grid.cell_of(np.stack([6.0 + 0.8 * np.cos(ring), 3.0 + 0.8 * np.sin(ring)], axis=1))
+    grid.log_odds[cells[:, 0], cells[:, 1]] = 3.0
+    return grid
+
+
+def same(a: Plan, b: Plan) -> bool:
+    return (
+        a.status == b.status
+        and a.waypoints_ne == b.waypoints_ne
+        and np.array_equal(a.s_m, b.s_m)
+        and np.array_equal(a.clearance_m, b.clearance_m)
+    )
+
+
+@pytest.mark.parametrize("params", [BARN, PENALTY, COARSE], ids=["barn", "penalty", "coarse"])
+@pytest.mark.parametrize("seed, fill", [(1, 0.04), (2, 0.12), (3, 0.25)])
+def test_the_bounded_search_plans_what_the_whole_window_search_plans(
+    params: SearchParams, seed: int, fill: float
+) -> None:
+    grid = scanned(seed, fill)
+    clear = grid.clearance()
+    unknown = grid.unknown()
+    n0, e0, n1, e1 = grid.window_ne
+    rng = np.random.default_rng(seed + 100)
+    occupied = grid.occupied_ne()
+    hit = (float(occupied[0, 0]), float(occupied[0, 1]))  # inside the band
+    starts = [(-1.0, 0.0), (0.5, 0.1), (6.0, 3.0), (hit[0] + 0.1, hit[1])] + [
+        (float(rng.uniform(n0, n1)), float(rng.uniform(e0, e1))) for _ in range(4)
+    ]
+    goals = [(8.5, 0.0), (8.5, -5.5), (3.0, 5.0), (6.0, 3.0), hit] + [
+        (float(rng.uniform(n0, n1)), float(rng.uniform(e0, e1))) for _ in range(4)
+    ]
+    statuses = set()
+    for start in starts:
+        for goal in goals:
+            args = (clear, (n0, e0), grid.res, start, goal, params, unknown)
+            fast, ref = plan(*args), plan(*args, reference=True)
+            assert same(fast, ref), (start, goal, fast.status, ref.status)
+            statuses.add(ref.status)
+    assert {"ok", "enclosed", "goal_blocked"} <= statuses
+
+
+def test_the_route_cells_and_their_costs_are_the_whole_window_searchs() -> None:
+    grid = scanned(4, 0.12)
+    c = grid.clearance().ravel()
+    n = grid.size
+    node = 1.0 + BARN.gain * np.clip((BARN.prefer_m - c) / 0.266, 0.0, 1.0) ** 2
+    blocked = c < BARN.forbid_m
+    node[blocked] = np.inf
+    free = np.flatnonzero(~blocked)
+    rng = np.random.default_rng(5)
+    for start, goal in rng.choice(free, size=(40, 2)):
+        gi, gj = divmod(int(goal), n)
+        fast = search._search(node, blocked, n, 0.05, int(start), int(goal), gi, gj, False)
+        ref = search._search(node, blocked, n, 0.05, int(start), int(goal), gi, gj, True)
+        assert fast[:2] == ref[:2]
+        cells = [fast[1]]
+        while cells[-1] != start:
+            assert fast[3][cells[-1]] == ref[3][cells[-1]]  # the same predecessor
+            cells.append(int(fast[3][cells[-1]]))
+        assert np.array_equal(fast[2][cells], ref[2][cells])  # the same costs, bit for bit
+
+
+def test_plans_on_different_maps_one_after_another_share_the_graph_yet_match() -> None:
+    # Each search rewrites only the weights it reads: a map's weights must never leak
+    # into the next search on another map.
+    grids = [scanned(seed, fill) for seed, fill in ((6, 0.25), (7, 0.04), (8, 0.12))]
+    fields = [(g.clearance(), g.unknown(), g.window_ne) for g in grids]
+    rng = np.random.default_rng(9)
+    for _ in range(12):
+        start = (float(rng.uniform(-2.0, 8.0)), float(rng.uniform(-5.0, 5.0)))
+        goal = (float(rng.uniform(-2.0, 8.0)), float(rng.uniform(-5.0, 5.0)))
+        for clear, unknown, (n0, e0, _, _) in fields:
+            args = (clear, (n0, e0), 0.05, start, goal, BARN, unknown)
+            assert same(plan(*args), plan(*args, reference=True)), (start, goal)
