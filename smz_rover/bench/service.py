@@ -35,12 +35,25 @@ def _free_udp_port() -> int:
         return port
 
 
+WARMUP_S = 90.0  # the simulator's extra time: driving, and the planner's speed table built
+
+
 async def _measure(
-    rate_hz: float, seconds: float, scenario_file: Path, record: Path | None = None
+    rate_hz: float,
+    seconds: float,
+    scenario_file: Path,
+    record: Path | None = None,
+    planner: dict[str, object] | None = None,
 ) -> dict[str, float]:
     scenario = load_scenario(scenario_file)
     port = _free_udp_port()
     cfg = run_config(scenario, rate_hz, None)
+    if planner is not None:
+        from smz_rover.config import parse_config
+
+        data = cfg.model_dump()
+        data["planner"] = planner
+        cfg = parse_config(data, "bench --planner")
     cfg = cfg.model_copy(
         update={"mavlink": cfg.mavlink.model_copy(update={"endpoint": f"udpin:127.0.0.1:{port}"})}
     )
@@ -69,7 +82,7 @@ async def _measure(
             "--connect",
             f"udpout:127.0.0.1:{port}",
             "--duration",
-            str(seconds + 5),
+            str(seconds + WARMUP_S),
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -77,17 +90,23 @@ async def _measure(
     service = Service(cfg, telemetry=telemetry)
     task = asyncio.create_task(service.run())
     try:
-        # Warm up until driving, then measure a window of `seconds`.
-        deadline = time.monotonic() + 15
-        while service.counters.setpoints < 5 and time.monotonic() < deadline:
+        # Warm up until driving (and planning), then measure a window of `seconds`.
+        deadline = time.monotonic() + WARMUP_S - 5.0
+        while time.monotonic() < deadline and (
+            service.counters.setpoints < 5
+            or (service.planning is not None and service.planning.plans < 1)
+        ):
             await asyncio.sleep(0.05)
         service.loop_stats.intervals_s.clear()
         service.loop_stats.latency_s.clear()
+        plans0 = service.planning.plans if service.planning is not None else 0
         cpu0 = resource.getrusage(resource.RUSAGE_SELF)
         wall0 = time.monotonic()
         await asyncio.sleep(seconds)
         cpu1 = resource.getrusage(resource.RUSAGE_SELF)
         wall = time.monotonic() - wall0
+        plans = (service.planning.plans if service.planning is not None else 0) - plans0
+        replan_ms = np.array(service.planning.search_s if service.planning else []) * 1e3
     finally:
         service.request_stop()
         await task
@@ -107,6 +126,9 @@ async def _measure(
         "cpu_percent": 100.0 * cpu / wall,
         "late_ticks": float(service.counters.late_ticks),
         "deadline_ticks": float(service.counters.deadline_ticks),
+        "plans_hz": plans / wall,
+        "replan_median_ms": float(np.median(replan_ms)) if replan_ms.size else float("nan"),
+        "replan_p99_ms": float(np.percentile(replan_ms, 99)) if replan_ms.size else float("nan"),
     }
 
 
@@ -121,24 +143,43 @@ def main(argv: list[str] | None = None) -> int:
         metavar="DIR",
         help="record .tlog and .mcap into DIR while measuring (recording's cost on the tick)",
     )
+    parser.add_argument(
+        "--planner",
+        type=Path,
+        metavar="CONFIG",
+        help="turn the planner on with CONFIG's planner block (e.g. sitl/barn-planner.yaml)",
+    )
     args = parser.parse_args(argv)
+    planner = None
+    if args.planner is not None:
+        import yaml
+
+        with open(args.planner, encoding="utf-8") as fh:
+            planner = yaml.safe_load(fh)["planner"]
     print(
         f"service vs simulator (separate process, UDP loopback), {args.seconds:.0f} s per rate, "
         f"recording {'.tlog + .mcap to ' + str(args.record) if args.record else 'off'}, "
         f"{platform.python_implementation()} {platform.python_version()}, "
-        f"{os.cpu_count()} CPUs, {platform.machine()}"
+        f"{os.cpu_count()} CPUs, {platform.machine()}, "
+        f"planner {'on (' + str(args.planner) + ')' if planner is not None else 'off'}"
     )
     print(
         f"{'rate':>6} {'ticks':>6} {'lat p50':>8} {'lat p99':>8} {'jit p99':>8} "
         f"{'jit max':>8} {'CPU %':>6} {'late':>5} {'deadl.':>6}"
     )
     for rate in args.rates:
-        r = asyncio.run(_measure(rate, args.seconds, args.scenario, args.record))
+        r = asyncio.run(_measure(rate, args.seconds, args.scenario, args.record, planner))
         print(
             f"{r['rate_hz']:>4.0f}Hz {r['ticks']:>6.0f} {r['latency_median_ms']:>6.3f}ms "
             f"{r['latency_p99_ms']:>6.3f}ms {r['jitter_p99_ms']:>6.3f}ms "
             f"{r['jitter_max_ms']:>6.2f}ms "
             f"{r['cpu_percent']:>6.2f} {r['late_ticks']:>5.0f} {r['deadline_ticks']:>6.0f}"
         )
+        if planner is not None:
+            print(
+                f"       planner: {r['plans_hz']:.2f} re-plans/s, re-plan (search_s) median "
+                f"{r['replan_median_ms']:.1f} ms p99 {r['replan_p99_ms']:.1f} ms"
+            )
     print("goals: latency p99 <= 2 ms, jitter p99 <= 2 ms, CPU <= 5 % of one core at 20 Hz")
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0

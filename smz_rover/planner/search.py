@@ -190,10 +190,13 @@ def plan(
     span = params.prefer_m - params.block_m
     pen = np.clip((params.prefer_m - flat) / span, 0.0, 1.0) ** 2
     node = 1.0 + params.gain * pen
+    unseen = None
     if unknown is not None and params.unknown_cost > 0.0:
-        node += params.unknown_cost * coarse_any(np.asarray(unknown, dtype=bool), k).ravel()
+        unseen = coarse_any(np.asarray(unknown, dtype=bool), k).ravel()
+        node += params.unknown_cost * unseen
     node[blocked] = np.inf  # an edge into or out of a forbidden cell costs inf: no edge
-    status, target, dist, pred = _search(node, blocked, n, res, start, goal, gi, gj, reference)
+    cost = _Lower(n, res, params.unknown_cost, unseen)
+    status, target, dist, pred = _search(node, blocked, cost, start, goal, gi, gj, reference)
     nodes = [target]
     while nodes[-1] != start:
         nodes.append(int(pred[nodes[-1]]))
@@ -312,8 +315,7 @@ def _graph(n: int) -> _Graph:
 def _search(
     node: FloatArray,
     blocked: BoolArray,
-    n: int,
-    res: float,
+    lower: _Lower,
     start: int,
     goal: int,
     gi: int,
@@ -325,6 +327,7 @@ def _search(
     whole window (``reference``), found by a bounded search (``_bounded``) to the goal
     or, when connected components show the goal unreachable, to the reachable cell
     nearest it."""
+    n, res = lower.n, lower.res
     if reference or start == goal:
         dist, pred = _reference(node, n, res, start)
         if start == goal:
@@ -336,7 +339,7 @@ def _search(
     labels, _ = ndimage.label(free, structure=np.ones((3, 3), dtype=bool))
     flat = labels.ravel()
     if flat[goal] == flat[start] and not blocked[goal]:
-        return ("ok", goal, *_bounded(_graph(n), node, n, res, start, goal))
+        return ("ok", goal, *_bounded(_graph(n), node, lower, start, goal))
     reach = np.flatnonzero(flat == flat[start])
     ri, rj = np.divmod(reach, n)
     far = np.hypot(ri - gi, rj - gj)
@@ -346,7 +349,7 @@ def _search(
         return (*_nearest(blocked, n, gi, gj, dist, reach), dist, pred)
     status: Status = "goal_blocked" if blocked[goal] else "enclosed"
     target = int(nearest[0])
-    return (status, target, *_bounded(_graph(n), node, n, res, start, target))
+    return (status, target, *_bounded(_graph(n), node, lower, start, target))
 
 
 def _nearest(
@@ -360,19 +363,52 @@ def _nearest(
     return status, int(reach[np.lexsort((dist[reach], far))[0]])
 
 
+class _Lower:
+    """Lower bounds of route costs on the n x n search grid. Every edge costs at least
+    its length x res (node costs are >= 1), and ``unknown_cost`` more per length on
+    unknown cells, half of it on an edge from a seen cell into one: a route from p to q
+    costs at least, in cells x res, octile(p, q) (the shortest 8-connected length) plus
+    unknown_cost x (min(octile(p, q), the octile distance from q to the nearest seen
+    cell) - 1), the length it must run on unknown cells to reach q, less the half edge
+    (at most a cell) that enters them (the same from p's side)."""
+
+    def __init__(self, n: int, res: float, unknown_cost: float, unseen: FloatArray | None) -> None:
+        self.n, self.res = n, res
+        self.unknown_cost = unknown_cost if unseen is not None else 0.0
+        self.seen = None if unseen is None else np.flatnonzero(unseen < 0.5)
+
+    def to_seen(self, cell: int) -> float:
+        """The octile distance (cells) from ``cell`` to the nearest seen cell."""
+        if self.seen is None or self.seen.size == 0:
+            return math.inf
+        i, j = divmod(cell, self.n)
+        si, sj = np.divmod(self.seen, self.n)
+        return float(_octile(np.abs(si - i), np.abs(sj - j)).min())
+
+    def between(self, a: Any, b: Any, seen_m: float) -> Any:
+        """Lower bound, cells x res, of a route over offsets (a, b) to a cell whose
+        nearest seen cell is ``seen_m`` cells away (an end of the route)."""
+        o = _octile(a, b)
+        if self.unknown_cost > 0.0:
+            o = o + self.unknown_cost * np.maximum(np.minimum(o, seen_m) - 1.0, 0.0)
+        return o * self.res
+
+
 def _bounded(
-    graph: _Graph, node: FloatArray, n: int, res: float, start: int, target: int
+    graph: _Graph, node: FloatArray, lower: _Lower, start: int, target: int
 ) -> tuple[FloatArray, IntArray]:
     """Dijkstra from ``start`` to a reachable ``target`` over the cells that can lie on
     a route of cost at most a bound B, tried at a few multiples of the target's lower
-    bound and then over the whole window. A cell v can when octile(start, v) +
-    octile(v, target), in cells x res, is at most B: every edge costs at least its
-    length x res (node costs are >= 1). If the target's distance comes out at most
-    B, every optimal route lies within the set (each of its cells has that sum at most
-    the optimal cost), so the route's cells and distances are the whole window's."""
+    bound and then over the whole window. A cell v can when its lower bounds from the
+    start and to the target (``_Lower``) sum to at most B. If the target's distance
+    comes out at most B, every optimal route lies within the set (each of its cells has
+    that sum at most the optimal cost), so the route's cells and distances are the
+    whole window's."""
+    n, res = lower.n, lower.res
     si, sj = divmod(start, n)
     ti, tj = divmod(target, n)
-    low = _octile(abs(si - ti), abs(sj - tj)) * res
+    seen_s, seen_t = lower.to_seen(start), lower.to_seen(target)
+    low = float(lower.between(abs(si - ti), abs(sj - tj), max(seen_s, seen_t)))
     first, step, cap = _BOUND_RATIOS
     ratio = max(graph.ratio * first, 1.0)
     grid_node = node.reshape(n, n)
@@ -387,9 +423,9 @@ def _bounded(
         j1 = min(math.floor((sj + tj + span) / 2), n - 1)
         ii = np.arange(i0, i1 + 1)[:, None]
         jj = np.arange(j0, j1 + 1)[None, :]
-        sum_lb = (
-            _octile(np.abs(ii - si), np.abs(jj - sj)) + _octile(np.abs(ii - ti), np.abs(jj - tj))
-        ) * res
+        sum_lb = lower.between(np.abs(ii - si), np.abs(jj - sj), seen_s) + lower.between(
+            np.abs(ii - ti), np.abs(jj - tj), seen_t
+        )
         masked = np.full((n, n), np.inf)
         box = masked[i0 : i1 + 1, j0 : j1 + 1]
         inside = sum_lb <= limit

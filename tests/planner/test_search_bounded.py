@@ -84,15 +84,18 @@ def test_the_route_cells_and_their_costs_are_the_whole_window_searchs() -> None:
     grid = scanned(4, 0.12)
     c = grid.clearance().ravel()
     n = grid.size
+    unseen = grid.unknown().ravel().astype(np.float64)
     node = 1.0 + BARN.gain * np.clip((BARN.prefer_m - c) / 0.266, 0.0, 1.0) ** 2
+    node += BARN.unknown_cost * unseen
     blocked = c < BARN.forbid_m
     node[blocked] = np.inf
     free = np.flatnonzero(~blocked)
+    lower = search._Lower(n, 0.05, BARN.unknown_cost, unseen)
     rng = np.random.default_rng(5)
     for start, goal in rng.choice(free, size=(40, 2)):
         gi, gj = divmod(int(goal), n)
-        fast = search._search(node, blocked, n, 0.05, int(start), int(goal), gi, gj, False)
-        ref = search._search(node, blocked, n, 0.05, int(start), int(goal), gi, gj, True)
+        fast = search._search(node, blocked, lower, int(start), int(goal), gi, gj, False)
+        ref = search._search(node, blocked, lower, int(start), int(goal), gi, gj, True)
         assert fast[:2] == ref[:2]
         cells = [fast[1]]
         while cells[-1] != start:
