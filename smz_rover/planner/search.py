@@ -237,7 +237,7 @@ class _Graph:
     and size: each cell has its eight edges in ``_MOVES`` order (the reference's order),
     a move off the grid leading to an extra cell N = n^2 at an infinite cost (under a
     finite limit scipy never queues it), so that the weights are whole-array slices.
-    Each search writes the weights of the edges out of the rows it lets Dijkstra scan;
+    Each search writes the weights of the edges out of the box it lets Dijkstra scan;
     the others keep stale values, which it never reads (their cells are never reached)."""
 
     def __init__(self, n: int) -> None:
@@ -259,14 +259,16 @@ class _Graph:
         # (consecutive re-plans are alike). It only sets how fast a search is.
         self.ratio = _BOUND_RATIOS[0]
 
-    def fill(self, res: float, node: FloatArray, rows: tuple[int, int]) -> None:
+    def fill(self, res: float, node: FloatArray, box: tuple[int, int, int, int]) -> None:
         """Weights, for the (n, n) node costs ``node``, of the edges out of the cells of
-        rows ``rows[0]`` to ``rows[1]``: length x res / 2 x (sum of the end cells' costs),
-        bit for bit the reference's."""
+        rows ``box[0]`` to ``box[1]`` and columns ``box[2]`` to ``box[3]``: length x res
+        / 2 x (sum of the end cells' costs), bit for bit the reference's."""
+        i0, i1, j0, j1 = box
         for m, (di, dj) in enumerate(_MOVES):
             r, c = _valid(self.n, di, dj)
-            r = slice(max(r.start, rows[0]), min(r.stop, rows[1] + 1))
-            if r.start >= r.stop:
+            r = slice(max(r.start, i0), min(r.stop, i1 + 1))
+            c = slice(max(c.start, j0), min(c.stop, j1 + 1))
+            if r.start >= r.stop or c.start >= c.stop:
                 continue
             half = math.hypot(di, dj) * (0.5 * res)
             self.data[r, c, m] = half * (
@@ -386,10 +388,10 @@ class _Lower:
         return float(_octile(np.abs(si - i), np.abs(sj - j)).min())
 
     def between(self, a: Any, b: Any, seen_m: float) -> Any:
-        """Lower bound, cells x res, of a route over offsets (a, b) to a cell whose
-        nearest seen cell is ``seen_m`` cells away (an end of the route)."""
-        o = _octile(a, b)
-        if self.unknown_cost > 0.0:
+        """Lower bound, cells x res, of a route over offsets (a, b) (integers in [0, n))
+        to a cell whose nearest seen cell is ``seen_m`` cells away (an end of the route)."""
+        o = _octiles(self.n)[a, b]
+        if self.unknown_cost > 0.0 and seen_m > 1.0:
             o = o + self.unknown_cost * np.maximum(np.minimum(o, seen_m) - 1.0, 0.0)
         return o * self.res
 
@@ -430,7 +432,7 @@ def _bounded(
         box = masked[i0 : i1 + 1, j0 : j1 + 1]
         inside = sum_lb <= limit
         box[inside] = grid_node[i0 : i1 + 1, j0 : j1 + 1][inside]
-        graph.fill(res, masked, (i0, i1))
+        graph.fill(res, masked, (i0, i1, j0, j1))
         dist, pred = graph.dijkstra(start, limit)
         if dist[target] <= bound:
             graph.ratio = float(dist[target]) / low if low > 0.0 else graph.ratio
@@ -438,10 +440,17 @@ def _bounded(
         if ratio >= cap:
             break
         ratio = min(ratio * step, cap)
-    graph.fill(res, grid_node, (0, n - 1))
+    graph.fill(res, grid_node, (0, n - 1, 0, n - 1))
     dist, pred = graph.dijkstra(start, _LIMIT)
     graph.ratio = float(dist[target]) / low if low > 0.0 else graph.ratio
     return dist, pred
+
+
+@functools.lru_cache(maxsize=4)
+def _octiles(n: int) -> FloatArray:
+    """``_octile`` of every offset (a, b) in [0, n)^2, as a table."""
+    i = np.arange(n)
+    return np.asarray(_octile(i[:, None], i[None, :]), dtype=np.float64)
 
 
 def _octile(a: Any, b: Any) -> Any:
