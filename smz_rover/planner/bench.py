@@ -169,6 +169,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="also re-plan with the whole-window search and count the re-plans that differ",
     )
+    ap.add_argument(
+        "--reference",
+        action="store_true",
+        help="time the whole-window search instead (the search before the bounded one)",
+    )
     args = ap.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     if args.worlds:
@@ -187,8 +192,9 @@ def main(argv: list[str] | None = None) -> int:
         search_m = k * pc.resolution_m
         kcfg = cfg.model_copy(update={"planner": replace(pc, search_resolution_m=search_m)})
         planners = [Replanner(kcfg, table) for _ in range(2 if args.check else 1)]
+        planners[0].reference = args.reference
         if args.check:
-            planners[1].reference = True
+            planners[1].reference = not args.reference
         times: dict[str, list[float]] = {
             n: []
             for n in ("insert", "clearance", "search", "profile", "views", "re-plan", "re-plan CPU")

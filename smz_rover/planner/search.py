@@ -223,12 +223,9 @@ def plan(
 
 
 _SLACK = 1e-9  # relative: a bound keeps every cell within rounding of an optimal route
-_BOUND_RATIOS = (
-    1.1,
-    1.6,
-    8.0,
-)  # the first bound over the last cost ratio, the next's factor, the cap
-_BOUND_TRIES = 3  # bounded searches before the whole window
+# The bound: the last search's cost over its lower bound, x 1.2; beyond 4 the set is
+# most of the window, which is then searched whole at once.
+_BOUND_MARGIN, _BOUND_MAX = 1.2, 4.0
 _LIMIT = float(np.finfo(np.float64).max)  # finite: scipy then never queues an inf edge
 
 
@@ -257,7 +254,7 @@ class _Graph:
         self.data = self.matrix.data[:count].reshape(n, n, len(_MOVES))
         # The last bounded search's cost over its lower bound: where the next starts
         # (consecutive re-plans are alike). It only sets how fast a search is.
-        self.ratio = _BOUND_RATIOS[0]
+        self.ratio = 1.0
 
     def fill(self, res: float, node: FloatArray, box: tuple[int, int, int, int]) -> None:
         """Weights, for the (n, n) node costs ``node``, of the edges out of the cells of
@@ -400,8 +397,9 @@ def _bounded(
     graph: _Graph, node: FloatArray, lower: _Lower, start: int, target: int
 ) -> tuple[FloatArray, IntArray]:
     """Dijkstra from ``start`` to a reachable ``target`` over the cells that can lie on
-    a route of cost at most a bound B, tried at a few multiples of the target's lower
-    bound and then over the whole window. A cell v can when its lower bounds from the
+    a route of cost at most a bound B (the target's lower bound times the last search's
+    ratio of cost to lower bound, with a margin), and over the whole window if that
+    fails. A cell v can when its lower bounds from the
     start and to the target (``_Lower``) sum to at most B. If the target's distance
     comes out at most B, every optimal route lies within the set (each of its cells has
     that sum at most the optimal cost), so the route's cells and distances are the
@@ -411,10 +409,9 @@ def _bounded(
     ti, tj = divmod(target, n)
     seen_s, seen_t = lower.to_seen(start), lower.to_seen(target)
     low = float(lower.between(abs(si - ti), abs(sj - tj), max(seen_s, seen_t)))
-    first, step, cap = _BOUND_RATIOS
-    ratio = max(graph.ratio * first, 1.0)
+    ratio = max(graph.ratio * _BOUND_MARGIN, 1.0)
     grid_node = node.reshape(n, n)
-    for _ in range(_BOUND_TRIES if ratio <= cap else 0):
+    if ratio <= _BOUND_MAX:
         bound = low * ratio
         limit = bound * (1.0 + _SLACK)
         span = limit / res + 1.0
@@ -437,9 +434,6 @@ def _bounded(
         if dist[target] <= bound:
             graph.ratio = float(dist[target]) / low if low > 0.0 else graph.ratio
             return dist, pred
-        if ratio >= cap:
-            break
-        ratio = min(ratio * step, cap)
     graph.fill(res, grid_node, (0, n - 1, 0, n - 1))
     dist, pred = graph.dijkstra(start, _LIMIT)
     graph.ratio = float(dist[target]) / low if low > 0.0 else graph.ratio
