@@ -8,9 +8,10 @@ step along its plan. One re-plan is everything the worker does: the scan into th
 (insert), the clearance field (EDT), the search and its straightening, the speed
 profile and the occupied cells for views. Prints median, p99 and max (ms) of each
 stage (wall time) and of the whole re-plan's CPU time (the worker thread's: what the
-re-plan costs, without the waits of a loaded machine), and how the drives ended. ``--check`` re-plans each scan also with the
-whole-window Dijkstra (``plan(reference=True)``) and counts the re-plans whose route
-or speed differs (exit status 1 if any)."""
+re-plan costs, without the waits of a loaded machine), and how the drives ended.
+``--check`` re-plans each scan also with the whole-window Dijkstra
+(``plan(reference=True)``) and counts the re-plans whose route or speed differs (exit
+status 1 if any); ``--reference`` times that search instead."""
 
 from __future__ import annotations
 
