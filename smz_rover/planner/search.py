@@ -327,10 +327,12 @@ def _search(
     or, when connected components show the goal unreachable, to the reachable cell
     nearest it."""
     n, res = lower.n, lower.res
-    if reference or start == goal:
+    if start == goal:  # the route is the start alone, whatever the search
+        dist = np.full(n * n, np.inf)
+        dist[start] = 0.0
+        return "at_goal", goal, dist, np.full(n * n, -9999, dtype=np.int64)
+    if reference:
         dist, pred = _reference(node, n, res, start)
-        if start == goal:
-            return "at_goal", goal, dist, pred
         if math.isfinite(dist[goal]):
             return "ok", goal, dist, pred
         return (*_nearest(blocked, n, gi, gj, dist, np.flatnonzero(np.isfinite(dist))), dist, pred)

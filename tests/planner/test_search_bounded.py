@@ -116,3 +116,11 @@ def test_plans_on_different_maps_one_after_another_share_the_graph_yet_match() -
         for clear, unknown, (n0, e0, _, _) in fields:
             args = (clear, (n0, e0), 0.05, start, goal, BARN, unknown)
             assert same(plan(*args), plan(*args, reference=True)), (start, goal)
+
+
+def test_a_goal_in_the_rovers_cell_is_reached_without_a_search() -> None:
+    grid = scanned(1, 0.04)
+    n0, e0, _, _ = grid.window_ne
+    p = plan(grid.clearance(), (n0, e0), grid.res, (0.51, 0.11), (0.53, 0.12), BARN)
+    assert p.status == "at_goal" and p.reaches_goal
+    assert p.waypoints_ne == ((0.51, 0.11), (0.53, 0.12))
