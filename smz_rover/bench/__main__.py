@@ -12,7 +12,7 @@ BENCHES = {
     "service": "smz_rover.bench.service",
     "fleet": "smz_rover.bench.fleet",
     "fuzz": "smz_rover.bench.fuzz",
-    "planner": "smz_rover.planner.bench",
+    "planner": "smz_rover.bench.planner",
 }
 
 

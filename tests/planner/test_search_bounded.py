@@ -16,8 +16,8 @@ import math
 import numpy as np
 import pytest
 
+from smz_rover.bench.planner import CYLINDER_M, cast, clutter
 from smz_rover.planner import search
-from smz_rover.planner.bench import CYLINDER_M, cast, clutter
 from smz_rover.planner.grid import LocalGrid
 from smz_rover.planner.search import Plan, SearchParams, plan
 
