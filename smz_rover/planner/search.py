@@ -9,9 +9,10 @@ and v of length L costs
 
 so that the path is short where there is room and keeps to the middle of a narrow
 passage. Unknown cells are free (optimistic). The route is then pulled straight where a
-straight leg costs no more (``_pull``). The graph's structure depends only on
-the grid's size and is built once; each search only fills in the weights and runs
-Dijkstra in compiled code.
+straight leg costs no more (``_pull``). Dijkstra runs in compiled code, over the cells
+that can lie on a route within a cost bound (``_bounded``), on a graph built once per
+size whose weights each search partly overwrites; its routes are those of Dijkstra
+over the whole window (``plan(reference=True)``), bit for bit.
 
 No path to the goal (it is enclosed, or itself inside the forbidden band) is a result
 (``Plan.status``), with the path to the reachable cell nearest the goal: the rover
