@@ -23,7 +23,7 @@ from smz_rover.core.guidance import TARGET_NONE, Command
 from smz_rover.mavlink.protocol import mode_name
 from smz_rover.scenario.results import PlanTrace, RunResult, TickRow
 from smz_rover.service.daemon import Service
-from smz_rover.service.planning import Snapshot
+from smz_rover.service.planning import Snapshot, governor_table
 from smz_rover.service.supervisor import Action, Decision
 from smz_rover.sim.autopilot import Autopilot
 from smz_rover.sim.run import run_sim
@@ -111,6 +111,13 @@ async def run_scenario(
     if record_dir is not None:
         cfg, sink = _recording(cfg, record_dir, record_max_bytes)
     period = 1.0 / cfg.guidance.rate_hz
+    # The design and the planner's speed table are closed-loop simulations (seconds of
+    # CPU, cached per process). Computed here, before the lockstep starts, they cannot
+    # hold up its first ticks: a TIMESYNC reply later than the grace moves the service's
+    # start by a tick, and the run's result would depend on the machine's load.
+    cfg.design_report()
+    if cfg.planner.enabled:
+        governor_table(cfg)
     stop = asyncio.Event()
     ready: asyncio.Future[tuple[Autopilot, int]] = asyncio.get_running_loop().create_future()
 
