@@ -2,12 +2,21 @@
 # `extends`, docs/service.md) with this planner block on top; run with
 #   smz-rover scenario batch ../shared/benchmarks/barn --jobs 2 --config sitl/barn-planner.yaml --out OUT
 # Tuning (docs/planner.md): the forbidden band is the footprint alone (clearance_margin_m
-# 0; the safety filter holds B_S = 0.37 m on every step), searched at the map's 5 cm (a
+# 0; the safety filter holds B_S on every step), searched at the map's 5 cm (a
 # 10 cm search takes each block's lowest clearance and closes BARN's 0.75-0.85 m
 # passages), a map that keeps what it saw for 30 s (BARN's cylinders do not move; with
 # 5 s the walls fade and the planner routes through them), and a preferred clearance of
 # 0.6 m (r_S at 1 m/s is 0.55 m).
+#
+# B_S = 0.355 m (footprint 0.334 + 0.021), not barn.yaml's 0.37: 71 of BARN's worlds
+# are only passable through 0.75 m gaps (cylinders 6 lattice pitches apart), whose
+# centre is 0.375 m from the cylinders. The filter takes the messages' centimetre off
+# every reading, so a 0.75 m gap reads at most 0.37 m free on each side: no trajectory
+# through it is certifiable at B_S = 0.37 m, with 5 deg or 1 deg sectors
+# (docs/results/barn-planner.md). 0.355 m leaves a centimetre of lateral error.
 extends: barn.yaml
+guidance:
+  safety_margin_m: 0.355
 planner:
   enabled: true
   clearance_margin_m: 0.0

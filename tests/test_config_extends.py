@@ -17,8 +17,8 @@ from smz_rover.config import ConfigError, load_config, parse_config, read_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# sitl/barn-planner.yaml as it was before it extended sitl/barn.yaml: every block
-# written out (its comments aside).
+# sitl/barn-planner.yaml written out flat: barn.yaml's blocks with its own on top (its
+# B_S and its planner block).
 BARN_PLANNER_FLAT = """
 vehicle:
   wheel_radius_m: 0.098
@@ -33,7 +33,7 @@ guidance:
   k_k: 1.0
   k_delta: 1.0
   k2: 1.0
-  safety_margin_m: 0.37
+  safety_margin_m: 0.355
   link_latency_s: 0.01
   hysteresis_deg: 3
   goal_tolerance_m: 0.5
@@ -73,7 +73,7 @@ def test_barn_planner_is_barn_with_its_planner_block_as_before() -> None:
     cfg = load_config(path)
     assert cfg == parse_config(flat)
     assert cfg.model_dump() == parse_config(flat).model_dump()
-    assert cfg.planner.enabled and cfg.guidance.safety_margin_m == 0.37
+    assert cfg.planner.enabled and cfg.guidance.safety_margin_m == 0.355
 
 
 def test_blocks_are_merged_key_by_key_the_own_file_winning(tmp_path: Path) -> None:
