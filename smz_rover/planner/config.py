@@ -16,6 +16,7 @@
       clearance_gain: 4.0     # penalty weight against length
       fillet_radius_m: 0.2    # the planned path's fillets (core.path.Path)
       release_wound_smz: false  # a new plan releases an SMZ its wind gate alone holds
+      mission_when_clear: false  # the mission leg is the route while nothing seen blocks it
 
 Cross-field rules that need the rest of the config (crawl below the cap, the cap
 within the vehicle's u_max, replan_hz below the guidance rate) are in ``check``.
@@ -50,6 +51,7 @@ class PlannerConfig:
     clearance_gain: float = 4.0
     fillet_radius_m: float = 0.2
     release_wound_smz: bool = False
+    mission_when_clear: bool = False
 
     @property
     def coarsen(self) -> int:
@@ -110,7 +112,7 @@ def parse_planner(data: Any) -> PlannerConfig:
             raise _fail(str(key), data[key], f"unknown field (known: {', '.join(sorted(known))})")
     values: dict[str, Any] = {}
     for key, value in data.items():
-        if key in ("enabled", "release_wound_smz"):
+        if key in ("enabled", "release_wound_smz", "mission_when_clear"):
             if not isinstance(value, bool):
                 raise _fail(key, value, "must be true or false")
             values[key] = value

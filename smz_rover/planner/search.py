@@ -306,6 +306,17 @@ def leg_goal(
     """The planner's goal on the mission path: from abscissa ``s_now`` onwards, the
     path's end if it stays inside the window (inset by ``inset_m``), else the last
     point before it first leaves it. Returns ``[north, east]``."""
+    return leg_goal_s(mission, s_now, window_ne, inset_m, step_m)[1]
+
+
+def leg_goal_s(
+    mission: Path,
+    s_now: float,
+    window_ne: tuple[float, float, float, float],
+    inset_m: float,
+    step_m: float = 0.1,
+) -> tuple[float, tuple[float, float]]:
+    """``leg_goal`` with the goal's abscissa on the mission: ``(s, [north, east])``."""
     n0, e0, n1, e1 = window_ne
     lo = np.array([n0 + inset_m, e0 + inset_m])
     hi = np.array([n1 - inset_m, e1 - inset_m])
@@ -317,7 +328,131 @@ def leg_goal(
     ne = np.array([(p.y, p.x) for p in pts])
     inside = np.all((ne >= lo) & (ne <= hi), axis=1)
     if not inside[0]:
-        return float(ne[0, 0]), float(ne[0, 1])
+        return float(s[0]), (float(ne[0, 0]), float(ne[0, 1]))
     first_out = int(np.argmin(inside)) if not inside.all() else count
     last = ne[first_out - 1]
-    return float(last[0]), float(last[1])
+    return float(s[first_out - 1]), (float(last[0]), float(last[1]))
+
+
+UNSEEN_DETOUR_M = 1.0  # more unknown length than the mission leg: the search's is unseen
+
+
+def mission_leg(
+    mission: Path,
+    s_now: float,
+    s_goal: float,
+    rover_ne: tuple[float, float],
+    clearance: FloatArray,
+    corner_ne: tuple[float, float],
+    resolution_m: float,
+    forbid_m: float,
+    searched: Plan,
+    unknown: BoolArray,
+    join_m: float = 1.0,
+    step_m: float = 0.25,
+) -> Plan | None:
+    """The mission itself as the route instead of the search's (``searched``) when
+    nothing seen is in its way and the search's route leaves it through unseen space.
+
+    The route: from the rover to the mission at ``s_now`` plus the rover's offset from
+    it (a 45 degree join) and at least ``join_m`` on (a shorter first leg turns across
+    the rover's heading), then along the mission to ``s_goal`` (the leg goal). None
+    (keep the search's route) when a sample of it is nearer than ``forbid_m`` to an
+    occupied cell, or when the searched route runs over no more than
+    ``UNSEEN_DETOUR_M`` more metres of unknown cells than it. Unknown space is free to the
+    search, so a passage narrower than the preferred clearance (dearer per metre)
+    loses to a way through a wall's unseen part (corridor-narrow: the rover followed
+    the room's wall round for ever); the planner should leave the mission only for
+    what it has seen."""
+    here = mission.point(s_now)
+    offset = math.hypot(here.y - rover_ne[0], here.x - rover_ne[1])
+    s_join = min(s_now + max(offset, join_m), s_goal)
+    count = max(2, math.ceil(max(s_goal - s_join, 0.0) / step_m) + 1)
+    along = [mission.point(float(v)) for v in np.linspace(s_join, s_goal, count)]
+    pts = _straight(np.array([rover_ne] + [(p.y, p.x) for p in along], dtype=np.float64))
+    if pts.shape[0] < 2:
+        return None
+    s, cl = clearance_along(clearance, corner_ne, resolution_m, pts, resolution_m)
+    if cl.size == 0 or float(cl.min()) < forbid_m:
+        return None
+    unseen_leg = unknown_length(unknown, corner_ne, resolution_m, pts)
+    route = np.asarray(searched.waypoints_ne, dtype=np.float64)
+    if unknown_length(unknown, corner_ne, resolution_m, route) <= unseen_leg + UNSEEN_DETOUR_M:
+        return None
+    goal = (float(pts[-1, 0]), float(pts[-1, 1]))
+    return Plan(
+        status="ok",
+        waypoints_ne=tuple((float(p[0]), float(p[1])) for p in pts),
+        goal_ne=goal,
+        length_m=float(s[-1]),
+        s_m=s,
+        clearance_m=cl,
+    )
+
+
+def unknown_length(
+    unknown: BoolArray, corner_ne: tuple[float, float], resolution_m: float, polyline_ne: FloatArray
+) -> float:
+    """Metres of a polyline over unknown cells of the map (outside the window: unknown)."""
+    pts = np.asarray(polyline_ne, dtype=np.float64).reshape(-1, 2)
+    if pts.shape[0] < 2:
+        return 0.0
+    mask = np.asarray(unknown, dtype=np.float64)
+    pad = np.pad(mask, 1, constant_values=1.0)  # the window's outside reads unknown
+    corner = (corner_ne[0] - resolution_m, corner_ne[1] - resolution_m)
+    s, frac = clearance_along(pad, corner, resolution_m, pts, resolution_m)
+    return float(np.trapezoid(frac, s)) if s.size > 1 else 0.0
+
+
+def clearance_ahead(
+    polyline_ne: FloatArray, s_m: FloatArray, clearance_m: FloatArray, reach_m: float
+) -> FloatArray:
+    """At each sample of a route (arc length ``s_m`` along ``polyline_ne``), the
+    lowest clearance the SMZ sees ahead of it: over the samples within ``reach_m``
+    further on, clearance plus that sample's offset from the straight line along the
+    route's direction here (an obstacle that near the sample is at most that far from
+    the heading line). The SMZ engages on an impact within 2 r_S whose disc of radius
+    r_S the heading meets (SPEC 4.2, (12)): fitting r_S(u) to the clearance where the
+    rover is, the governor drove into a passage narrower than 2 r_S(u) at a speed
+    whose SMZ turned it away at the mouth (corridor-narrow). With ``reach_m`` 2 r_S at
+    the top speed, fitting it to this slows the rover before the mouth; where the
+    route bends away from what it passes, the offset keeps the speed."""
+    s = np.asarray(s_m, dtype=np.float64)
+    c = np.asarray(clearance_m, dtype=np.float64)
+    n = s.size
+    if n < 2:
+        return c.copy()
+    pts = np.asarray(polyline_ne, dtype=np.float64).reshape(-1, 2)
+    seg = np.hypot(*np.diff(pts, axis=0).T) if pts.shape[0] > 1 else np.zeros(0)
+    s_vert = np.concatenate([[0.0], np.cumsum(seg)])
+    p = np.stack([np.interp(s, s_vert, pts[:, 0]), np.interp(s, s_vert, pts[:, 1])], axis=1)
+    d = np.diff(p, axis=0)
+    d = np.vstack([d, d[-1:]])
+    t = d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+    end = np.searchsorted(s, s + reach_m, side="right")
+    out = c.copy()
+    idx = np.arange(n)
+    for k in range(1, int((end - idx).max())):
+        sel = idx + k < end
+        i = idx[sel]
+        rel = p[i + k] - p[i]
+        offset = np.abs(t[i, 0] * rel[:, 1] - t[i, 1] * rel[:, 0])
+        out[i] = np.minimum(out[i], c[i + k] + offset)
+    return out
+
+
+def _straight(pts: FloatArray, tol_m: float = 1e-3) -> FloatArray:
+    """The polyline without repeated points or interior points on a straight line
+    through their neighbours (within ``tol_m``)."""
+    pts = _dedup(pts)
+    if pts.shape[0] < 3:
+        return pts
+    keep = [0]
+    for i in range(1, pts.shape[0] - 1):
+        a, b, c = pts[keep[-1]], pts[i], pts[i + 1]
+        ab, ac = b - a, c - a
+        off = abs(ab[0] * ac[1] - ab[1] * ac[0]) / max(float(np.hypot(*ac)), 1e-12)
+        if off > tol_m:
+            keep.append(i)
+    keep.append(pts.shape[0] - 1)
+    return np.asarray(pts[keep], dtype=np.float64)

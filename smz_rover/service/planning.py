@@ -177,7 +177,7 @@ class Replanner:
 
     def replan(self, mission: Path, scan: ScanInput) -> Snapshot:
         from smz_rover.planner.grid import sector_rows_ne
-        from smz_rover.planner.search import leg_goal, plan
+        from smz_rover.planner.search import clearance_ahead, leg_goal_s, mission_leg, plan
 
         t0 = time.perf_counter()
         grid = self.grid
@@ -189,9 +189,24 @@ class Replanner:
         grid.insert_sectors(sector_rows_ne(scan.sectors))
         clearance = grid.clearance()
         n0, e0, _, _ = grid.window_ne
-        goal = leg_goal(mission, scan.mission_s, grid.window_ne, self.inset_m)
+        s_goal, goal = leg_goal_s(mission, scan.mission_s, grid.window_ne, self.inset_m)
         unknown = grid.unknown() if self.params.unknown_cost > 0.0 else None
         route = plan(clearance, (n0, e0), grid.res, rover_ne, goal, self.params, unknown)
+        leg = None
+        if self.pc.mission_when_clear:
+            leg = mission_leg(
+                mission,
+                scan.mission_s,
+                s_goal,
+                rover_ne,
+                clearance,
+                (n0, e0),
+                grid.res,
+                self.params.forbid_m,
+                route,
+                grid.unknown(),
+            )
+            route = leg if leg is not None else route
         path = route.path(self.pc.fillet_radius_m)
         if path is None and not route.reaches_goal:
             # No route and the rover at the mouth already: a stub towards the goal,
@@ -206,9 +221,16 @@ class Replanner:
             and route.reaches_goal
             and math.hypot(goal[0] - end.y, goal[1] - end.x) <= 1e-6
         )
+        governed = route.clearance_m
+        if leg is not None:
+            # The mission runs straight into passages the search would keep the
+            # preferred clearance from: the speed must fit before their mouth.
+            governed = clearance_ahead(
+                np.asarray(route.waypoints_ne), route.s_m, governed, 2.0 * self.table.r_s_m[-1]
+            )
         profile = speed_profile(
             route.s_m,
-            route.clearance_m,
+            governed,
             self.table,
             self.cap,
             self.crawl,
