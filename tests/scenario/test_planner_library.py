@@ -26,20 +26,20 @@ def test_u_trap_with_the_planner_is_reached_sooner_and_keeps_b_s() -> None:
     assert on.min_clearance_m >= on_cfg.guidance.safety_margin_m
 
 
-def test_corridor_narrow_is_reached_with_unknown_space_dearer_and_keeps_b_s() -> None:
+def test_corridor_narrow_is_reached_on_the_mission_when_nothing_seen_blocks_it() -> None:
     # The only door to the goal is a corridor narrower than 2 r_S at the design speed:
     # the pure SMZ turns away at its mouth (the library expects a stop or a timeout).
-    # With sitl/planner.yaml the planner takes the unseen space round the room for
-    # cheaper than the narrow corridor and the SMZ's wind gate keeps the rover on the
-    # room's wall: a timeout. With unknown space dearer (planner.unknown_cost) and the
-    # wound SMZ released at each plan (planner.release_wound_smz) the governor drives
-    # the corridor at the speed whose r_S fits. Neither is in sitl/planner.yaml: with
-    # them the traps are slower than without the planner, and moving-crossing collided
-    # (docs/planner.md).
+    # With sitl/planner.yaml alone the search prices the unseen end of the corridor's
+    # wall cheaper than the corridor (clearance under the preferred one) and the rover
+    # follows the room's outside wall round for ever: a timeout. With
+    # planner.mission_when_clear the mission is the route (nothing seen blocks it), its
+    # speed fitted to the clearance 2 r_S ahead; planner.release_wound_smz lets go of an
+    # SMZ engaged at the mouth whose wind gate alone holds it. Not in sitl/planner.yaml:
+    # with release_wound_smz, moving-crossing collides (docs/planner.md).
     scenario = load_scenario(REPO / "sitl" / "scenarios" / "corridor-narrow.yaml")
     base = load_config(REPO / "sitl" / "planner.yaml")
-    assert base.planner.unknown_cost == 0.0 and not base.planner.release_wound_smz
-    planner = replace(base.planner, unknown_cost=0.5, release_wound_smz=True)
+    assert not base.planner.mission_when_clear and not base.planner.release_wound_smz
+    planner = replace(base.planner, mission_when_clear=True, release_wound_smz=True)
     on_cfg = base.model_copy(update={"planner": planner})
     on = asyncio.run(run_scenario(scenario, base_config=on_cfg))
     assert on.outcome == "reached"
