@@ -5,7 +5,9 @@
 # governor drive at it in open ground. Unknown cells cost no more than seen free ones
 # (unknown_cost 0): with 0.5, corridor-narrow is reached (the planner otherwise takes
 # the unseen space round the room for cheaper than the narrow corridor) but u-trap,
-# g-trap and dead-end are slower than without the planner; with 2 they time out. In
+# g-trap and dead-end are slower than without the planner; with 2 they time out. With
+# mission_when_clear and release_wound_smz it is reached and the traps keep their
+# times, but moving-crossing collides (docs/planner.md, Limits): neither is on. In
 # lockstep the planner runs inline, at replan_hz of simulation time; a 30 m window is
 # too slow for 5 Hz in real time on this machine.
 planner:
