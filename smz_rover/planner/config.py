@@ -16,6 +16,7 @@
       clearance_gain: 4.0     # penalty weight against length
       fillet_radius_m: 0.2    # the planned path's fillets (core.path.Path)
       release_wound_smz: false  # a new plan releases an SMZ its wind gate alone holds
+      release_hold_s: 0.0     # ... nor this long after a moving object was tracked
       mission_when_clear: false  # the mission leg is the route while nothing seen blocks it
 
 Cross-field rules that need the rest of the config (crawl below the cap, the cap
@@ -51,6 +52,7 @@ class PlannerConfig:
     clearance_gain: float = 4.0
     fillet_radius_m: float = 0.2
     release_wound_smz: bool = False
+    release_hold_s: float = 0.0
     mission_when_clear: bool = False
 
     @property
@@ -78,6 +80,7 @@ _RANGES: dict[str, tuple[float | None, float | None, bool]] = {
     "preferred_clearance_m": (0.0, None, False),
     "clearance_gain": (0.0, None, True),
     "fillet_radius_m": (0.0, None, False),
+    "release_hold_s": (0.0, None, True),
 }
 MAX_CELLS = 1000  # per side: a 1000 x 1000 map is 4 MB and a second per search
 

@@ -91,6 +91,7 @@ class GuidanceController:
             PLAN_STALE_PERIODS / cfg.planner.replan_hz if planner is not None else 0.0
         )
         self._offered_t = -math.inf
+        self.moving_seen_t = -math.inf  # a moving object last tracked (at a new plan)
 
     def set_path(self, path: Path) -> None:
         self.path = path
@@ -278,8 +279,15 @@ class GuidanceController:
                 s = snap.path.closest_s(pose.x, pose.y)
                 smz, found, last = self.gstate.smz, self.gstate.tracks.found, self.last_command
                 moving = smz.c_moving or smz.c_rover or (found is not None and found.size > 0)
+                if moving:
+                    self.moving_seen_t = now
+                # Nor within planner.release_hold_s of one: the map holds its cells for
+                # decay_s, so the plan routes round where it was (moving-crossing:
+                # released 5 s after, the rover ran ahead of the pillar into it).
+                recent = now - self.moving_seen_t < self.cfg.planner.release_hold_s
                 held = last is not None and wound(smz.psi_oa_u, last.psi_pf)
-                if self.cfg.planner.release_wound_smz and smz.engaged and held and not moving:
+                release = self.cfg.planner.release_wound_smz and not (moving or recent)
+                if release and smz.engaged and held:
                     smz = SmzState()
                 self.gstate = replace(self.gstate, s=s, reached=False, smz=smz)
         u, r_s = snap.governed(self.gstate.s if self.gstate is not None else 0.0)

@@ -227,9 +227,24 @@ def test_a_new_plan_releases_an_smz_held_by_its_wind_gate_alone() -> None:
         assert (out.cmd.target == "path") is release
 
 
-def _wound_smz_after_a_new_plan(release: bool) -> Any:
+def test_no_release_within_the_hold_after_a_moving_object() -> None:
+    # moving-crossing with the release: 5 s after the tracker last counted the pillar
+    # as moving the SMZ was released, the plan (round where the pillar had been, ahead
+    # of its motion) led the rover into it. planner.release_hold_s keeps the SMZ.
+    held = _wound_smz_after_a_new_plan(True, hold_s=5.0, moving_seen_t=-2.0)
+    assert held.cmd is not None and held.cmd.sigma_oa  # 3.2 s after: kept
+    late = _wound_smz_after_a_new_plan(True, hold_s=5.0, moving_seen_t=-4.0)
+    assert late.cmd is not None and not late.cmd.sigma_oa  # 5.2 s after: released
+
+
+def _wound_smz_after_a_new_plan(
+    release: bool, hold_s: float = 0.0, moving_seen_t: float = -math.inf
+) -> Any:
     worker = PlanningWorker(
-        _cfg({"release_wound_smz": release}), LOG, inline=True, table_source=lambda: TABLE
+        _cfg({"release_wound_smz": release, "release_hold_s": hold_s}),
+        LOG,
+        inline=True,
+        table_source=lambda: TABLE,
     )
     worker.start()
     ctl, pose, ranges = _controller(worker)
@@ -254,6 +269,7 @@ def _wound_smz_after_a_new_plan(release: bool) -> Any:
         psi_oa_u=math.pi,
     )
     ctl.gstate = replace(ctl.gstate, smz=wound)
+    ctl.moving_seen_t = moving_seen_t
     _feed_pose(pose, 1.2, 0.0, 0.0, math.pi / 2)
     _scan(ranges, 1.2, wall)
     out = ctl.drive(1.2, params, 0.0, None)
