@@ -4,7 +4,6 @@ in lockstep, simulator and service, the planner inline at its rate of simulation
 from __future__ import annotations
 
 import asyncio
-from dataclasses import replace
 from pathlib import Path
 
 from smz_rover.config import load_config
@@ -29,18 +28,15 @@ def test_u_trap_with_the_planner_is_reached_sooner_and_keeps_b_s() -> None:
 def test_corridor_narrow_is_reached_on_the_mission_when_nothing_seen_blocks_it() -> None:
     # The only door to the goal is a corridor narrower than 2 r_S at the design speed:
     # the pure SMZ turns away at its mouth (the library expects a stop or a timeout).
-    # With sitl/planner.yaml alone the search prices the unseen end of the corridor's
-    # wall cheaper than the corridor (clearance under the preferred one) and the rover
-    # follows the room's outside wall round for ever: a timeout. With
-    # planner.mission_when_clear the mission is the route (nothing seen blocks it), its
-    # speed fitted to the clearance 2 r_S ahead; planner.release_wound_smz lets go of an
-    # SMZ engaged at the mouth whose wind gate alone holds it. Not in sitl/planner.yaml:
-    # with release_wound_smz, moving-crossing collides (docs/planner.md).
+    # Without planner.mission_when_clear the search prices the unseen end of the
+    # corridor's wall cheaper than the corridor (clearance under the preferred one) and
+    # the rover follows the room's outside wall round for ever: a timeout. With it the
+    # mission is the route (nothing seen blocks it), its speed fitted to the clearance
+    # 2 r_S ahead; planner.release_wound_smz lets go of an SMZ engaged at the mouth
+    # whose wind gate alone holds it (without it, a timeout too).
     scenario = load_scenario(REPO / "sitl" / "scenarios" / "corridor-narrow.yaml")
-    base = load_config(REPO / "sitl" / "planner.yaml")
-    assert not base.planner.mission_when_clear and not base.planner.release_wound_smz
-    planner = replace(base.planner, mission_when_clear=True, release_wound_smz=True)
-    on_cfg = base.model_copy(update={"planner": planner})
+    on_cfg = load_config(REPO / "sitl" / "planner.yaml")
+    assert on_cfg.planner.mission_when_clear and on_cfg.planner.release_wound_smz
     on = asyncio.run(run_scenario(scenario, base_config=on_cfg))
     assert on.outcome == "reached"
     assert on.min_clearance_m >= on_cfg.guidance.safety_margin_m
