@@ -2,7 +2,8 @@
 
 Prints, for each guidance rate: pose-to-setpoint latency (arrival of the pose a tick
 uses to the setpoint leaving the socket) median and p99, loop jitter p99
-(|tick interval - T|), and the service's CPU use in % of one core.
+(|tick interval - T|), and the service's CPU use in % of one core (with the planner's
+process, ``planner.worker: process``, counted in).
 """
 
 from __future__ import annotations
@@ -33,6 +34,18 @@ def _free_udp_port() -> int:
         s.bind(("127.0.0.1", 0))
         port: int = s.getsockname()[1]
         return port
+
+
+def _process_cpu_s(pid: int | None) -> float:
+    """User + system CPU seconds of process ``pid`` so far (Linux /proc; 0 without)."""
+    if pid is None:
+        return 0.0
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 WARMUP_S = 90.0  # the simulator's extra time: driving, and the planner's speed table built
@@ -100,11 +113,17 @@ async def _measure(
         service.loop_stats.intervals_s.clear()
         service.loop_stats.latency_s.clear()
         plans0 = service.planning.plans if service.planning is not None else 0
+        child = service.planning.child_pid if service.planning is not None else None
         cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+        child0 = _process_cpu_s(child)
         wall0 = time.monotonic()
         await asyncio.sleep(seconds)
         cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+        child1 = _process_cpu_s(child)
         wall = time.monotonic() - wall0
+        if service.planning is not None and service.planning.child_pid != child:
+            raise RuntimeError("bench: the planner's process changed while measuring")
+        transfers = np.array(service.planning.transfers if service.planning else [])
         plans = (service.planning.plans if service.planning is not None else 0) - plans0
         replan_ms = np.array(service.planning.search_s if service.planning else []) * 1e3
     finally:
@@ -112,7 +131,7 @@ async def _measure(
         await task
         sim.terminate()
         sim.wait(timeout=5)
-    cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+    cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime) + child1 - child0
     lat = np.array(service.loop_stats.latency_s) * 1e3
     intervals = np.array(service.loop_stats.intervals_s)
     jitter = np.abs(intervals - 1.0 / rate_hz) * 1e3
@@ -124,6 +143,11 @@ async def _measure(
         "jitter_p99_ms": float(np.percentile(jitter, 99)) if jitter.size else float("nan"),
         "jitter_max_ms": float(jitter.max()) if jitter.size else float("nan"),
         "cpu_percent": 100.0 * cpu / wall,
+        "child_cpu_percent": 100.0 * (child1 - child0) / wall,
+        "snapshot_kb": float(np.median(transfers[:, 0])) / 1e3 if transfers.size else 0.0,
+        "unpickle_p99_ms": float(np.percentile(transfers[:, 1], 99)) * 1e3
+        if transfers.size
+        else 0.0,
         "late_ticks": float(service.counters.late_ticks),
         "deadline_ticks": float(service.counters.deadline_ticks),
         "plans_hz": plans / wall,
@@ -149,6 +173,11 @@ def main(argv: list[str] | None = None) -> int:
         metavar="CONFIG",
         help="turn the planner on with CONFIG's planner block (e.g. sitl/barn-planner.yaml)",
     )
+    parser.add_argument(
+        "--worker",
+        choices=("process", "thread"),
+        help="with --planner: planner.worker (default: CONFIG's, else process)",
+    )
     args = parser.parse_args(argv)
     planner = None
     if args.planner is not None:
@@ -156,12 +185,15 @@ def main(argv: list[str] | None = None) -> int:
 
         with open(args.planner, encoding="utf-8") as fh:
             planner = yaml.safe_load(fh)["planner"]
+        if args.worker is not None:
+            planner["worker"] = args.worker
     print(
         f"service vs simulator (separate process, UDP loopback), {args.seconds:.0f} s per rate, "
         f"recording {'.tlog + .mcap to ' + str(args.record) if args.record else 'off'}, "
         f"{platform.python_implementation()} {platform.python_version()}, "
         f"{os.cpu_count()} CPUs, {platform.machine()}, "
         f"planner {'on (' + str(args.planner) + ')' if planner is not None else 'off'}"
+        f"{', worker ' + str(planner.get('worker', 'process')) if planner is not None else ''}"
     )
     print(
         f"{'rate':>6} {'ticks':>6} {'lat p50':>8} {'lat p99':>8} {'jit p99':>8} "
@@ -178,7 +210,9 @@ def main(argv: list[str] | None = None) -> int:
         if planner is not None:
             print(
                 f"       planner: {r['plans_hz']:.2f} re-plans/s, re-plan (search_s) median "
-                f"{r['replan_median_ms']:.1f} ms p99 {r['replan_p99_ms']:.1f} ms"
+                f"{r['replan_median_ms']:.1f} ms p99 {r['replan_p99_ms']:.1f} ms; its process "
+                f"{r['child_cpu_percent']:.2f} % CPU (in CPU %), snapshot {r['snapshot_kb']:.1f} "
+                f"kB, unpickled in {r['unpickle_p99_ms']:.2f} ms p99"
             )
     print("goals: latency p99 <= 2 ms, jitter p99 <= 2 ms, CPU <= 5 % of one core at 20 Hz")
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")

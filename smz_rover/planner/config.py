@@ -16,6 +16,7 @@
       clearance_gain: 4.0     # penalty weight against length
       fillet_radius_m: 0.2    # the planned path's fillets (core.path.Path)
       release_wound_smz: false  # a new plan releases an SMZ its wind gate alone holds
+      worker: process         # real time: re-plan in a child process, or a thread
 
 Cross-field rules that need the rest of the config (crawl below the cap, the cap
 within the vehicle's u_max, replan_hz below the guidance rate) are in ``check``.
@@ -50,6 +51,7 @@ class PlannerConfig:
     clearance_gain: float = 4.0
     fillet_radius_m: float = 0.2
     release_wound_smz: bool = False
+    worker: str = "process"
 
     @property
     def coarsen(self) -> int:
@@ -77,6 +79,7 @@ _RANGES: dict[str, tuple[float | None, float | None, bool]] = {
     "clearance_gain": (0.0, None, True),
     "fillet_radius_m": (0.0, None, False),
 }
+WORKERS = ("process", "thread")  # where real-time re-planning runs (service.planning)
 MAX_CELLS = 1000  # per side: a 1000 x 1000 map is 4 MB and a second per search
 
 
@@ -113,6 +116,10 @@ def parse_planner(data: Any) -> PlannerConfig:
         if key in ("enabled", "release_wound_smz"):
             if not isinstance(value, bool):
                 raise _fail(key, value, "must be true or false")
+            values[key] = value
+        elif key == "worker":
+            if value not in WORKERS:
+                raise _fail(key, value, f"must be one of {', '.join(WORKERS)}")
             values[key] = value
         elif key in ("max_speed_m_s", "squeeze_clearance_m") and value is None:
             values[key] = None

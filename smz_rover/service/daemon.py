@@ -163,9 +163,14 @@ class Service:
             lambda text, warn: self._event("link", text, SEV_WARNING if warn else SEV_INFO),
             self.log.info,
         )
-        # The planner (issue 18), off the tick: in its thread, or inline in lockstep.
+        # The planner (issue 18), off the tick: in its process or thread, or inline in lockstep.
         self.planning = (
-            PlanningWorker(cfg, self.log.getChild("planner"), inline=lockstep)
+            PlanningWorker(
+                cfg,
+                self.log.getChild("planner"),
+                inline=lockstep,
+                process=cfg.planner.worker == "process",
+            )
             if cfg.planner.enabled
             else None
         )

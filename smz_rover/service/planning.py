@@ -4,25 +4,39 @@
 scan in it, searches from the rover to the mission leg's goal (``planner.search``) and
 governs the speed along the route (``core.governor``), and returns a frozen ``Snapshot``.
 
-``PlanningWorker`` runs it at ``planner.replan_hz``: in a thread of its own in real
-time, where the tick hands it scans through a slot of one (the newest wins) and reads
-the latest snapshot, one reference swapped by the worker; the tick takes no lock and
-never waits for a search. With a lockstep clock (simulation time) the same re-planning
-runs inline, at ``replan_hz`` of simulation time, so that runs are reproducible.
+``PlanningWorker`` runs it at ``planner.replan_hz``. In real time the tick hands it
+scans through a slot of one (the newest wins) and reads the latest snapshot, one
+reference swapped by the worker; the tick takes no lock and never waits for a search.
+``planner.worker: process`` (the default) re-plans in a child process (spawned, a
+daemon): a thread of the service sends it the mission and the newest scan, one at a
+time, and takes its snapshot back, so that scipy and numpy, which hold the GIL while
+they run, never hold up the tick. A child that dies is noticed (its sentinel), the plan
+dropped (the controller tracks the mission path, as with a stale plan) and the child
+restarted, at most ``RESTARTS`` times, then the planner stays off. ``thread`` re-plans
+in the thread itself. With a lockstep clock (simulation time) the same re-planning runs
+inline, at ``replan_hz`` of simulation time, so that runs are reproducible.
 
 The governor's speed table (a closed-loop design at each speed, seconds each) is built
-once: by the thread before its first plan (the planner is off until then), inline at
+once: by the worker before its first plan (the planner is off until then), inline at
 ``start``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import multiprocessing
+import pickle
+import signal
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from multiprocessing.connection import Connection
+from multiprocessing.connection import wait as wait_ready
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -38,6 +52,8 @@ FloatArray = npt.NDArray[np.float64]
 TABLE_SPEEDS = 6
 HOLD_STUB_M = 0.05  # the route of a rover held at the mouth of an enclosed goal
 VIEW_CELLS_MAX = 2500  # occupied cells a snapshot carries for views (telemetry, plots)
+RESTARTS = 3  # planner processes that may die before the planner stays off
+CHILD_JOIN_S = 2.0  # a stopped child's time to end before it is terminated
 
 
 @dataclass(frozen=True, slots=True)
@@ -256,6 +272,39 @@ class Replanner:
         )
 
 
+def _child(conn: Connection, cfg: Config, table: SpeedTable | None) -> None:
+    """The planner process: the speed table and a ``Replanner``, then one snapshot per
+    request ``(mission or None: unchanged, reset, scan)``; None or the pipe's end stops it.
+    Its life is the service's: the service's signals are not its own."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    try:
+        table = table if table is not None else governor_table(cfg)
+        rp = Replanner(cfg, table)
+    except Exception:
+        conn.send(("failed", traceback.format_exc()))
+        return
+    conn.send(("ready", (table.r_s_m[0], table.r_s_m[-1])))
+    mission: Path | None = None
+    while True:
+        try:
+            msg = conn.recv()
+        except EOFError:
+            return
+        if msg is None:
+            return
+        new_mission, reset, scan = msg
+        mission = new_mission if new_mission is not None else mission
+        if reset:
+            rp.reset()
+        try:
+            assert mission is not None
+            reply: tuple[str, Any] = ("snap", rp.replan(mission, scan))
+        except Exception:
+            reply = ("fault", traceback.format_exc())
+        conn.send(reply)
+
+
 class PlanningWorker:
     """``Replanner`` at ``replan_hz``, off the tick (see the module's text)."""
 
@@ -265,12 +314,15 @@ class PlanningWorker:
         log: logging.Logger,
         *,
         inline: bool,
+        process: bool = False,
         table_source: Callable[[], SpeedTable] | None = None,
     ) -> None:
         self.cfg = cfg
         self.log = log
         self.inline = inline
+        self.process = process and not inline
         self.period = 1.0 / cfg.planner.replan_hz
+        self._table_given = table_source is not None
         self._table_source = table_source or (lambda: governor_table(cfg))
         self._replanner: Replanner | None = None
         self.mission: Path | None = None
@@ -280,10 +332,15 @@ class PlanningWorker:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._child: multiprocessing.process.BaseProcess | None = None
+        self._child_ready = False
+        self._changed = threading.Condition()
         self._next_due = -math.inf
         self.plans = 0
         self.faults = 0
+        self.deaths = 0  # planner processes that died
         self.search_s: list[float] = []  # the last re-plannings' durations (bench, report)
+        self.transfers: list[tuple[int, float]] = []  # process: (snapshot bytes, unpickle s)
 
     # -- the tick's side: never blocks -------------------------------------------------
 
@@ -309,7 +366,19 @@ class PlanningWorker:
 
     @property
     def ready(self) -> bool:
-        return self._replanner is not None
+        return self._replanner is not None or self._child_ready
+
+    @property
+    def child_pid(self) -> int | None:
+        """The planner process's id while it runs (process mode)."""
+        child = self._child
+        return child.pid if child is not None and child.is_alive() else None
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Wait until ``predicate()`` holds after a plan, a fault or a death (tests,
+        bench); False at the deadline."""
+        with self._changed:
+            return self._changed.wait_for(predicate, timeout_s)
 
     # -- lifecycle ---------------------------------------------------------------------
 
@@ -317,7 +386,8 @@ class PlanningWorker:
         if self.inline:
             self._replanner = Replanner(self.cfg, self._table_source())
             return
-        self._thread = threading.Thread(target=self._run, name="smz-planner", daemon=True)
+        run = self._run_process if self.process else self._run
+        self._thread = threading.Thread(target=run, name="smz-planner", daemon=True)
         self._thread.start()
 
     def stop(self, timeout_s: float = 5.0) -> None:
@@ -328,6 +398,10 @@ class PlanningWorker:
             self._thread = None
 
     # -- the worker --------------------------------------------------------------------
+
+    def _notify(self) -> None:
+        with self._changed:
+            self._changed.notify_all()
 
     def _run(self) -> None:
         try:
@@ -358,14 +432,136 @@ class PlanningWorker:
         try:
             snap = rp.replan(mission, scan)
         except Exception:  # a planner fault: no plan (the tick follows the mission path)
-            self.faults += 1
-            self.latest = None
-            self.log.exception("planner fault")
+            self._fault("planner fault", traceback.format_exc())
             return
+        self._accept(snap, mission)
+
+    def _fault(self, what: str, text: str) -> None:
+        self.faults += 1
+        self.latest = None
+        self.log.error("%s:\n%s", what, text)
+        self._notify()
+
+    def _accept(self, snap: Snapshot, mission: Path) -> None:
         if self.mission is mission and not self._reset:
             self.latest = snap
         self.plans += 1
         self.search_s = [*self.search_s[-199:], snap.search_s]
+        self._notify()
+
+    def _run_process(self) -> None:
+        """The service's side of the planner process: start it, serve it, and restart
+        it when it dies (at most ``RESTARTS`` times)."""
+        try:
+            table = self._table_source() if self._table_given else None
+        except Exception:
+            self.log.exception("planner: the speed table failed; the planner stays off")
+            return
+        ctx = multiprocessing.get_context("spawn")
+        while not self._stop.is_set():
+            conn, theirs = ctx.Pipe()
+            child = ctx.Process(
+                target=_child, args=(theirs, self.cfg, table), name="smz-planner", daemon=True
+            )
+            try:
+                child.start()
+            except Exception:
+                self.log.exception("planner: its process did not start; the planner stays off")
+                return
+            finally:
+                theirs.close()
+            self._child = child
+            try:
+                self._serve(conn, child)
+            finally:
+                self._child_ready = False
+                self._end_child(conn, child)
+            if self._stop.is_set():
+                break
+            self.latest = None  # no plan from a dead planner: the mission path
+            self.deaths += 1
+            self._notify()
+            if self.deaths > RESTARTS:
+                self.log.error(
+                    "planner process died (exit code %s) %d times: the planner stays off",
+                    child.exitcode,
+                    self.deaths,
+                )
+                return
+            self.log.error("planner process died (exit code %s): restarting", child.exitcode)
+
+    def _serve(self, conn: Connection, child: multiprocessing.process.BaseProcess) -> None:
+        """Until the stop or the child's end: the newest scan to the child, its reply
+        back (one request at a time, so the child never queues stale scans)."""
+        hello = self._receive(conn, child)
+        if hello is None:
+            return
+        if hello[0] != "ready":
+            self.log.error("planner: the speed table failed; the planner stays off\n%s", hello[1])
+            self._stop.set()
+            return
+        self._child_ready = True
+        self.log.info("planner process %s ready: r_S %.2f-%.2f m", child.pid, *hello[1])
+        self._notify()
+        sent: Path | None = None
+        while not self._stop.is_set():
+            woken = self._wake.wait(self.period)  # the period: a dead idle child is noticed
+            if self._stop.is_set() or not child.is_alive():
+                return
+            if not woken:
+                continue
+            self._wake.clear()
+            scan, self._pending = self._pending, None
+            mission = self.mission
+            if scan is None or mission is None:
+                continue
+            reset, self._reset = self._reset, False
+            started = time.monotonic()
+            try:
+                conn.send((mission if mission is not sent else None, reset, scan))
+            except OSError:
+                return
+            sent = mission
+            reply = self._receive(conn, child)
+            if reply is None:
+                return
+            if reply[0] == "snap":
+                self._accept(reply[1], mission)
+            else:
+                self._fault("planner fault (process)", str(reply[1]))
+            self._stop.wait(max(self.period - (time.monotonic() - started), 0.0))
+
+    def _receive(
+        self, conn: Connection, child: multiprocessing.process.BaseProcess
+    ) -> tuple[str, Any] | None:
+        """The child's next message; None at the stop or the child's end."""
+        while not self._stop.is_set():
+            ready = wait_ready([conn, child.sentinel], timeout=self.period)
+            if conn in ready:
+                try:
+                    data = conn.recv_bytes()
+                except (EOFError, OSError):
+                    return None
+                t0 = time.perf_counter()
+                msg: tuple[str, Any] = pickle.loads(data)
+                self.transfers = [*self.transfers[-199:], (len(data), time.perf_counter() - t0)]
+                return msg
+            if ready:  # the sentinel alone: the child ended
+                return None
+        return None
+
+    def _end_child(self, conn: Connection, child: multiprocessing.process.BaseProcess) -> None:
+        if child.is_alive():
+            with contextlib.suppress(OSError):
+                conn.send(None)
+            child.join(CHILD_JOIN_S)
+        if child.is_alive():
+            child.terminate()
+            child.join(CHILD_JOIN_S)
+        if child.is_alive():
+            child.kill()
+            child.join()
+        conn.close()
 
 
 def governed_params(params: GuidanceParams, u: float, r_s: float) -> GuidanceParams:
