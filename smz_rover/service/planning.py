@@ -562,6 +562,7 @@ class PlanningWorker:
             child.kill()
             child.join()
         conn.close()
+        self.log.info("planner process %s ended (exit code %s)", child.pid, child.exitcode)
 
 
 def governed_params(params: GuidanceParams, u: float, r_s: float) -> GuidanceParams:

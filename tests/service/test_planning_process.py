@@ -149,8 +149,12 @@ def test_sigterm_stops_the_service_and_its_planner_process(tmp_path: Path_) -> N
             return bool(found)
 
         wait_until_sync(planner_child, DEADLINE_S, "the planner's process")
+        ready = f"planner process {found[0]} ready"
+        wait_until_sync(lambda: ready in log.read_text(), DEADLINE_S, ready)
         svc.send_signal(signal.SIGTERM)
         assert svc.wait(timeout=DEADLINE_S) == 0, tail(log)
+    # Stopped by the service's stop (exit code 0), not ended with the service.
+    assert f"planner process {found[0]} ended (exit code 0)" in log.read_text(), tail(log)
     assert not Path_(f"/proc/{found[0]}").exists(), tail(log)
 
 
