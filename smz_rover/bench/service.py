@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
+import pickle
 import platform
 import resource
 import socket
@@ -46,6 +47,19 @@ def _process_cpu_s(pid: int | None) -> float:
     except OSError:
         return 0.0
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _pickle_ms(snapshot: object) -> float:
+    """The time to pickle a snapshot (the planner process's cost of sending it), median
+    of 20; NaN without one."""
+    if snapshot is None:
+        return float("nan")
+    times = []
+    for _ in range(20):
+        t0 = time.perf_counter()
+        pickle.dumps(snapshot)  # as Connection.send does
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)) * 1e3
 
 
 WARMUP_S = 90.0  # the simulator's extra time: driving, and the planner's speed table built
@@ -124,6 +138,7 @@ async def _measure(
         if service.planning is not None and service.planning.child_pid != child:
             raise RuntimeError("bench: the planner's process changed while measuring")
         transfers = np.array(service.planning.transfers if service.planning else [])
+        pickle_ms = _pickle_ms(service.planning.latest if service.planning else None)
         plans = (service.planning.plans if service.planning is not None else 0) - plans0
         replan_ms = np.array(service.planning.search_s if service.planning else []) * 1e3
     finally:
@@ -145,6 +160,7 @@ async def _measure(
         "cpu_percent": 100.0 * cpu / wall,
         "child_cpu_percent": 100.0 * (child1 - child0) / wall,
         "snapshot_kb": float(np.median(transfers[:, 0])) / 1e3 if transfers.size else 0.0,
+        "pickle_ms": pickle_ms,
         "unpickle_p99_ms": float(np.percentile(transfers[:, 1], 99)) * 1e3
         if transfers.size
         else 0.0,
@@ -212,7 +228,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"       planner: {r['plans_hz']:.2f} re-plans/s, re-plan (search_s) median "
                 f"{r['replan_median_ms']:.1f} ms p99 {r['replan_p99_ms']:.1f} ms; its process "
                 f"{r['child_cpu_percent']:.2f} % CPU (in CPU %), snapshot {r['snapshot_kb']:.1f} "
-                f"kB, unpickled in {r['unpickle_p99_ms']:.2f} ms p99"
+                f"kB, pickled in {r['pickle_ms']:.2f} ms, unpickled in "
+                f"{r['unpickle_p99_ms']:.2f} ms p99"
             )
     print("goals: latency p99 <= 2 ms, jitter p99 <= 2 ms, CPU <= 5 % of one core at 20 Hz")
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
