@@ -18,6 +18,7 @@
       release_wound_smz: false  # a new plan releases an SMZ its wind gate alone holds
       release_hold_s: 0.0     # ... nor this long after a moving object was tracked
       mission_when_clear: false  # the mission leg is the route while nothing seen blocks it
+      worker: process         # real time: re-plan in a child process, or a thread
 
 Cross-field rules that need the rest of the config (crawl below the cap, the cap
 within the vehicle's u_max, replan_hz below the guidance rate) are in ``check``.
@@ -54,6 +55,7 @@ class PlannerConfig:
     release_wound_smz: bool = False
     release_hold_s: float = 0.0
     mission_when_clear: bool = False
+    worker: str = "process"
 
     @property
     def coarsen(self) -> int:
@@ -82,6 +84,7 @@ _RANGES: dict[str, tuple[float | None, float | None, bool]] = {
     "fillet_radius_m": (0.0, None, False),
     "release_hold_s": (0.0, None, True),
 }
+WORKERS = ("process", "thread")  # where real-time re-planning runs (service.planning)
 MAX_CELLS = 1000  # per side: a 1000 x 1000 map is 4 MB and a second per search
 
 
@@ -118,6 +121,10 @@ def parse_planner(data: Any) -> PlannerConfig:
         if key in ("enabled", "release_wound_smz", "mission_when_clear"):
             if not isinstance(value, bool):
                 raise _fail(key, value, "must be true or false")
+            values[key] = value
+        elif key == "worker":
+            if value not in WORKERS:
+                raise _fail(key, value, f"must be one of {', '.join(WORKERS)}")
             values[key] = value
         elif key in ("max_speed_m_s", "squeeze_clearance_m") and value is None:
             values[key] = None
