@@ -180,25 +180,43 @@ def test_memory_sample_sees_an_allocation() -> None:
         assert after["py_mb"] - before["py_mb"] > 10  # type: ignore[operator]
 
 
+_PINNED_ARENAS_PROBE = """
+import json
+from smz_rover.scenario import soak
+before = soak.memory_sample()
+made = [[i] for i in range(300_000)]  # ~ 30 MB of small objects in fresh arenas
+pinned = made[::2000]  # one lasting object per few arenas
+del made
+after = soak.memory_sample()
+still = [[i] for i in range(300_000)]  # a real leak of the same size is kept
+leaked = soak.memory_sample()
+print(json.dumps({"before": before, "after": after, "leaked": leaked, "pinned": len(pinned),
+                  "still": len(still)}))
+"""
+
+
 def test_arenas_pinned_by_a_few_objects_are_not_memory_kept() -> None:
     # What the 2 h one-worker soak saw: objects made mid-run that last (design cache
-    # entries) keep pymalloc's 1 MiB arenas of the run's freed objects resident.
-    before = soak.memory_sample()
-    made = [[i] for i in range(300_000)]  # ~ 30 MB of small objects in fresh arenas
-    pinned = made[::2000]  # one lasting object per few arenas
-    del made
-    after = soak.memory_sample()
-    assert len(pinned) == 150
-    assert after["py_free_mb"] - before["py_free_mb"] > 10  # type: ignore[operator]
-    assert after["rss_mb"] - before["rss_mb"] > 10  # type: ignore[operator]
+    # entries) keep pymalloc's 1 MiB arenas of the run's freed objects resident. In a
+    # fresh interpreter: in the suite's, earlier tests' freed arenas take the objects
+    # and RSS does not grow.
+    out = subprocess.run(
+        [sys.executable, "-c", _PINNED_ARENAS_PROBE],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    probe = json.loads(out.stdout)
+    before, after, leaked = probe["before"], probe["after"], probe["leaked"]
+    assert probe["pinned"] == 150 and probe["still"] == 300_000
+    assert after["py_free_mb"] - before["py_free_mb"] > 10
+    assert after["rss_mb"] - before["rss_mb"] > 10
     # Kept: at most the list's pointer array (8 B an item, from malloc, not pymalloc) and
     # one partly used arena.
-    assert after["rss_kept_mb"] - before["rss_kept_mb"] < 300_000 * 8 / 2**20 + 1  # type: ignore[operator]
+    assert after["rss_kept_mb"] - before["rss_kept_mb"] < 300_000 * 8 / 2**20 + 1
     assert "rss_kept_mb" in MEMORY_KEYS and "rss_mb" not in MEMORY_KEYS
-    still = [[i] for i in range(300_000)]  # a real leak of the same size is kept
-    leaked = soak.memory_sample()
-    assert len(still) == 300_000
-    assert leaked["rss_kept_mb"] - after["rss_kept_mb"] > 10  # type: ignore[operator]
+    assert leaked["rss_kept_mb"] - after["rss_kept_mb"] > 10
 
 
 def test_reachable_bytes_grow_with_what_an_object_keeps() -> None:
