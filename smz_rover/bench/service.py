@@ -197,10 +197,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     planner = None
     if args.planner is not None:
-        import yaml
+        from smz_rover.config import ConfigError, read_config_file
 
-        with open(args.planner, encoding="utf-8") as fh:
-            planner = yaml.safe_load(fh)["planner"]
+        try:
+            planner = read_config_file(args.planner).get("planner")
+        except ConfigError as exc:
+            parser.error(str(exc))
+        if not isinstance(planner, dict):
+            parser.error(f"{args.planner}: planner = {planner!r}: needs a planner block")
         if args.worker is not None:
             planner["worker"] = args.worker
     print(

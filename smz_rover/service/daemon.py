@@ -358,13 +358,15 @@ class Service:
         # stop, leaving the rover driving until the autopilot's 3 s GUIDED timeout.
         self.scheduler.stop()
         self.notifier.notify("STOPPING=1", "STATUS=stopping")
+        link = self.ap.link
+        if link is not None and link.connected and self._decision.action is not Action.IDLE:
+            self._send_setpoint(0.0, 0.0)
+            self.ap.statustext(SEV_NOTICE, "smz-rover: stopping, rover stopped")
+        # After the stop: ending the planner's process can take seconds (it may be
+        # building its speed table), and the rover must not drive on meanwhile.
         if self.planning is not None:
             await asyncio.to_thread(self.planning.stop)
-        link = self.ap.link
         if link is not None:
-            if link.connected and self._decision.action is not Action.IDLE:
-                self._send_setpoint(0.0, 0.0)
-                self.ap.statustext(SEV_NOTICE, "smz-rover: stopping, rover stopped")
             await link.close()
         if self.range_link is not None:
             await self.range_link.close()

@@ -53,7 +53,7 @@ TABLE_SPEEDS = 6
 HOLD_STUB_M = 0.05  # the route of a rover held at the mouth of an enclosed goal
 VIEW_CELLS_MAX = 2500  # occupied cells a snapshot carries for views (telemetry, plots)
 RESTARTS = 3  # planner processes that may die before the planner stays off
-CHILD_JOIN_S = 2.0  # a stopped child's time to end before it is terminated
+CHILD_JOIN_S = 2.0  # a stopped child's time to end before it is killed
 
 
 @dataclass(frozen=True, slots=True)
@@ -369,6 +369,7 @@ class PlanningWorker:
     def set_mission(self, path: Path) -> None:
         self.mission = path
         self.latest = None  # a plan for the old mission must not be tracked
+        self._pending = None  # nor a scan offered for it
 
     def offer(self, scan: ScanInput) -> None:
         self._pending = scan
@@ -379,6 +380,7 @@ class PlanningWorker:
         """The local frame changed: forget the map and the plan."""
         self._reset = True
         self.latest = None
+        self._pending = None  # a scan of the old frame must not start the new map
 
     def poll(self, now: float) -> None:
         """Inline (lockstep) mode: re-plan now if a period has passed since the last."""
@@ -577,10 +579,7 @@ class PlanningWorker:
             with contextlib.suppress(OSError):
                 conn.send(None)
             child.join(CHILD_JOIN_S)
-        if child.is_alive():
-            child.terminate()
-            child.join(CHILD_JOIN_S)
-        if child.is_alive():
+        if child.is_alive():  # it ignores SIGTERM (the service owns it): SIGKILL
             child.kill()
             child.join()
         conn.close()

@@ -384,3 +384,20 @@ def test_design_prints_the_narrowest_passage_at_crawl_speed() -> None:
     assert isinstance(speeds, list) and speeds[0] == 0.2 and speeds[-1] == 1.0
     text = as_text(cfg, cfg.design_report())
     assert f"narrowest passage at 0.2 m/s: {2.0 * at_crawl.r_s_m:.3f} m (2 r_S)" in text
+
+
+def test_a_scan_offered_before_a_reset_or_a_new_mission_is_not_planned() -> None:
+    # A scan of the old frame (or for the old mission) waiting in the slot would start
+    # the new map (or be planned against the new mission) and its plan be taken fresh.
+    worker = PlanningWorker(_cfg(), LOG, inline=True, table_source=lambda: TABLE)
+    worker.start()
+    worker.set_mission(Path([(0.0, 0.0), (0.0, 4.0)], 0.2))
+    stale: Any = object()  # planning it would fail: it is no scan
+    worker.offer(stale)
+    worker.reset()
+    worker.poll(10.0)
+    worker.offer(stale)
+    worker.set_mission(Path([(0.0, 0.0), (4.0, 0.0)], 0.2))
+    worker.poll(20.0)
+    assert worker.plans == 0 and worker.faults == 0 and worker.latest is None
+    worker.stop()
