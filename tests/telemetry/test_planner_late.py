@@ -18,11 +18,9 @@ from typing import Any
 
 import aiohttp
 import pytest
-import zenoh
 
-from smz_rover.config import AccessControlConfig, TelemetryConfig
+from smz_rover.config import TelemetryConfig
 from smz_rover.telemetry import keys
-from smz_rover.telemetry.acl import access_control_block
 from smz_rover.telemetry.publisher import TelemetryPublisher, map_report, plan_report
 from smz_rover.telemetry.webapp import Dashboard
 from tests.telemetry import test_fleet_security as fleet
@@ -138,40 +136,6 @@ def test_before_any_plan_the_rover_answers_no_planner_query(
         assert [r for r in late.get("smz/r1/planner/*", timeout=2.0)] == []
     finally:
         pub.close()
-
-
-def test_the_access_rules_let_a_dashboard_query_a_rovers_planner_keys_only() -> None:
-    """telemetry.access_control covers the queryables as the rover's other keys: rover
-    r1 declares them and replies on its own keys only, a dashboard queries them and is
-    sent the replies, another rover may neither ask nor hear of them."""
-    block = access_control_block(AccessControlConfig(rovers=["r1", "r2"], dashboards=["dash"]))
-    rules = {r["id"]: r for r in block["rules"]}
-
-    def allows(rule: str, key: str, message: str) -> bool:
-        r = rules[rule]
-        return message in r["messages"] and any(
-            zenoh.KeyExpr(e).includes(zenoh.KeyExpr(key)) for e in r["key_exprs"]
-        )
-
-    rover_rules = next(p["rules"] for p in block["policies"] if p["id"] == "rover-r2")
-    for leaf in (keys.PLAN, keys.MAP):
-        own, other = keys.vehicle_key("r1", leaf), keys.vehicle_key("r2", leaf)
-        for message in ("declare_queryable", "reply"):
-            assert allows("r1-publishes", own, message)
-            assert not allows("r1-publishes", other, message)
-        assert allows("r1-is-asked", own, "query")
-        assert allows("dashboard-reads", own, "query")
-        assert allows("dashboard-is-sent", own, "reply")
-        assert allows("dashboard-is-sent", own, "declare_queryable")
-        # Rover r2's policy: no query, no reply, no queryable of r1's planner keys.
-        for message, flow in (
-            ("query", "ingress"),
-            ("reply", "egress"),
-            ("declare_queryable", "egress"),
-        ):
-            assert not any(
-                rules[r]["flows"] == [flow] and allows(r, own, message) for r in rover_rules
-            ), (message, flow)
 
 
 def test_through_the_fleets_router_a_dashboard_gets_the_plan_another_rover_does_not(

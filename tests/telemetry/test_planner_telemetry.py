@@ -181,6 +181,10 @@ def test_without_plans_the_publisher_declares_no_planner_key(
 
 
 def test_the_planner_keys_are_a_rovers_own_as_its_other_keys() -> None:
+    """telemetry.access_control covers the planner's keys as the rover's other keys, its
+    queryables for late joiners too: rover r1 puts, declares them and replies on its own
+    keys only, a dashboard queries them and is sent the replies, another rover may
+    neither ask nor hear of them."""
     block = access_control_block(AccessControlConfig(rovers=["r1", "r2"], dashboards=["dash"]))
     rules = {r["id"]: r for r in block["rules"]}
 
@@ -196,6 +200,25 @@ def test_the_planner_keys_are_a_rovers_own_as_its_other_keys() -> None:
         assert allows("dashboard-is-sent", own, "put")
         # The other rovers are sent states only: a map is none of their business.
         assert not allows("rover-is-sent-states", own, "put")
+    rover_rules = next(p["rules"] for p in block["policies"] if p["id"] == "rover-r2")
+    for leaf in (keys.PLAN, keys.MAP):
+        own, other = keys.vehicle_key("r1", leaf), keys.vehicle_key("r2", leaf)
+        for message in ("declare_queryable", "reply"):
+            assert allows("r1-publishes", own, message)
+            assert not allows("r1-publishes", other, message)
+        assert allows("r1-is-asked", own, "query")
+        assert allows("dashboard-reads", own, "query")
+        assert allows("dashboard-is-sent", own, "reply")
+        assert allows("dashboard-is-sent", own, "declare_queryable")
+        # Rover r2's policy: no query, no reply, no queryable of r1's planner keys.
+        for message, flow in (
+            ("query", "ingress"),
+            ("reply", "egress"),
+            ("declare_queryable", "egress"),
+        ):
+            assert not any(
+                rules[r]["flows"] == [flow] and allows(r, own, message) for r in rover_rules
+            ), (message, flow)
 
 
 # -- the docs ------------------------------------------------------------------------------
