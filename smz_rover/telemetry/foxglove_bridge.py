@@ -1,9 +1,11 @@
 """A fleet in one Foxglove: the zenoh key space ``smz/**`` into one WebSocket server.
 
 ``smz-rover dashboard --foxglove HOST:PORT`` runs this beside the web page: it
-subscribes to every rover's state, ranges, path and events and republishes them with
-the same mapping as a rover's own recording (telemetry/foxglove_sink.RoverView), each
-rover in its own frame and topics. Needs foxglove-sdk (and the dashboard's zenoh session).
+subscribes to every rover's state, ranges, path, plan, map and events and republishes
+them with the same mapping as a rover's own recording (telemetry/foxglove_sink.RoverView),
+each rover in its own frame and topics. What a rover put before the bridge started (its
+path, plan and map) it asks the rovers' queryables for, on start and whenever a rover
+appears, as the web page does. Needs foxglove-sdk (and the dashboard's zenoh session).
 """
 
 from __future__ import annotations
@@ -14,10 +16,12 @@ import threading
 from typing import Any
 
 import foxglove
+import zenoh
 
 from smz_rover.telemetry import foxglove_map as fmap
 from smz_rover.telemetry import keys
 from smz_rover.telemetry.foxglove_sink import FoxgloveOut, RoverView
+from smz_rover.telemetry.webapp import ALIVE_KEY, query_latest
 
 _MAX_ROVERS = 256  # as the publisher's neighbour table: a fleet is far smaller
 BRIDGED = (keys.STATE, keys.RANGES, keys.PATH, keys.EVENTS, keys.PLAN, keys.MAP)
@@ -33,6 +37,7 @@ class FoxgloveBridge:
         self._states: dict[str, dict[str, Any]] = {}
         self._lock = threading.Lock()  # zenoh may call back from several threads
         self._subscriber: Any = None
+        self._alive: Any = None
         self._server: Any = None
 
     def start(self, session: Any) -> int:
@@ -43,16 +48,29 @@ class FoxgloveBridge:
         )
         self.port = int(self._server.port)
         self._subscriber = session.declare_subscriber(f"{keys.ROOT}/**", self._on_sample)
+        self._alive = session.liveliness().declare_subscriber(
+            ALIVE_KEY, lambda sample: self._on_alive(session, sample), history=True
+        )
+        query_latest(session, f"{keys.ROOT}/*", self._on_reply)
         self.log.info("foxglove bridge: smz/** at ws://%s:%d", self.host, self.port)
         return self.port
 
     def close(self) -> None:
-        if self._subscriber is not None:
-            self._subscriber.undeclare()
-            self._subscriber = None
+        for entity in (self._subscriber, self._alive):
+            if entity is not None:
+                entity.undeclare()
+        self._subscriber = self._alive = None
         if self._server is not None:
             self._server.stop()
             self._server = None
+
+    def _on_alive(self, session: Any, sample: Any) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:  # a rover appeared: its path, plan, map
+            query_latest(session, str(sample.key_expr).rsplit("/", 1)[0], self._on_reply)
+
+    def _on_reply(self, reply: Any) -> None:
+        if reply.ok is not None:
+            self._on_sample(reply.ok)
 
     def _on_sample(self, sample: Any) -> None:
         parts = str(sample.key_expr).split("/", 2)

@@ -48,7 +48,7 @@ QUEUE_SIZE = 4096  # samples waiting for the worker (minutes of a stalled disk a
 TRAIL_POSES = 500
 TRAIL_SPACING_M = 0.2
 TRAIL_EVERY_S = 1.0
-RESEND_EVERY_S = 5.0  # the path and a static world again, for late live subscribers
+RESEND_EVERY_S = 5.0  # the path, plan, map and a static world again, for late live subscribers
 _WAKE_EVERY_S = 0.05
 
 WorldGeometry = tuple[Any, Any, Any, Any]  # sim.world.World.geometry_at: seg a, seg b, c, r
@@ -110,9 +110,12 @@ class RoverView:
         )
         self.ranges: dict[str, Any] | None = None
         self.path: dict[str, Any] | None = None
+        self.plan: dict[str, Any] | None = None
+        self.planner_map: dict[str, Any] | None = None
         self.stamp = -math.inf  # of the latest state
         self._trail_at = -math.inf
-        self._path_at = -math.inf
+        self._resent_at = -math.inf
+        self._plan_at = self._map_at = -math.inf  # when each was last logged
 
     def on_state(self, state: dict[str, Any]) -> fmap.Topics:
         out = fmap.state_messages(self.vehicle_id, state, self.ranges)
@@ -126,8 +129,8 @@ class RoverView:
         if stamp - self._trail_at >= TRAIL_EVERY_S and self.trail:
             self._trail_at = stamp
             out += fmap.trail_message(self.vehicle_id, stamp, list(self.trail))
-        if self.path is not None and stamp - self._path_at >= RESEND_EVERY_S:
-            out += self._path_now()
+        if stamp - self._resent_at >= RESEND_EVERY_S:
+            out += self.replay(older_than_s=RESEND_EVERY_S)
         return out
 
     def on_ranges(self, ranges: dict[str, Any], state: dict[str, Any]) -> fmap.Topics:
@@ -140,15 +143,22 @@ class RoverView:
 
     def _path_now(self) -> fmap.Topics:
         assert self.path is not None
+        return fmap.path_message(self.vehicle_id, self.path, self._resend_stamp())
+
+    def _resend_stamp(self) -> float:
         stamp = self.stamp if math.isfinite(self.stamp) else 0.0
-        self._path_at = stamp
-        return fmap.path_message(self.vehicle_id, self.path, stamp)
+        self._resent_at = stamp
+        return stamp
 
     def on_plan(self, plan: dict[str, Any]) -> fmap.Topics:
-        return fmap.plan_message(self.vehicle_id, plan, self.log_stamp())
+        self.plan = plan
+        self._plan_at = stamp = self.log_stamp()
+        return fmap.plan_message(self.vehicle_id, plan, stamp)
 
     def on_map(self, planner_map: dict[str, Any]) -> fmap.Topics:
-        return fmap.map_message(self.vehicle_id, planner_map, self.log_stamp())
+        self.planner_map = planner_map
+        self._map_at = stamp = self.log_stamp()
+        return fmap.map_message(self.vehicle_id, planner_map, stamp)
 
     def on_event(self, event: dict[str, Any]) -> fmap.Topics:
         return fmap.event_message(self.vehicle_id, event, self.log_stamp(event))
@@ -160,9 +170,19 @@ class RoverView:
         wall = (event or {}).get("wall_time")
         return float(wall) if isinstance(wall, int | float) else 0.0
 
-    def replay(self) -> fmap.Topics:
-        """What a new file must start with: the path (the trail comes within 1 s)."""
-        return self._path_now() if self.path is not None else []
+    def replay(self, older_than_s: float = 0.0) -> fmap.Topics:
+        """What a new file or a late live subscriber needs that may not come again soon:
+        the path, and the latest plan and map when last logged ``older_than_s`` ago or
+        more (while the rover plans they come every second anyway; the trail within 1 s)."""
+        out = self._path_now() if self.path is not None else []
+        stamp = self._resend_stamp()
+        if self.plan is not None and stamp - self._plan_at >= older_than_s:
+            self._plan_at = stamp
+            out += fmap.plan_message(self.vehicle_id, self.plan, stamp)
+        if self.planner_map is not None and stamp - self._map_at >= older_than_s:
+            self._map_at = stamp
+            out += fmap.map_message(self.vehicle_id, self.planner_map, stamp)
+        return out
 
 
 class FoxgloveSink:

@@ -18,6 +18,7 @@ import collections
 import contextlib
 import json
 import logging
+from collections.abc import Callable
 from importlib import resources
 from typing import Any
 
@@ -39,6 +40,13 @@ QUERY_TIMEOUT_S = 3.0
 # What a rover keeps for late joiners (its queryables answer with the last one put):
 # asked for when the dashboard starts and when a rover appears.
 LATEST_LEAVES = (keys.PATH, keys.PLAN, keys.MAP)
+
+
+def query_latest(session: Any, rovers: str, on_reply: Callable[[zenoh.Reply], None]) -> None:
+    """Ask ``rovers`` (``smz/<id>`` or ``smz/*``) for their latest of LATEST_LEAVES; the
+    replies come to ``on_reply`` on zenoh's threads."""
+    for leaf in LATEST_LEAVES:
+        session.get(f"{rovers}/{leaf}", on_reply, timeout=QUERY_TIMEOUT_S)
 
 
 def sample_json(key: str, payload: str, encoding: str, time: str) -> str:
@@ -148,10 +156,8 @@ class Dashboard:
             self._on_sample(reply.ok)
 
     def _query_latest(self, rovers: str) -> None:
-        """Ask ``rovers`` (``smz/<id>`` or ``smz/*``) for their latest of LATEST_LEAVES."""
         if self._session is not None:
-            for leaf in LATEST_LEAVES:
-                self._session.get(f"{rovers}/{leaf}", self._on_reply, timeout=QUERY_TIMEOUT_S)
+            query_latest(self._session, rovers, self._on_reply)
 
     def _post(self, key: str, frame: str) -> None:
         loop = self._loop

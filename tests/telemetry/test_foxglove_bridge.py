@@ -15,8 +15,10 @@ import json
 import math
 import struct
 import threading
+import time
 from typing import Any
 
+import pytest
 import websockets
 from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory
@@ -24,7 +26,7 @@ from websockets.typing import Subprotocol
 
 from smz_rover.config import TelemetryConfig
 from smz_rover.telemetry.dashboard import serve_dashboard
-from smz_rover.telemetry.publisher import TelemetryPublisher
+from smz_rover.telemetry.publisher import TelemetryPublisher, plan_report
 
 SUBPROTOCOLS = [Subprotocol("foxglove.websocket.v1"), Subprotocol("foxglove.sdk.v1")]
 
@@ -120,3 +122,73 @@ def test_the_dashboard_bridges_every_rover_into_one_foxglove_server(endpoint: st
             assert pose.frame_id == "map"
             assert pose.pose.position.y == 3.0 * k  # north, this rover's lane
             assert math.isclose(pose.pose.position.x, t, abs_tol=1e-6)  # east = t
+
+
+def test_a_bridge_started_after_the_path_and_plan_were_put_shows_them(
+    endpoint: str, open_session: Any, wall_plans: Any
+) -> None:
+    """The rover put its path and its plan before the dashboard started, and no new
+    plan since (a rover holding still): the bridge asks the rover's queryables for
+    them, and resends them with the states for a Foxglove client that comes later."""
+    path = [(0.0, 0.0), (0.0, 4.5), (2.0, 4.5)]
+    (snap,) = wall_plans([0.0])
+    pub = TelemetryPublisher(TelemetryConfig(enabled=True, listen=[endpoint]), "r1")
+    stop_publishing = threading.Event()
+    topics = ["smz/r1/path", "smz/r1/planner/plan"]
+
+    async def main() -> dict[str, list[tuple[int, Any]]]:
+        stop = asyncio.Event()
+        fox_port: asyncio.Future[int] = asyncio.get_running_loop().create_future()
+        dash = asyncio.create_task(
+            serve_dashboard(
+                [endpoint],
+                "127.0.0.1",
+                0,
+                foxglove=("127.0.0.1", 0),
+                on_foxglove=fox_port.set_result,
+                on_ready=lambda _url: None,
+                stop=stop,
+            )
+        )
+        port = await asyncio.wait_for(fox_port, 20.0)
+
+        def publish() -> None:
+            t = 0.0
+            while not stop_publishing.is_set():
+                t += 0.05
+                pub.offer_state(_state(1, t))
+                stop_publishing.wait(0.01)  # pacing of a fake rover, not synchronisation
+
+        thread = threading.Thread(target=publish, daemon=True)
+        thread.start()
+        try:
+            return await asyncio.wait_for(_client(port, topics, 1), 30.0)
+        finally:
+            stop_publishing.set()
+            thread.join(5.0)
+            stop.set()
+            await dash
+
+    try:
+        assert pub.start()
+        pub.publish_path(path, False)
+        pub.offer_plan(snap)
+        probe = open_session(connect=[endpoint])
+        answered: set[str] = set()
+        deadline = time.monotonic() + 20.0
+        while answered != set(topics) and time.monotonic() < deadline:  # put, queryable up
+            for key in set(topics) - answered:
+                if any(r.ok is not None for r in probe.get(key, timeout=2.0)):
+                    answered.add(key)
+        assert answered == set(topics), "the rover never answered for its path and plan"
+        got = asyncio.run(main())
+    finally:
+        pub.close()
+    # ENU in the scene: x = east, y = north.
+    (_, scene), *_ = got["smz/r1/path"]
+    assert [(p.y, p.x) for p in scene.entities[0].lines[0].points] == path
+    (_, scene), *_ = got["smz/r1/planner/plan"]
+    route = [(p.y, p.x) for p in scene.entities[0].lines[0].points]
+    assert len(route) > 1
+    expected = [c for p in plan_report(snap)["waypoints_ne"] for c in p]
+    assert [c for p in route for c in p] == pytest.approx(expected, abs=1e-9)
