@@ -587,9 +587,14 @@ def mission_leg(
     search, so a passage narrower than the preferred clearance (dearer per metre)
     loses to a way through a wall's unseen part (corridor-narrow: the rover followed
     the room's wall round for ever); the planner should leave the mission only for
-    what it has seen."""
+    what it has seen. None as well when the rover is further than ``forbid_m`` from
+    the mission: the search led it off round something seen, and its way back is the
+    search's too (a join from there cuts back past what it just avoided: maze's
+    baffle, corridor-pillar's pillar, within 0.5-0.65 m, at the governor's crawl)."""
     here = mission.point(s_now)
     offset = math.hypot(here.y - rover_ne[0], here.x - rover_ne[1])
+    if offset > forbid_m:
+        return None
     s_join = min(s_now + max(offset, join_m), s_goal)
     count = max(2, math.ceil(max(s_goal - s_join, 0.0) / step_m) + 1)
     along = [mission.point(float(v)) for v in np.linspace(s_join, s_goal, count)]

@@ -89,6 +89,15 @@ def test_a_rover_on_the_mission_gets_a_first_leg_along_it() -> None:
     assert abs(math.atan2(n1 - n0, e1 - e0)) < math.radians(1.0)
 
 
+def test_a_rover_led_off_the_mission_keeps_the_search_route() -> None:
+    # 0.6 m off the mission (further than the band) inside the corridor's seen free
+    # strip: the search led it off round something seen; a join back from there would
+    # cut past it. Within the band the mission is still taken.
+    g = corridor(seen_free=False)
+    assert leg(g, ROUND, rover=(0.6, -5.0)) is None
+    assert leg(g, ROUND, rover=(FORBID - 0.05, -5.0)) is not None
+
+
 def test_unknown_length_counts_the_window_outside_as_unknown() -> None:
     g = corridor(seen_free=True)
     n0, e0, _, _ = g.window_ne

@@ -6,6 +6,8 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
+import pytest
+
 from smz_rover.config import load_config
 from smz_rover.scenario.runner import run_scenario
 from smz_rover.world.model import load_scenario
@@ -13,15 +15,23 @@ from smz_rover.world.model import load_scenario
 REPO = Path(__file__).resolve().parents[2]
 
 
-def test_u_trap_with_the_planner_is_reached_sooner_and_keeps_b_s() -> None:
-    scenario = load_scenario(REPO / "sitl" / "scenarios" / "u-trap.yaml")
+# Issue 18: with the planner on, the traps are reached sooner than with the SMZ alone
+# (u-trap: routed round the U instead of into it and out along its walls). maze,
+# corridor-pillar and clutter check the mission leg (planner.mission_when_clear) is
+# not taken by a rover the search led off the mission: its join back would run past
+# the baffle or pillar just avoided, at the governor's crawl.
+FASTER_THAN_OFF = ("maze", "u-trap", "g-trap", "dead-end", "corridor-pillar", "clutter")
+
+
+@pytest.mark.parametrize("name", FASTER_THAN_OFF)
+def test_with_the_planner_the_scenario_is_reached_sooner_and_keeps_b_s(name: str) -> None:
+    scenario = load_scenario(REPO / "sitl" / "scenarios" / f"{name}.yaml")
     on_cfg = load_config(REPO / "sitl" / "planner.yaml")
     assert on_cfg.planner.enabled
     off = asyncio.run(run_scenario(scenario))
     on = asyncio.run(run_scenario(scenario, base_config=on_cfg))
     assert off.outcome == "reached" and on.outcome == "reached"
-    # Routed round the U instead of into it and out along its walls: a shorter drive.
-    assert on.duration_s < off.duration_s
+    assert on.duration_s < off.duration_s, (on.duration_s, off.duration_s)
     assert on.min_clearance_m >= on_cfg.guidance.safety_margin_m
 
 
