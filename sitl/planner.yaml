@@ -6,8 +6,8 @@
 # (unknown_cost 0): with 0.5, corridor-narrow is reached (the planner otherwise takes
 # the unseen space round the room for cheaper than the narrow corridor) but u-trap,
 # g-trap and dead-end are slower than without the planner; with 2 they time out.
-# corridor-narrow (docs/planner.md, Limits): the mission is the route while nothing
-# seen blocks it and the search's route leaves it through unseen space
+# corridor-narrow (docs/planner.md, Limits): the mission is the route of a rover on it
+# while nothing seen blocks it and the search's route leaves it through unseen space
 # (mission_when_clear), and an SMZ its wind gate alone holds at the corridor's mouth is
 # released at a new plan (release_wound_smz), not within 5 s of a moving object
 # (release_hold_s: without it moving-crossing collided). In
