@@ -120,13 +120,13 @@ def clusters(points: FloatArray, x: float, y: float, gap_m: float) -> tuple[IntA
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     order = np.argsort(np.arctan2(points[:, 1] - y, points[:, 0] - x)).astype(np.int64)
     pts = points[order]
-    gaps = np.hypot(*(np.roll(pts, -1, axis=0) - pts).T)  # i -> i + 1, last -> first
+    gaps = np.hypot(*(np.concatenate((pts[1:], pts[:1])) - pts).T)  # i -> i + 1, last -> first
     breaks = np.flatnonzero(gaps > gap_m)
     if breaks.size == 0:
         return order, np.zeros(m, dtype=np.int64)
     # Start just after a break, so that a cluster straddling the sort's seam stays whole.
     shift = int(breaks[-1]) + 1
-    order = np.roll(order, -shift)
+    order = np.concatenate((order[shift:], order[:shift]))
     starts = np.zeros(m, dtype=np.int64)
     starts[(breaks - shift + 1) % m] = 1
     starts[0] = 0
@@ -384,7 +384,7 @@ def _isolated(
     order = np.argsort(ang)
     a, lab, r, h = ang[order], label_of[order], rho[order], widths[order]
     for step in (1, -1):
-        nb = np.roll(np.arange(m), -step)
+        nb = (np.arange(m) + step) % m
         gap = np.abs(np.mod(a[nb] - a + math.pi, 2.0 * math.pi) - math.pi)
         mine = lab >= 0
         blocks = (
@@ -468,12 +468,15 @@ def track_readings(
     else:
         ang = bearings[:n] + psi
         pts = np.stack([x + distances[:n] * np.cos(ang), y + distances[:n] * np.sin(ang)], axis=1)
-        spacing = ray_spacing(bearings[:n])
-        h = (
-            np.full(n, spacing)
-            if widths is None
-            else np.where(widths[:n] > 0.0, widths[:n], spacing)
-        )
+        if widths is not None and bool((widths[:n] > 0.0).all()):
+            h = widths[:n].astype(np.float64)  # every reading has its width: no spacing
+        else:
+            spacing = ray_spacing(bearings[:n])
+            h = (
+                np.full(n, spacing)
+                if widths is None
+                else np.where(widths[:n] > 0.0, widths[:n], spacing)
+            )
         tracks, found = track(tracks, x, y, pts, dt, params, h)
         tracks = replace(tracks, probe=probe)
     if n < distances.shape[0]:

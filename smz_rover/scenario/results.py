@@ -5,7 +5,7 @@ tick) and a fleet's (``FleetResult``). Runners make them; ``outputs`` writes the
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 TRAJECTORY_FIELDS = (
@@ -101,7 +101,9 @@ class RunResult:
     map_cell_m: float = field(default=0.0, repr=False)
 
     def summary(self) -> dict[str, Any]:
-        data = asdict(self)
+        # Without the rows and routes first: asdict copies every row, to be dropped.
+        bare = replace(self, rows=[], plans=[], final_plan=None, map_ne=[])
+        data = asdict(bare)
         for name in ("rows", *PLANNER_FIELDS):
             data.pop(name)
         return data

@@ -4,7 +4,8 @@
 Sensor yaws are clockwise from the nose, so a ray's absolute bearing is the vehicle
 heading (NED, clockwise) plus the sensor yaw. Each lidar sector (+- increment / 2) and
 each rangefinder cone (+- fov / 2) reports its nearest obstacle point, exactly
-(``World.sector_min``), as a lidar bridge's per-sector minimum and a rangefinder's
+(``World.sector_min``; the lidar's sectors through ``smz_rover.sim.scan``), as a lidar
+bridge's per-sector minimum and a rangefinder's
 cone do; the safety filter (core.safety) relies on it.
 
 Out-of-range conventions, as ArduPilot and MAVLink use them:
@@ -33,6 +34,7 @@ import numpy.typing as npt
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from smz_rover.config import RangefinderConfig, SensorsConfig
+from smz_rover.sim.scan import SectorLayout
 from smz_rover.sim.world import World
 
 FloatArray = npt.NDArray[np.float64]
@@ -60,6 +62,9 @@ class RangeSensors:
             lidar.angle_offset_deg + lidar.increment_deg * np.arange(lidar.sectors)
         )
         self._lidar_half = math.radians(lidar.increment_deg) / 2.0
+        self._lidar_layout = SectorLayout(
+            self._lidar_yaw, math.radians(lidar.increment_deg), self._lidar_half
+        )
         self._lidar_min_cm = _cm(lidar.min_range_m)
         self._lidar_max_cm = _cm(lidar.max_range_m)
         self._lidar_increment = min(max(round(lidar.increment_deg), 1), 255)
@@ -102,8 +107,8 @@ class RangeSensors:
         # A lidar bridge reports the nearest return in each sector (+- increment / 2):
         # the safety filter (core.safety) relies on it.
         d = self._noisy(
-            self.world.sector_min(
-                north, east, heading + self._lidar_yaw, self._lidar_half, lidar.max_range_m, t
+            self._lidar_layout.sector_min(
+                north, east, heading, lidar.max_range_m, self.world.geometry_at(t)
             )
         )
         nothing = self._lidar_max_cm + 1

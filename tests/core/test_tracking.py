@@ -14,7 +14,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from smz_rover.core.tracking import TrackerParams, Tracks, clusters, track, velocity_sigma
+from smz_rover.core.tracking import (
+    TrackerParams,
+    Tracks,
+    clusters,
+    ray_spacing,
+    track,
+    track_readings,
+    velocity_sigma,
+)
 
 PERIOD_S = 0.1  # a 10 Hz lidar
 PARAMS = TrackerParams()
@@ -213,3 +221,64 @@ def test_a_pedestrian_seen_by_a_72_sector_lidar_is_moving() -> None:
             first = t
             assert found.vy[0] == pytest.approx(1.0, abs=0.5)
     assert first is not None and first <= 1.5, first
+
+
+def _clusters_with_roll(
+    points: np.ndarray, x: float, y: float, gap_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``clusters`` as first written (np.roll), the plain computation."""
+    m = points.shape[0]
+    order = np.argsort(np.arctan2(points[:, 1] - y, points[:, 0] - x)).astype(np.int64)
+    pts = points[order]
+    gaps = np.hypot(*(np.roll(pts, -1, axis=0) - pts).T)
+    breaks = np.flatnonzero(gaps > gap_m)
+    if breaks.size == 0:
+        return order, np.zeros(m, dtype=np.int64)
+    shift = int(breaks[-1]) + 1
+    order = np.roll(order, -shift)
+    starts = np.zeros(m, dtype=np.int64)
+    starts[(breaks - shift + 1) % m] = 1
+    starts[0] = 0
+    return order, np.cumsum(starts).astype(np.int64)
+
+
+def test_clusters_and_the_neighbour_index_are_the_rolled_ones() -> None:
+    """The rolls taken out of the tracker's hot path give the same arrays: ``clusters``
+    against its first form, and the neighbour index of ``_isolated`` against np.roll.
+    Broken on purpose (``order[shift - 1:]``), this fails."""
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        m = int(rng.integers(1, 80))
+        pts = rng.uniform(-3.0, 3.0, (m, 2))
+        gap = float(rng.uniform(0.05, 2.0))
+        got, want = clusters(pts, 0.1, -0.2, gap), _clusters_with_roll(pts, 0.1, -0.2, gap)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+        for step in (1, -1):
+            assert np.array_equal((np.arange(m) + step) % m, np.roll(np.arange(m), -step))
+
+
+def test_readings_with_their_widths_skip_the_ray_spacing_bit_for_bit() -> None:
+    """Every reading with a sector width: ``track_readings`` passes the widths as they
+    are, which is what the spacing fallback gives then; tracks and movers equal to
+    ``track`` fed the fallback's widths, scan after scan (a pedestrian crossing a
+    72-sector scan). Broken on purpose (widths * (1 + 1e-12)), this fails."""
+    bearings = np.radians(5.0 * np.arange(72))
+    widths = np.full(72, math.radians(5.0))
+    params = TrackerParams()
+    fast, plain = Tracks(), Tracks()
+    for k in range(40):
+        px, py = 3.0, -2.0 + 0.05 * k
+        pts = _disc_points(px, py, 0.0, 0.0, 0.25)
+        d = np.full(72, 8.0 + 0.01 * k)  # the far wall moves too: no scan is a repeat
+        ang = np.mod(np.arctan2(pts[:, 1], pts[:, 0]), 2.0 * math.pi)
+        sector = np.round(ang / math.radians(5.0)).astype(int) % 72
+        np.minimum.at(d, sector, np.hypot(pts[:, 0], pts[:, 1]))
+        fast, moving = track_readings(fast, 0.0, 0.0, 0.0, bearings, d, 0.05, widths=widths)
+        world = np.stack([d * np.cos(bearings), d * np.sin(bearings)], axis=1)
+        h = np.where(widths > 0.0, widths, ray_spacing(bearings))
+        plain, want = track(plain, 0.0, 0.0, world, 0.05, params, h)
+        assert np.array_equal(fast.x, plain.x) and np.array_equal(fast.p, plain.p)
+        assert np.array_equal(fast.slack, plain.slack) and np.array_equal(fast.ids, plain.ids)
+        assert np.array_equal(moving.cx, want.cx)
+        assert np.array_equal(moving.reading_moving, want.reading_moving)
+    assert moving.size == 1  # the test saw the pedestrian move

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import csv
+import dataclasses
 import itertools
 import json
 import logging
@@ -21,7 +22,7 @@ import pytest
 
 from smz_rover.cli import main
 from smz_rover.scenario.outputs import write_outputs
-from smz_rover.scenario.results import RunResult
+from smz_rover.scenario.results import PLANNER_FIELDS, RunResult
 from smz_rover.scenario.runner import run_scenario
 from smz_rover.world.model import Scenario, load_scenario
 
@@ -87,6 +88,20 @@ def test_outputs_exist_and_parse(box_outputs: tuple[Scenario, RunResult, Path]) 
         assert row["avoiding"] in ("0", "1")
     png = (out / "trajectory.png").read_bytes()
     assert png.startswith(PNG_MAGIC) and len(png) > 1000
+
+
+def test_summary_is_asdict_without_rows_and_routes(
+    box_outputs: tuple[Scenario, RunResult, Path],
+) -> None:
+    """The summary skips copying the rows (and routes) it drops: the same dict as
+    ``asdict`` of the whole result with them popped. Broken on purpose (the summary
+    built from a result with its engagements emptied too), this fails."""
+    _, result, _ = box_outputs
+    assert result.rows and result.engagements
+    want = dataclasses.asdict(result)
+    for name in ("rows", *PLANNER_FIELDS):
+        want.pop(name)
+    assert result.summary() == want
 
 
 def test_outputs_agree_with_each_other(box_outputs: tuple[Scenario, RunResult, Path]) -> None:
