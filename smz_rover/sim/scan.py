@@ -113,35 +113,42 @@ class SectorLayout:
         if (dist2 <= rk**2).any() or (dist <= rk).any():
             # Inside a disc: every ray starts in it and every sector has a point at 0.
             return np.zeros(n)
-        # Candidate nearest points (the kernel's), each tested against the sectors
-        # around its bearing.
+        # Candidate nearest points (the kernel's), each against the sectors around its
+        # bearing; the sectors' edge rays, each against the discs whose angular extent
+        # it may cross. One index search for the three, all counted from the first
+        # edge ray's angle: sector j's centre is h further, its right edge 2 h.
         scale = np.maximum(dist - rk, 0.0) / dist
         pts = oc * scale[:, None]
         rng = np.hypot(pts[:, 0], pts[:, 1])
         bearing = np.arctan2(pts[:, 1], pts[:, 0])
-        k, j = self._indices(bearing - h, bearing + h, float(centres[0]))
-        off = (bearing[k] - centres[j] + np.pi) % (2.0 * np.pi) - np.pi
-        inside = np.abs(off) <= h
-        np.minimum.at(out, j[inside], rng[k[inside]])
-        # The sectors' edge rays, each against the discs whose angular extent it may
-        # cross. Their projections come from the kernel's own product (BLAS rounds by
-        # the matrix's shape: a product of the near discs alone would differ in the
-        # last bits, and a near-tangent ray's distance far more).
-        edges = np.concatenate([centres - h, centres + h])
-        d = np.stack([np.cos(edges), np.sin(edges)], axis=1)
-        proj_all = d @ oc_all.T
         centre_bearing = np.arctan2(oc[:, 1], oc[:, 0])
         spread = np.arcsin(np.minimum(rk / dist, 1.0))
         lo, hi = centre_bearing - spread, centre_bearing + spread
-        disc_of = np.flatnonzero(near)
-        for first in (0, n):
-            k, j = self._indices(lo, hi, float(edges[first]))
-            proj = proj_all[first + j, disc_of[k]]
-            disc = rk[k] ** 2 - (dist2[k] - proj**2)
-            with np.errstate(invalid="ignore"):
-                root = np.sqrt(disc)
-            t_hit = proj - root
-            ok = (disc >= 0.0) & (t_hit >= 0.0)
-            np.minimum.at(out, j[ok], t_hit[ok])
+        edges = np.concatenate([centres - h, centres + h])
+        kn = bearing.shape[0]
+        owner, j = self._indices(
+            np.concatenate([bearing - 2.0 * h, lo, lo - 2.0 * h]),
+            np.concatenate([bearing, hi, hi - 2.0 * h]),
+            float(edges[0]),
+        )
+        split = int(np.searchsorted(owner, kn))
+        k = owner[:split]
+        jc = j[:split]
+        off = (bearing[k] - centres[jc] + np.pi) % (2.0 * np.pi) - np.pi
+        inside = np.abs(off) <= h
+        np.minimum.at(out, jc[inside], rng[k[inside]])
+        # The rays' projections come from the kernel's own product (BLAS rounds by the
+        # matrix's shape: a product of the near discs alone would differ in the last
+        # bits, and a near-tangent ray's distance far more).
+        d = np.stack([np.cos(edges), np.sin(edges)], axis=1)
+        proj_all = d @ oc_all.T
+        block = owner[split:] // kn  # 1: the sectors' left edges, 2: their right edges
+        k = owner[split:] - block * kn
+        js = j[split:]
+        proj = proj_all[js + (block - 1) * n, np.flatnonzero(near)[k]]
+        disc = rk[k] ** 2 - (dist2[k] - proj**2)
+        t_hit = proj - np.sqrt(np.maximum(disc, 0.0))  # where disc < 0 it is not used
+        ok = (disc >= 0.0) & (t_hit >= 0.0)
+        np.minimum.at(out, js[ok], t_hit[ok])
         out[out > max_range] = np.inf
         return out
