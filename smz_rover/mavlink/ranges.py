@@ -12,6 +12,7 @@ drop is counted by reason in an optional DecodeStats.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import Counter
 from dataclasses import dataclass, field
@@ -132,6 +133,16 @@ class Sectors:
     key: tuple[float, float, int]
 
 
+@functools.lru_cache(maxsize=64)
+def sector_bearings(yaw: float, offset: float, step: float, sectors: int) -> FloatArray:
+    """Every sector's bearing, CCW radians relative to the heading: a scan after scan
+    from one sensor (body-relative: yaw 0) has the same (read-only: index it)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        table = _wrap_array(yaw - np.radians(offset + np.arange(sectors) * step))
+    table.flags.writeable = False
+    return table
+
+
 def decode_obstacle_sectors(
     msg: Any,
     vehicle_yaw_ned_rad: float,
@@ -188,11 +199,12 @@ def decode_obstacle_sectors(
         keep = np.isfinite(raw) & (raw != UINT16_MAX) & (raw != 0.0) & (raw >= lo) & (raw <= hi)
         index = np.flatnonzero(keep)
         # Clockwise degrees -> counter-clockwise radians relative to the heading.
-        bearings = _wrap_array(yaw - np.radians(offset + index * step))
+        table = sector_bearings(yaw, offset, step, sectors)
+        bearings = table[index]
         distances = raw[index] / 100.0
         finite = np.isfinite(bearings) & np.isfinite(distances)
         free_index = np.flatnonzero(np.isfinite(raw) & (raw == hi + 1.0) & (raw != UINT16_MAX))
-        free = _wrap_array(yaw - np.radians(offset + free_index * step))
+        free = table[free_index]
     if not finite.all():  # only reachable with absurd offsets/steps; stay finite anyway
         bearings, distances = bearings[finite], distances[finite]
     free = free[np.isfinite(free)]

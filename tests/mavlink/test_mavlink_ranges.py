@@ -12,7 +12,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as m
 
-from smz_rover.mavlink.ranges import DecodeStats, decode_distance_sensor, decode_obstacle_distance
+from smz_rover.mavlink.ranges import (
+    DecodeStats,
+    decode_distance_sensor,
+    decode_obstacle_distance,
+    decode_obstacle_sectors,
+)
 
 NO_DATA = 0xFFFF
 HALF_PI = math.pi / 2
@@ -278,3 +283,31 @@ def test_wire_messages_never_raise(
     reading = decode_distance_sensor(through_the_wire(sensor))
     if reading is not None:
         assert all(math.isfinite(v) for v in reading)
+
+
+def test_sector_bearings_from_the_table_are_the_plain_formula_bit_for_bit() -> None:
+    """The bearings (and free bearings) indexed from the remembered table are those
+    computed for the kept sectors alone, over random scans, steps, offsets and frames
+    (north-aligned: the yaw in the key). Broken on purpose (the table's offset 1e-12
+    deg off), this fails."""
+    rng = np.random.default_rng(9)
+    for _ in range(400):
+        step = float(rng.choice([1.0, 2.5, 5.0, 7.0, -5.0]))
+        offset = float(rng.uniform(-180.0, 180.0))
+        yaw = float(rng.uniform(-4.0, 4.0))
+        frame = int(rng.choice([0, 12]))
+        cm = rng.integers(0, 1100, 72)
+        cm[rng.random(72) < 0.2] = 1001  # hi + 1: nothing seen
+        msg = obstacle(
+            dict(enumerate(cm.tolist())), increment_f=step, angle_offset=offset, frame=frame
+        )
+        got = decode_obstacle_sectors(msg, yaw)
+        assert got is not None
+        raw = np.asarray(msg.distances, dtype=np.float64)[: got.key[2]]
+        keep = (raw != 0.0) & (raw >= 20.0) & (raw <= 1000.0) & (raw != NO_DATA)
+        free = raw == 1001.0
+        turn = yaw if frame != 12 else 0.0
+        for index, decoded in ((keep, got.bearings), (free, got.free_bearings)):
+            a = turn - np.radians(offset + np.flatnonzero(index) * step)
+            assert np.array_equal(decoded, np.pi - np.mod(np.pi - a, 2.0 * np.pi))
+        assert np.array_equal(got.distances, raw[keep] / 100.0)
