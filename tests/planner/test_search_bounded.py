@@ -11,6 +11,7 @@ another on the same cached graph, every plan must be the reference's.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -124,3 +125,105 @@ def test_a_goal_in_the_rovers_cell_is_reached_without_a_search() -> None:
     p = plan(grid.clearance(), (n0, e0), grid.res, (0.51, 0.11), (0.53, 0.12), BARN)
     assert p.status == "at_goal" and p.reaches_goal
     assert p.waypoints_ne == ((0.51, 0.11), (0.53, 0.12))
+
+
+def _fields(seed: int = 4, fill: float = 0.12) -> tuple[np.ndarray, np.ndarray, search._Lower]:
+    """(node costs, forbidden cells, lower bounds) of a scanned field, as ``plan``
+    builds them with BARN's tuning."""
+    grid = scanned(seed, fill)
+    c = grid.clearance().ravel()
+    unseen = grid.unknown().ravel().astype(np.float64)
+    node = 1.0 + BARN.gain * np.clip((BARN.prefer_m - c) / 0.266, 0.0, 1.0) ** 2
+    node += BARN.unknown_cost * unseen
+    blocked = c < BARN.forbid_m
+    node[blocked] = np.inf
+    return node, blocked, search._Lower(grid.size, 0.05, BARN.unknown_cost, unseen)
+
+
+def _connected_pairs(blocked: np.ndarray, n: int, count: int, seed: int) -> list[tuple[int, int]]:
+    from scipy import ndimage
+
+    labels, _ = ndimage.label(~blocked.reshape(n, n), structure=np.ones((3, 3), dtype=bool))
+    flat = labels.ravel()
+    rng = np.random.default_rng(seed)
+    free = np.flatnonzero(~blocked)
+    pairs: list[tuple[int, int]] = []
+    while len(pairs) < count:
+        a, b = (int(x) for x in rng.choice(free, size=2))
+        if a != b and flat[a] == flat[b]:
+            pairs.append((a, b))
+    return pairs
+
+
+def _same_route(
+    fast: tuple[np.ndarray, np.ndarray], ref: tuple[np.ndarray, np.ndarray], start: int, target: int
+) -> bool:
+    cell = target
+    while cell != start:
+        if fast[1][cell] != ref[1][cell] or fast[0][cell] != ref[0][cell]:
+            return False
+        cell = int(ref[1][cell])
+    return True
+
+
+def test_astar_within_a_route_bound_finds_the_whole_window_route() -> None:
+    # The fast path for wide bounds: A* on the reduced weights up to an upper bound of
+    # the cost, then Dijkstra over the cells it finds; it must give the reference's
+    # route cells and costs whatever the slack of the bound, never falling back.
+    node, blocked, lower = _fields()
+    n = lower.n
+    graph = search._Graph(n)
+    for start, target in _connected_pairs(blocked, n, 25, 11):
+        ref = search._reference(node, n, 0.05, start)
+        optimum = float(ref[0][target])
+        for slack in (1.0, 1.3, 2.5):
+            fast = search._astar(graph, node.reshape(n, n), 0.05, start, target, optimum * slack)
+            assert fast is not None, (start, target, slack)
+            assert _same_route(fast, ref, start, target), (start, target, slack)
+
+
+def test_the_last_route_joined_to_the_new_ends_bounds_the_cost_from_above() -> None:
+    # route_cost is a route's cost: never below the optimum (else the bounded searches
+    # would miss the target and fall back), and the optimum itself when the ends are
+    # the last route's own.
+    node, blocked, lower = _fields()
+    n = lower.n
+    graph = search._Graph(n)
+    pairs = _connected_pairs(blocked, n, 30, 12)
+    moved_windows = 0
+    assert graph.route_cost(node.reshape(n, n), 0.05, (3, -2), *pairs[0]) == math.inf
+    for (start, target), (start2, target2) in itertools.pairwise(pairs):
+        ref = search._reference(node, n, 0.05, start)
+        graph.keep_route(ref[1], (3, -2), start, target)
+        again = graph.route_cost(node.reshape(n, n), 0.05, (3, -2), start, target)
+        assert again == pytest.approx(float(ref[0][target]), rel=1e-12)
+        moved = graph.route_cost(node.reshape(n, n), 0.05, (3, -2), start2, target2)
+        optimum = float(search._reference(node, n, 0.05, start2)[0][target2])
+        assert moved >= optimum * (1.0 - 1e-12)
+        # The window moved one cell north: the route keeps its world cells.
+        if graph.route[:, 0].min() - 4 >= 0:
+            moved_windows += 1
+            graph.keep_route(ref[1], (3, -2), start, target)
+            shifted = np.full((n, n), np.inf)
+            shifted[:-1] = node.reshape(n, n)[1:]
+            assert graph.route_cost(shifted, 0.05, (4, -2), start - n, target - n) == again
+    assert moved_windows > 10
+
+
+def test_each_bounded_path_gives_the_reference_route() -> None:
+    # _bounded takes the ellipse, A* or the whole window by the bound it has: force each
+    # (a low or a high last ratio, with and without the last route) and compare.
+    node, blocked, lower = _fields(5, 0.2)
+    n = lower.n
+    graph = search._Graph(n)
+    pairs = _connected_pairs(blocked, n, 20, 13)
+    for (start, target), (prev_s, prev_t) in zip(pairs, pairs[::-1], strict=True):
+        ref = search._reference(node, n, 0.05, start)
+        prev = search._reference(node, n, 0.05, prev_s)
+        for ratio, route in ((1.0, False), (1.0, True), (3.0, True), (3.0, False)):
+            graph.ratio = ratio
+            graph.route = np.zeros((0, 2), dtype=np.int64)
+            if route:
+                graph.keep_route(prev[1], (0, 0), prev_s, prev_t)
+            fast = search._bounded(graph, node, lower, start, target)
+            assert _same_route(fast, ref, start, target), (start, target, ratio, route)
