@@ -229,6 +229,9 @@ _SLACK = 1e-9  # relative: a bound keeps every cell within rounding of an optima
 # most of the window, which is then searched whole at once.
 _BOUND_MARGIN, _BOUND_MAX = 1.2, 4.0
 _ELLIPSE_MAX = 1.6  # beyond this the ellipse is wide: A*
+# No last route to bound the cost and the ellipse too narrow (the route was cut off):
+# A* up to this many times the lower bound (BARN's routes cost up to 2.4 times).
+_ASTAR_RATIO = 2.5
 _LIMIT = float(np.finfo(np.float64).max)  # finite: scipy then never queues an inf edge
 
 
@@ -447,7 +450,11 @@ class _Lower:
     def between(self, a: Any, b: Any, seen_m: float) -> Any:
         """Lower bound, cells x res, of a route over offsets (a, b) (integers in [0, n))
         to a cell whose nearest seen cell is ``seen_m`` cells away (an end of the route)."""
-        o = _octiles(self.n)[a, b]
+        table = _octiles(self.n)
+        if np.ndim(a) == 2 and np.shape(a)[1] == 1 and np.shape(b)[0] == 1:
+            o = table[a[:, 0]][:, b[0]]  # a column by a row: whole rows, then columns
+        else:
+            o = table[a, b]
         if self.unknown_cost > 0.0 and seen_m > 1.0:
             o = o + self.unknown_cost * np.maximum(np.minimum(o, seen_m) - 1.0, 0.0)
         return o * self.res
@@ -469,7 +476,9 @@ def _bounded(
     w(u, v) - h(u) + h(v), h the octile bound to the target, limited to U) gives the
     optimum D and the cells v with d(start, v) + h(v) <= D, a much smaller set.
     Every cell of an optimal route is in either set, so Dijkstra on the true weights
-    over it finds the whole window's route. Neither: the whole window."""
+    over it finds the whole window's route. No U (the last route is cut off, which is
+    when the cost jumps) and the ellipse too narrow: A* up to ``_ASTAR_RATIO`` times
+    the lower bound. All failing: the whole window."""
     n, res = lower.n, lower.res
     si, sj = divmod(start, n)
     ti, tj = divmod(target, n)
@@ -483,6 +492,8 @@ def _bounded(
         done = _ellipse(graph, grid_node, lower, start, target, bound, seen_s, seen_t)
     if done is None and math.isfinite(upper) and upper < low * _BOUND_MAX:
         done = _astar(graph, grid_node, res, start, target, upper)
+    if done is None and not math.isfinite(upper) and bound < low * _ASTAR_RATIO:
+        done = _astar(graph, grid_node, res, start, target, low * _ASTAR_RATIO)
     if done is None:
         graph.fill(res, grid_node, (0, 0))
         done = graph.dijkstra(start, _LIMIT)
