@@ -389,11 +389,15 @@ def _search(
         if math.isfinite(dist[goal]):
             return "ok", goal, dist, pred
         return (*_nearest(blocked, n, gi, gj, dist, np.flatnonzero(np.isfinite(dist))), dist, pred)
+    graph = _graph(n)
+    upper = graph.route_cost(node.reshape(n, n), res, lower.offset, start, goal)
+    if math.isfinite(upper):  # a route to the goal: it is reachable (no labels needed)
+        return ("ok", goal, *_bounded(graph, node, lower, start, goal, upper))
     free = ~blocked.reshape(n, n)
     labels, _ = ndimage.label(free, structure=np.ones((3, 3), dtype=bool))
     flat = labels.ravel()
     if flat[goal] == flat[start] and not blocked[goal]:
-        return ("ok", goal, *_bounded(_graph(n), node, lower, start, goal))
+        return ("ok", goal, *_bounded(graph, node, lower, start, goal, upper))
     reach = np.flatnonzero(flat == flat[start])
     ri, rj = np.divmod(reach, n)
     far = np.hypot(ri - gi, rj - gj)
@@ -403,7 +407,7 @@ def _search(
         return (*_nearest(blocked, n, gi, gj, dist, reach), dist, pred)
     status: Status = "goal_blocked" if blocked[goal] else "enclosed"
     target = int(nearest[0])
-    return (status, target, *_bounded(_graph(n), node, lower, start, target))
+    return (status, target, *_bounded(graph, node, lower, start, target))
 
 
 def _nearest(
@@ -461,7 +465,12 @@ class _Lower:
 
 
 def _bounded(
-    graph: _Graph, node: FloatArray, lower: _Lower, start: int, target: int
+    graph: _Graph,
+    node: FloatArray,
+    lower: _Lower,
+    start: int,
+    target: int,
+    route_cost: float | None = None,
 ) -> tuple[FloatArray, IntArray]:
     """Dijkstra from ``start`` to a reachable ``target`` over a bounded set of cells
     whose route cells and costs are those of Dijkstra over the whole window.
@@ -485,7 +494,9 @@ def _bounded(
     seen_s, seen_t = lower.to_seen(start), lower.to_seen(target)
     low = float(lower.between(abs(si - ti), abs(sj - tj), max(seen_s, seen_t)))
     grid_node = node.reshape(n, n)
-    upper = graph.route_cost(grid_node, res, lower.offset, start, target) * (1.0 + _SLACK)
+    if route_cost is None:
+        route_cost = graph.route_cost(grid_node, res, lower.offset, start, target)
+    upper = route_cost * (1.0 + _SLACK)
     bound = min(low * max(graph.ratio * _BOUND_MARGIN, 1.0), upper)
     done: tuple[FloatArray, IntArray] | None = None
     if (bound <= low * _ELLIPSE_MAX or not math.isfinite(upper)) and bound < low * _BOUND_MAX:
