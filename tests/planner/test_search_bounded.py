@@ -1,7 +1,8 @@
 """The bounded search returns the whole-window Dijkstra's plans, bit for bit.
 
-The fast path (``plan``) searches only the cells whose octile lower bounds fit a cost
-bound, on a graph built once whose weights each search overwrites in part; the
+The fast path (``plan``, ``planner.bounded``) searches only a set of cells that holds
+every optimal route (an ellipse of lower bounds, or the cells A* finds), on a graph
+built once whose weights each search overwrites in part; the
 reference (``plan(reference=True)``) is the original search, Dijkstra over the whole
 window on a graph built afresh. On scans of BARN-like clutter, with BARN's planner
 tuning, the clearance penalty alone and a coarse search, from many starts to many goals
@@ -18,7 +19,7 @@ import numpy as np
 import pytest
 
 from smz_rover.bench.planner import CYLINDER_M, cast, clutter
-from smz_rover.planner import search
+from smz_rover.planner import bounded, search
 from smz_rover.planner.grid import LocalGrid
 from smz_rover.planner.search import Plan, SearchParams, plan
 
@@ -127,7 +128,7 @@ def test_a_goal_in_the_rovers_cell_is_reached_without_a_search() -> None:
     assert p.waypoints_ne == ((0.51, 0.11), (0.53, 0.12))
 
 
-def _fields(seed: int = 4, fill: float = 0.12) -> tuple[np.ndarray, np.ndarray, search._Lower]:
+def _fields(seed: int = 4, fill: float = 0.12) -> tuple[np.ndarray, np.ndarray, bounded._Lower]:
     """(node costs, forbidden cells, lower bounds) of a scanned field, as ``plan``
     builds them with BARN's tuning."""
     grid = scanned(seed, fill)
@@ -137,7 +138,7 @@ def _fields(seed: int = 4, fill: float = 0.12) -> tuple[np.ndarray, np.ndarray, 
     node += BARN.unknown_cost * unseen
     blocked = c < BARN.forbid_m
     node[blocked] = np.inf
-    return node, blocked, search._Lower(grid.size, 0.05, BARN.unknown_cost, unseen)
+    return node, blocked, bounded._Lower(grid.size, 0.05, BARN.unknown_cost, unseen)
 
 
 def _connected_pairs(blocked: np.ndarray, n: int, count: int, seed: int) -> list[tuple[int, int]]:
@@ -172,12 +173,12 @@ def test_astar_within_a_route_bound_finds_the_whole_window_route() -> None:
     # route cells and costs whatever the slack of the bound, never falling back.
     node, blocked, lower = _fields()
     n = lower.n
-    graph = search._Graph(n)
+    graph = bounded._Graph(n)
     for start, target in _connected_pairs(blocked, n, 25, 11):
         ref = search._reference(node, n, 0.05, start)
         optimum = float(ref[0][target])
         for slack in (1.0, 1.3, 2.5):
-            fast = search._astar(graph, node.reshape(n, n), 0.05, start, target, optimum * slack)
+            fast = bounded._astar(graph, node.reshape(n, n), 0.05, start, target, optimum * slack)
             assert fast is not None, (start, target, slack)
             assert _same_route(fast, ref, start, target), (start, target, slack)
 
@@ -188,7 +189,7 @@ def test_the_last_route_joined_to_the_new_ends_bounds_the_cost_from_above() -> N
     # the last route's own.
     node, blocked, lower = _fields()
     n = lower.n
-    graph = search._Graph(n)
+    graph = bounded._Graph(n)
     pairs = _connected_pairs(blocked, n, 30, 12)
     moved_windows = 0
     assert graph.route_cost(node.reshape(n, n), 0.05, (3, -2), *pairs[0]) == math.inf
@@ -215,7 +216,7 @@ def test_each_bounded_path_gives_the_reference_route() -> None:
     # (a low or a high last ratio, with and without the last route) and compare.
     node, blocked, lower = _fields(5, 0.2)
     n = lower.n
-    graph = search._Graph(n)
+    graph = bounded._Graph(n)
     pairs = _connected_pairs(blocked, n, 20, 13)
     for (start, target), (prev_s, prev_t) in zip(pairs, pairs[::-1], strict=True):
         ref = search._reference(node, n, 0.05, start)
@@ -225,5 +226,5 @@ def test_each_bounded_path_gives_the_reference_route() -> None:
             graph.route = np.zeros((0, 2), dtype=np.int64)
             if route:
                 graph.keep_route(prev[1], (0, 0), prev_s, prev_t)
-            fast = search._bounded(graph, node, lower, start, target)
+            fast = bounded._bounded(graph, node, lower, start, target)
             assert _same_route(fast, ref, start, target), (start, target, ratio, route)

@@ -1,0 +1,333 @@
+"""The bounded search under ``planner.search.plan``: Dijkstra (scipy.sparse.csgraph) over a
+set of cells that holds every optimal route, on a graph built once per size.
+
+Its routes (cells and costs) are those of Dijkstra over the whole window
+(``search.plan(reference=True)``); ``_bounded`` says how the set is chosen.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import threading
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from scipy.sparse import csr_matrix  # type: ignore[import-untyped]
+from scipy.sparse.csgraph import dijkstra  # type: ignore[import-untyped]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+_MOVES = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+
+
+_SLACK = 1e-9  # relative: a bound keeps every cell within rounding of an optimal route
+# The bound: the last search's cost over its lower bound, x 1.2; beyond 4 the set is
+# most of the window, which is then searched whole at once.
+_BOUND_MARGIN, _BOUND_MAX = 1.2, 4.0
+_ELLIPSE_MAX = 1.6  # beyond this the ellipse is wide: A*
+# No last route to bound the cost and the ellipse too narrow (the route was cut off):
+# A* up to this many times the lower bound (BARN's routes cost up to 2.4 times).
+_ASTAR_RATIO = 2.5
+_LIMIT = float(np.finfo(np.float64).max)  # finite: scipy then never queues an inf edge
+
+
+class _Graph:
+    """The n x n grid's 8-connected graph for the bounded search, built once per thread
+    and size: each cell has its eight edges in ``_MOVES`` order (the reference's order),
+    a move off the grid leading to an extra cell N = n^2 at an infinite cost (under a
+    finite limit scipy never queues it), so that the weights are whole-array slices.
+    Each search writes the weights of the edges out of the box it lets Dijkstra scan,
+    every edge leaving the box at +inf; the others keep stale values, which it never
+    reads (their cells are never reached). It also keeps the last route (a bound for
+    the next search, ``route_cost``)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        idx = np.arange(n * n, dtype=np.int32).reshape(n, n)
+        dst = np.full((n, n, len(_MOVES)), n * n, dtype=np.int32)
+        for m, (di, dj) in enumerate(_MOVES):
+            rows, cols = _valid(n, di, dj)
+            dst[rows, cols, m] = idx[
+                rows.start + di : rows.stop + di, cols.start + dj : cols.stop + dj
+            ]
+        count = n * n * len(_MOVES)
+        indptr = np.concatenate([np.arange(0, count + 1, len(_MOVES)), [count]]).astype(np.int32)
+        self.matrix = csr_matrix(
+            (np.full(count, np.inf), dst.ravel(), indptr), shape=(n * n + 1, n * n + 1)
+        )
+        self.data = self.matrix.data[:count].reshape(n, n, len(_MOVES))
+        # The last bounded search's cost over its lower bound: where the next starts
+        # (consecutive re-plans are alike). It only sets how fast a search is.
+        self.ratio = 1.0
+        # The last route's cells as (row, column) of the world's cell lattice (a window
+        # that moves keeps them): joined to the next start and target, a bound.
+        self.route = np.zeros((0, 2), dtype=np.int64)
+
+    def keep_route(self, pred: IntArray, offset: tuple[int, int], start: int, target: int) -> None:
+        cells = [target]
+        while cells[-1] != start and len(cells) <= self.n * self.n:
+            cells.append(int(pred[cells[-1]]))
+        flat = np.asarray(cells[::-1], dtype=np.int64)
+        self.route = np.stack(np.divmod(flat, self.n), axis=1) + np.asarray(offset)
+
+    def route_cost(
+        self, node: FloatArray, res: float, offset: tuple[int, int], start: int, target: int
+    ) -> float:
+        """The cost of a route from ``start`` to ``target``: straight 8-connected legs
+        from the start to the last route's nearest cell, along it, and on to the target;
+        +inf without a last route or when a cell of it is forbidden or off the window."""
+        if self.route.shape[0] == 0:
+            return math.inf
+        n = self.n
+        old = self.route - np.asarray(offset)
+        s = np.array(divmod(start, n))
+        t = np.array(divmod(target, n))
+        join = int(np.abs(old - s).max(axis=1).argmin())
+        cells = np.concatenate([_line(s, old[join]), old[join:], _line(old[-1], t)])
+        if cells.min() < 0 or cells.max() >= n:
+            return math.inf
+        step = np.abs(np.diff(cells, axis=0))
+        move = step.max(axis=1) > 0
+        a, b = cells[:-1][move], cells[1:][move]
+        length = np.where(step[move].min(axis=1) > 0, math.sqrt(2.0), 1.0)
+        w = length * (0.5 * res) * (node[a[:, 0], a[:, 1]] + node[b[:, 0], b[:, 1]])
+        return float(w.sum())
+
+    def fill(
+        self,
+        res: float,
+        node: FloatArray,
+        corner: tuple[int, int],
+        h: FloatArray | None = None,
+    ) -> None:
+        """Weights of the edges out of a box of cells, its corner cell ``corner``, its
+        node costs ``node`` (every cell outside the box counts as +inf: never entered):
+        length x res / 2 x (sum of the end cells' costs), bit for bit the reference's;
+        with ``h`` (A*'s heuristic over the box) the reduced weights, w + h(v) - h(u),
+        at least 0."""
+        bi, bj = node.shape
+        pad = np.full((bi + 2, bj + 2), np.inf)
+        pad[1:-1, 1:-1] = node
+        if h is not None:
+            h_pad = np.zeros((bi + 2, bj + 2))
+            h_pad[1:-1, 1:-1] = h
+        out = self.data[corner[0] : corner[0] + bi, corner[1] : corner[1] + bj]
+        w = np.empty((bi, bj))
+        for m, (di, dj) in enumerate(_MOVES):
+            far = (slice(1 + di, 1 + di + bi), slice(1 + dj, 1 + dj + bj))
+            np.add(pad[far], node, out=w)
+            w *= math.hypot(di, dj) * (0.5 * res)
+            if h is not None:
+                w += h_pad[far]
+                w -= h
+                np.maximum(w, 0.0, out=w)  # rounding: h is consistent
+            out[:, :, m] = w
+
+    def dijkstra(self, start: int, limit: float) -> tuple[FloatArray, IntArray]:
+        dist, pred, _ = dijkstra(
+            self.matrix,
+            directed=True,
+            indices=start,
+            return_predecessors=True,
+            min_only=True,
+            limit=limit,
+        )
+        return dist[:-1], pred[:-1]
+
+
+def _valid(n: int, di: int, dj: int) -> tuple[slice, slice]:
+    """The rows and columns of the cells whose move (di, dj) stays on the n x n grid."""
+    return slice(max(-di, 0), n - max(di, 0)), slice(max(-dj, 0), n - max(dj, 0))
+
+
+_graphs = threading.local()
+
+
+def _graph(n: int) -> _Graph:
+    cache: dict[int, _Graph] = _graphs.__dict__.setdefault("by_size", {})
+    if n not in cache:
+        cache.clear()
+        cache[n] = _Graph(n)
+    return cache[n]
+
+
+class _Lower:
+    """Lower bounds of route costs on the n x n search grid. Every edge costs at least
+    its length x res (node costs are >= 1), and ``unknown_cost`` more per length on
+    unknown cells, half of it on an edge from a seen cell into one: a route from p to q
+    costs at least, in cells x res, octile(p, q) (the shortest 8-connected length) plus
+    unknown_cost x (min(octile(p, q), the octile distance from q to the nearest seen
+    cell) - 1), the length it must run on unknown cells to reach q, less the half edge
+    (at most a cell) that enters them (the same from p's side)."""
+
+    def __init__(
+        self,
+        n: int,
+        res: float,
+        unknown_cost: float,
+        unseen: FloatArray | None,
+        offset: tuple[int, int] = (0, 0),
+    ) -> None:
+        self.n, self.res = n, res
+        self.offset = offset  # the window's corner cell on the world's lattice
+        self.unknown_cost = unknown_cost if unseen is not None else 0.0
+        self.seen = None if unseen is None else np.flatnonzero(unseen < 0.5)
+
+    def to_seen(self, cell: int) -> float:
+        """The octile distance (cells) from ``cell`` to the nearest seen cell."""
+        if self.seen is None or self.seen.size == 0:
+            return math.inf
+        i, j = divmod(cell, self.n)
+        si, sj = np.divmod(self.seen, self.n)
+        return float(_octile(np.abs(si - i), np.abs(sj - j)).min())
+
+    def between(self, a: Any, b: Any, seen_m: float) -> Any:
+        """Lower bound, cells x res, of a route over offsets (a, b) (integers in [0, n))
+        to a cell whose nearest seen cell is ``seen_m`` cells away (an end of the route)."""
+        table = _octiles(self.n)
+        if np.ndim(a) == 2 and np.shape(a)[1] == 1 and np.shape(b)[0] == 1:
+            o = table[a[:, 0]][:, b[0]]  # a column by a row: whole rows, then columns
+        else:
+            o = table[a, b]
+        if self.unknown_cost > 0.0 and seen_m > 1.0:
+            o = o + self.unknown_cost * np.maximum(np.minimum(o, seen_m) - 1.0, 0.0)
+        return o * self.res
+
+
+def _bounded(
+    graph: _Graph,
+    node: FloatArray,
+    lower: _Lower,
+    start: int,
+    target: int,
+    route_cost: float | None = None,
+) -> tuple[FloatArray, IntArray]:
+    """Dijkstra from ``start`` to a reachable ``target`` over a bounded set of cells
+    whose route cells and costs are those of Dijkstra over the whole window.
+
+    A bound B on the route's cost: the target's lower bound times the last search's
+    ratio of cost to lower bound (with a margin), or, when lower, the cost U of the
+    last route joined to this start and target (``_Graph.route_cost``: a route, so
+    U >= the optimum). Then either the cells whose lower bounds from the start and to
+    the target (``_Lower``) sum to at most B (an ellipse; if the target's cost comes
+    out above B, B was too low), or, when that ellipse is wide (B over the lower
+    bound above ``_ELLIPSE_MAX``) and U is known, A* (Dijkstra on the reduced weights
+    w(u, v) - h(u) + h(v), h the octile bound to the target, limited to U) gives the
+    optimum D and the cells v with d(start, v) + h(v) <= D, a much smaller set.
+    Every cell of an optimal route is in either set, so Dijkstra on the true weights
+    over it finds the whole window's route. No U (the last route is cut off, which is
+    when the cost jumps) and the ellipse too narrow: A* up to ``_ASTAR_RATIO`` times
+    the lower bound. All failing: the whole window."""
+    n, res = lower.n, lower.res
+    si, sj = divmod(start, n)
+    ti, tj = divmod(target, n)
+    seen_s, seen_t = lower.to_seen(start), lower.to_seen(target)
+    low = float(lower.between(abs(si - ti), abs(sj - tj), max(seen_s, seen_t)))
+    grid_node = node.reshape(n, n)
+    if route_cost is None:
+        route_cost = graph.route_cost(grid_node, res, lower.offset, start, target)
+    upper = route_cost * (1.0 + _SLACK)
+    bound = min(low * max(graph.ratio * _BOUND_MARGIN, 1.0), upper)
+    done: tuple[FloatArray, IntArray] | None = None
+    if (bound <= low * _ELLIPSE_MAX or not math.isfinite(upper)) and bound < low * _BOUND_MAX:
+        done = _ellipse(graph, grid_node, lower, start, target, bound, seen_s, seen_t)
+    if done is None and math.isfinite(upper) and upper < low * _BOUND_MAX:
+        done = _astar(graph, grid_node, res, start, target, upper)
+    if done is None and not math.isfinite(upper) and bound < low * _ASTAR_RATIO:
+        done = _astar(graph, grid_node, res, start, target, low * _ASTAR_RATIO)
+    if done is None:
+        graph.fill(res, grid_node, (0, 0))
+        done = graph.dijkstra(start, _LIMIT)
+    dist, pred = done
+    graph.ratio = float(dist[target]) / low if low > 0.0 else graph.ratio
+    graph.keep_route(pred, lower.offset, start, target)
+    return dist, pred
+
+
+def _ellipse(
+    graph: _Graph,
+    grid_node: FloatArray,
+    lower: _Lower,
+    start: int,
+    target: int,
+    bound: float,
+    seen_s: float,
+    seen_t: float,
+) -> tuple[FloatArray, IntArray] | None:
+    """Dijkstra over the cells whose lower bounds from the start and to the target sum
+    to at most ``bound``; None when the target's cost is above it."""
+    n, res = lower.n, lower.res
+    si, sj = divmod(start, n)
+    ti, tj = divmod(target, n)
+    limit = bound * (1.0 + _SLACK)
+    i0, i1, j0, j1 = _box(n, si, sj, ti, tj, limit / res)
+    ii = np.arange(i0, i1 + 1)[:, None]
+    jj = np.arange(j0, j1 + 1)[None, :]
+    sum_lb = lower.between(np.abs(ii - si), np.abs(jj - sj), seen_s) + lower.between(
+        np.abs(ii - ti), np.abs(jj - tj), seen_t
+    )
+    box_node = grid_node[i0 : i1 + 1, j0 : j1 + 1]
+    graph.fill(res, np.where(sum_lb <= limit, box_node, np.inf), (i0, j0))
+    dist, pred = graph.dijkstra(start, limit)
+    return (dist, pred) if dist[target] <= bound else None
+
+
+def _astar(
+    graph: _Graph, grid_node: FloatArray, res: float, start: int, target: int, upper: float
+) -> tuple[FloatArray, IntArray] | None:
+    """A* limited to ``upper`` (>= the optimal cost), then Dijkstra over the cells it
+    finds within rounding of d(start, v) + h(v) <= the optimum; None if rounding
+    defeats the slack."""
+    n = graph.n
+    si, sj = divmod(start, n)
+    ti, tj = divmod(target, n)
+    i0, i1, j0, j1 = _box(n, si, sj, ti, tj, upper / res)
+    h = _octiles(n)[np.abs(np.arange(i0, i1 + 1) - ti)][:, np.abs(np.arange(j0, j1 + 1) - tj)]
+    h *= res  # the octile distance to the target x res: a consistent heuristic
+    h_start = float(h[si - i0, sj - j0])
+    graph.fill(res, grid_node[i0 : i1 + 1, j0 : j1 + 1], (i0, j0), h)
+    reduced, _ = graph.dijkstra(start, upper * (1.0 + _SLACK) - h_start)
+    if not math.isfinite(reduced[target]):
+        return None
+    cost = float(reduced[target]) + h_start
+    box_reduced = reduced.reshape(n, n)[i0 : i1 + 1, j0 : j1 + 1]
+    within = box_reduced + h <= cost * (1.0 + _SLACK) + h_start * _SLACK
+    ii, jj = np.nonzero(within)
+    k0, k1, l0, l1 = int(ii.min()), int(ii.max()) + 1, int(jj.min()), int(jj.max()) + 1
+    sub = np.where(within[k0:k1, l0:l1], grid_node[i0 + k0 : i0 + k1, j0 + l0 : j0 + l1], np.inf)
+    graph.fill(res, sub, (i0 + k0, j0 + l0))
+    dist, pred = graph.dijkstra(start, cost * (1.0 + 2.0 * _SLACK) + h_start * _SLACK)
+    return (dist, pred) if math.isfinite(dist[target]) else None
+
+
+def _line(a: IntArray, b: IntArray) -> IntArray:
+    """The cells of a straight 8-connected leg from cell a to cell b (both included)."""
+    k = int(np.abs(b - a).max())
+    t = np.linspace(0.0, 1.0, k + 1)[:, None]
+    return np.rint(a + t * (b - a)).astype(np.int64)
+
+
+def _box(n: int, si: int, sj: int, ti: int, tj: int, span: float) -> tuple[int, int, int, int]:
+    """Rows and columns (first, last) of the cells whose octile distances from (si, sj)
+    and to (ti, tj) sum to at most ``span`` cells: |i - si| + |i - ti| <= span."""
+    span += 1.0
+    i0 = max(math.ceil((si + ti - span) / 2), 0)
+    i1 = min(math.floor((si + ti + span) / 2), n - 1)
+    j0 = max(math.ceil((sj + tj - span) / 2), 0)
+    j1 = min(math.floor((sj + tj + span) / 2), n - 1)
+    return i0, i1, j0, j1
+
+
+@functools.lru_cache(maxsize=4)
+def _octiles(n: int) -> FloatArray:
+    """``_octile`` of every offset (a, b) in [0, n)^2, as a table."""
+    i = np.arange(n)
+    return np.asarray(_octile(i[:, None], i[None, :]), dtype=np.float64)
+
+
+def _octile(a: Any, b: Any) -> Any:
+    """The shortest 8-connected length, in cells, of a (a, b) cell offset (a, b >= 0)."""
+    return np.maximum(a, b) + (math.sqrt(2.0) - 1.0) * np.minimum(a, b)
