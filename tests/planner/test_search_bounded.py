@@ -228,3 +228,25 @@ def test_each_bounded_path_gives_the_reference_route() -> None:
                 graph.keep_route(prev[1], (0, 0), prev_s, prev_t)
             fast = bounded._bounded(graph, node, lower, start, target)
             assert _same_route(fast, ref, start, target), (start, target, ratio, route)
+
+
+def test_an_ellipse_route_dearer_than_its_bound_is_not_taken() -> None:
+    # A dear band (node cost 5, passable) across the straight line, a free way round it
+    # outside the narrow ellipse of a low last ratio: the ellipse's own route (through
+    # the band) costs more than its bound, so the optimum may lie outside it and the
+    # search must go on (it is the way round).
+    n = 240
+    node = np.ones((n, n))
+    node[60:181, 100:130] = 5.0
+    lower = bounded._Lower(n, 0.05, 0.0, None)
+    graph = bounded._Graph(n)
+    start, target = 120 * n + 20, 120 * n + 220
+    ref = search._reference(node.ravel(), n, 0.05, start)
+    cell, rows = target, []
+    while cell != start:
+        rows.append(cell // n)
+        cell = int(ref[1][cell])
+    assert min(rows) < 60 or max(rows) > 180  # the optimum goes round the band
+    graph.ratio = 1.0
+    fast = bounded._bounded(graph, node.ravel(), lower, start, target)
+    assert _same_route(fast, ref, start, target)
