@@ -10,7 +10,8 @@ and v of length L costs
 so that the path is short where there is room and keeps to the middle of a narrow
 passage. Unknown cells are free (optimistic). The route is then pulled straight where a
 straight leg costs no more (``_pull``). Dijkstra runs in compiled code, over the cells
-that can lie on a route within a cost bound (``_bounded``), on a graph built once per
+that can lie on a route within a cost bound (``planner.bounded``: an ellipse of lower bounds,
+or the cells A* finds, its heuristic the octile distance), on a graph built once per
 size whose weights each search partly overwrites; its routes are those of Dijkstra
 over the whole window (``plan(reference=True)``), bit for bit.
 
@@ -23,9 +24,8 @@ from __future__ import annotations
 
 import functools
 import math
-import threading
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -34,13 +34,12 @@ from scipy.sparse import csr_matrix  # type: ignore[import-untyped]
 from scipy.sparse.csgraph import dijkstra  # type: ignore[import-untyped]
 
 from smz_rover.core.path import Path
+from smz_rover.planner.bounded import _MOVES, _bounded, _graph, _Lower
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 Status = Literal["ok", "at_goal", "enclosed", "goal_blocked"]
-
-_MOVES = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
 
 
 @dataclass(frozen=True, slots=True)
@@ -196,7 +195,8 @@ def plan(
         unseen = coarse_any(np.asarray(unknown, dtype=bool), k).ravel()
         node += params.unknown_cost * unseen
     node[blocked] = np.inf  # an edge into or out of a forbidden cell costs inf: no edge
-    cost = _Lower(n, res, params.unknown_cost, unseen)
+    offset = (round(corner[0] / res), round(corner[1] / res))
+    cost = _Lower(n, res, params.unknown_cost, unseen, offset)
     status, target, dist, pred = _search(node, blocked, cost, start, goal, gi, gj, reference)
     nodes = [target]
     while nodes[-1] != start:
@@ -223,73 +223,6 @@ def plan(
     )
 
 
-_SLACK = 1e-9  # relative: a bound keeps every cell within rounding of an optimal route
-# The bound: the last search's cost over its lower bound, x 1.2; beyond 4 the set is
-# most of the window, which is then searched whole at once.
-_BOUND_MARGIN, _BOUND_MAX = 1.2, 4.0
-_LIMIT = float(np.finfo(np.float64).max)  # finite: scipy then never queues an inf edge
-
-
-class _Graph:
-    """The n x n grid's 8-connected graph for the bounded search, built once per thread
-    and size: each cell has its eight edges in ``_MOVES`` order (the reference's order),
-    a move off the grid leading to an extra cell N = n^2 at an infinite cost (under a
-    finite limit scipy never queues it), so that the weights are whole-array slices.
-    Each search writes the weights of the edges out of the box it lets Dijkstra scan;
-    the others keep stale values, which it never reads (their cells are never reached)."""
-
-    def __init__(self, n: int) -> None:
-        self.n = n
-        idx = np.arange(n * n, dtype=np.int32).reshape(n, n)
-        dst = np.full((n, n, len(_MOVES)), n * n, dtype=np.int32)
-        for m, (di, dj) in enumerate(_MOVES):
-            rows, cols = _valid(n, di, dj)
-            dst[rows, cols, m] = idx[
-                rows.start + di : rows.stop + di, cols.start + dj : cols.stop + dj
-            ]
-        count = n * n * len(_MOVES)
-        indptr = np.concatenate([np.arange(0, count + 1, len(_MOVES)), [count]]).astype(np.int32)
-        self.matrix = csr_matrix(
-            (np.full(count, np.inf), dst.ravel(), indptr), shape=(n * n + 1, n * n + 1)
-        )
-        self.data = self.matrix.data[:count].reshape(n, n, len(_MOVES))
-        # The last bounded search's cost over its lower bound: where the next starts
-        # (consecutive re-plans are alike). It only sets how fast a search is.
-        self.ratio = 1.0
-
-    def fill(self, res: float, node: FloatArray, box: tuple[int, int, int, int]) -> None:
-        """Weights, for the (n, n) node costs ``node``, of the edges out of the cells of
-        rows ``box[0]`` to ``box[1]`` and columns ``box[2]`` to ``box[3]``: length x res
-        / 2 x (sum of the end cells' costs), bit for bit the reference's."""
-        i0, i1, j0, j1 = box
-        for m, (di, dj) in enumerate(_MOVES):
-            r, c = _valid(self.n, di, dj)
-            r = slice(max(r.start, i0), min(r.stop, i1 + 1))
-            c = slice(max(c.start, j0), min(c.stop, j1 + 1))
-            if r.start >= r.stop or c.start >= c.stop:
-                continue
-            half = math.hypot(di, dj) * (0.5 * res)
-            self.data[r, c, m] = half * (
-                node[r, c] + node[r.start + di : r.stop + di, c.start + dj : c.stop + dj]
-            )
-
-    def dijkstra(self, start: int, limit: float) -> tuple[FloatArray, IntArray]:
-        dist, pred, _ = dijkstra(
-            self.matrix,
-            directed=True,
-            indices=start,
-            return_predecessors=True,
-            min_only=True,
-            limit=limit,
-        )
-        return dist[:-1], pred[:-1]
-
-
-def _valid(n: int, di: int, dj: int) -> tuple[slice, slice]:
-    """The rows and columns of the cells whose move (di, dj) stays on the n x n grid."""
-    return slice(max(-di, 0), n - max(di, 0)), slice(max(-dj, 0), n - max(dj, 0))
-
-
 def _reference(node: FloatArray, n: int, res: float, start: int) -> tuple[FloatArray, IntArray]:
     """Dijkstra from ``start`` over the whole window, its graph built afresh."""
     src, dst, length, indptr = _structure(n)
@@ -299,17 +232,6 @@ def _reference(node: FloatArray, n: int, res: float, start: int) -> tuple[FloatA
         graph, directed=True, indices=start, return_predecessors=True, min_only=True
     )
     return dist, pred
-
-
-_graphs = threading.local()
-
-
-def _graph(n: int) -> _Graph:
-    cache: dict[int, _Graph] = _graphs.__dict__.setdefault("by_size", {})
-    if n not in cache:
-        cache.clear()
-        cache[n] = _Graph(n)
-    return cache[n]
 
 
 def _search(
@@ -337,11 +259,15 @@ def _search(
         if math.isfinite(dist[goal]):
             return "ok", goal, dist, pred
         return (*_nearest(blocked, n, gi, gj, dist, np.flatnonzero(np.isfinite(dist))), dist, pred)
+    graph = _graph(n)
+    upper = graph.route_cost(node.reshape(n, n), res, lower.offset, start, goal)
+    if math.isfinite(upper):  # a route to the goal: it is reachable (no labels needed)
+        return ("ok", goal, *_bounded(graph, node, lower, start, goal, upper))
     free = ~blocked.reshape(n, n)
     labels, _ = ndimage.label(free, structure=np.ones((3, 3), dtype=bool))
     flat = labels.ravel()
     if flat[goal] == flat[start] and not blocked[goal]:
-        return ("ok", goal, *_bounded(_graph(n), node, lower, start, goal))
+        return ("ok", goal, *_bounded(graph, node, lower, start, goal, upper))
     reach = np.flatnonzero(flat == flat[start])
     ri, rj = np.divmod(reach, n)
     far = np.hypot(ri - gi, rj - gj)
@@ -351,7 +277,7 @@ def _search(
         return (*_nearest(blocked, n, gi, gj, dist, reach), dist, pred)
     status: Status = "goal_blocked" if blocked[goal] else "enclosed"
     target = int(nearest[0])
-    return (status, target, *_bounded(_graph(n), node, lower, start, target))
+    return (status, target, *_bounded(graph, node, lower, start, target))
 
 
 def _nearest(
@@ -363,96 +289,6 @@ def _nearest(
     ri, rj = np.divmod(reach, n)
     far = np.hypot(ri - gi, rj - gj)
     return status, int(reach[np.lexsort((dist[reach], far))[0]])
-
-
-class _Lower:
-    """Lower bounds of route costs on the n x n search grid. Every edge costs at least
-    its length x res (node costs are >= 1), and ``unknown_cost`` more per length on
-    unknown cells, half of it on an edge from a seen cell into one: a route from p to q
-    costs at least, in cells x res, octile(p, q) (the shortest 8-connected length) plus
-    unknown_cost x (min(octile(p, q), the octile distance from q to the nearest seen
-    cell) - 1), the length it must run on unknown cells to reach q, less the half edge
-    (at most a cell) that enters them (the same from p's side)."""
-
-    def __init__(self, n: int, res: float, unknown_cost: float, unseen: FloatArray | None) -> None:
-        self.n, self.res = n, res
-        self.unknown_cost = unknown_cost if unseen is not None else 0.0
-        self.seen = None if unseen is None else np.flatnonzero(unseen < 0.5)
-
-    def to_seen(self, cell: int) -> float:
-        """The octile distance (cells) from ``cell`` to the nearest seen cell."""
-        if self.seen is None or self.seen.size == 0:
-            return math.inf
-        i, j = divmod(cell, self.n)
-        si, sj = np.divmod(self.seen, self.n)
-        return float(_octile(np.abs(si - i), np.abs(sj - j)).min())
-
-    def between(self, a: Any, b: Any, seen_m: float) -> Any:
-        """Lower bound, cells x res, of a route over offsets (a, b) (integers in [0, n))
-        to a cell whose nearest seen cell is ``seen_m`` cells away (an end of the route)."""
-        o = _octiles(self.n)[a, b]
-        if self.unknown_cost > 0.0 and seen_m > 1.0:
-            o = o + self.unknown_cost * np.maximum(np.minimum(o, seen_m) - 1.0, 0.0)
-        return o * self.res
-
-
-def _bounded(
-    graph: _Graph, node: FloatArray, lower: _Lower, start: int, target: int
-) -> tuple[FloatArray, IntArray]:
-    """Dijkstra from ``start`` to a reachable ``target`` over the cells that can lie on
-    a route of cost at most a bound B (the target's lower bound times the last search's
-    ratio of cost to lower bound, with a margin), and over the whole window if that
-    fails. A cell v can when its lower bounds from the
-    start and to the target (``_Lower``) sum to at most B. If the target's distance
-    comes out at most B, every optimal route lies within the set (each of its cells has
-    that sum at most the optimal cost), so the route's cells and distances are the
-    whole window's."""
-    n, res = lower.n, lower.res
-    si, sj = divmod(start, n)
-    ti, tj = divmod(target, n)
-    seen_s, seen_t = lower.to_seen(start), lower.to_seen(target)
-    low = float(lower.between(abs(si - ti), abs(sj - tj), max(seen_s, seen_t)))
-    ratio = max(graph.ratio * _BOUND_MARGIN, 1.0)
-    grid_node = node.reshape(n, n)
-    if ratio <= _BOUND_MAX:
-        bound = low * ratio
-        limit = bound * (1.0 + _SLACK)
-        span = limit / res + 1.0
-        # |i - si| + |i - ti| <= span bounds the rows (and the columns) of the set.
-        i0 = max(math.ceil((si + ti - span) / 2), 0)
-        i1 = min(math.floor((si + ti + span) / 2), n - 1)
-        j0 = max(math.ceil((sj + tj - span) / 2), 0)
-        j1 = min(math.floor((sj + tj + span) / 2), n - 1)
-        ii = np.arange(i0, i1 + 1)[:, None]
-        jj = np.arange(j0, j1 + 1)[None, :]
-        sum_lb = lower.between(np.abs(ii - si), np.abs(jj - sj), seen_s) + lower.between(
-            np.abs(ii - ti), np.abs(jj - tj), seen_t
-        )
-        masked = np.full((n, n), np.inf)
-        box = masked[i0 : i1 + 1, j0 : j1 + 1]
-        inside = sum_lb <= limit
-        box[inside] = grid_node[i0 : i1 + 1, j0 : j1 + 1][inside]
-        graph.fill(res, masked, (i0, i1, j0, j1))
-        dist, pred = graph.dijkstra(start, limit)
-        if dist[target] <= bound:
-            graph.ratio = float(dist[target]) / low if low > 0.0 else graph.ratio
-            return dist, pred
-    graph.fill(res, grid_node, (0, n - 1, 0, n - 1))
-    dist, pred = graph.dijkstra(start, _LIMIT)
-    graph.ratio = float(dist[target]) / low if low > 0.0 else graph.ratio
-    return dist, pred
-
-
-@functools.lru_cache(maxsize=4)
-def _octiles(n: int) -> FloatArray:
-    """``_octile`` of every offset (a, b) in [0, n)^2, as a table."""
-    i = np.arange(n)
-    return np.asarray(_octile(i[:, None], i[None, :]), dtype=np.float64)
-
-
-def _octile(a: Any, b: Any) -> Any:
-    """The shortest 8-connected length, in cells, of a (a, b) cell offset (a, b >= 0)."""
-    return np.maximum(a, b) + (math.sqrt(2.0) - 1.0) * np.minimum(a, b)
 
 
 def _dedup(pts: FloatArray) -> FloatArray:
