@@ -14,11 +14,19 @@
 # every reading, so a 0.75 m gap reads at most 0.37 m free on each side: no trajectory
 # through it is certifiable at B_S = 0.37 m, with 5 deg or 1 deg sectors
 # (docs/results/barn-planner.md). 0.355 m leaves a centimetre of lateral error.
+#
+# Crawl 0.25 m/s (default 0.1): the governor's speed where no r_S fits. In a 0.75 m
+# gap none does (r_S at 0.1 m/s is 0.376 m, and the map reads the gap narrower
+# still), so the crawl is what crosses them, the safety filter certifying every
+# command; the SMZ, engaged in the gap, runs its circle at about half of it. On a
+# 24-world sample (docs/planner.md) 0.1 -> 0.25 m/s: mean score 0.177 -> 0.217,
+# barn-055 and barn-246 reached, none lost, lowest clearance 0.362 m.
 extends: barn.yaml
 guidance:
   safety_margin_m: 0.355
 planner:
   enabled: true
+  crawl_speed_m_s: 0.25
   clearance_margin_m: 0.0
   search_resolution_m: 0.05
   decay_s: 30.0
