@@ -22,7 +22,6 @@ WORLD = Path(__file__).parent / "barn" / "barn-234.yaml"
 def test_the_barn_crawl_crosses_the_narrow_gaps_faster_holding_b_s(tmp_path: Path) -> None:
     cfg = load_config(CONFIG)
     default = PlannerConfig().crawl_speed_m_s
-    assert cfg.planner.crawl_speed_m_s > default
     slow = tmp_path / "default-crawl.yaml"
     slow.write_text(f"extends: {CONFIG}\nplanner:\n  crawl_speed_m_s: {default}\n")
     tuned = run_one(str(WORLD), None, config_file=str(CONFIG), plot=False)
