@@ -133,10 +133,21 @@ class Sectors:
     key: tuple[float, float, int]
 
 
-@functools.lru_cache(maxsize=64)
 def sector_bearings(yaw: float, offset: float, step: float, sectors: int) -> FloatArray:
-    """Every sector's bearing, CCW radians relative to the heading: a scan after scan
-    from one sensor (body-relative: yaw 0) has the same (read-only: index it)."""
+    """Every sector's bearing, CCW radians relative to the heading (read-only: index
+    it). Scan after scan from one body-relative sensor (yaw 0) has the same: cached;
+    an earth-frame scan's yaw changes with the vehicle's, so caching it would only churn."""
+    if yaw == 0.0 and math.copysign(1.0, yaw) > 0.0:  # -0.0 would be a key equal to it
+        return _body_sector_bearings(offset, step, sectors)
+    return _sector_bearings(yaw, offset, step, sectors)
+
+
+@functools.lru_cache(maxsize=64)
+def _body_sector_bearings(offset: float, step: float, sectors: int) -> FloatArray:
+    return _sector_bearings(0.0, offset, step, sectors)
+
+
+def _sector_bearings(yaw: float, offset: float, step: float, sectors: int) -> FloatArray:
     with np.errstate(over="ignore", invalid="ignore"):
         table = _wrap_array(yaw - np.radians(offset + np.arange(sectors) * step))
     table.flags.writeable = False

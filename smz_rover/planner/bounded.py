@@ -278,9 +278,9 @@ def _ellipse(
 def _astar(
     graph: _Graph, grid_node: FloatArray, res: float, start: int, target: int, upper: float
 ) -> tuple[FloatArray, IntArray] | None:
-    """A* limited to ``upper`` (>= the optimal cost), then Dijkstra over the cells it
-    finds within rounding of d(start, v) + h(v) <= the optimum; None if rounding
-    defeats the slack."""
+    """A* limited to ``upper``, then Dijkstra over the cells it finds within rounding of
+    d(start, v) + h(v) <= the optimum; None when the target costs more than ``upper``
+    (or rounding defeats the slack)."""
     n = graph.n
     si, sj = divmod(start, n)
     ti, tj = divmod(target, n)
@@ -294,7 +294,9 @@ def _astar(
         return None
     cost = float(reduced[target]) + h_start
     box_reduced = reduced.reshape(n, n)[i0 : i1 + 1, j0 : j1 + 1]
-    within = box_reduced + h <= cost * (1.0 + _SLACK) + h_start * _SLACK
+    # The reduced distance is d(start, v) + h(v) - h(start): the cells of every optimal
+    # route have d + h <= the optimum.
+    within = box_reduced + h_start <= cost * (1.0 + _SLACK) + h_start * _SLACK
     ii, jj = np.nonzero(within)
     k0, k1, l0, l1 = int(ii.min()), int(ii.max()) + 1, int(jj.min()), int(jj.max()) + 1
     sub = np.where(within[k0:k1, l0:l1], grid_node[i0 + k0 : i0 + k1, j0 + l0 : j0 + l1], np.inf)

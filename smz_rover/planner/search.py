@@ -195,7 +195,7 @@ def plan(
         unseen = coarse_any(np.asarray(unknown, dtype=bool), k).ravel()
         node += params.unknown_cost * unseen
     node[blocked] = np.inf  # an edge into or out of a forbidden cell costs inf: no edge
-    offset = (round(corner[0] / res), round(corner[1] / res))
+    offset = (int(np.rint(corner[0] / res)), int(np.rint(corner[1] / res)))  # ints: they index
     cost = _Lower(n, res, params.unknown_cost, unseen, offset)
     status, target, dist, pred = _search(node, blocked, cost, start, goal, gi, gj, reference)
     nodes = [target]

@@ -39,12 +39,15 @@ class SectorLayout:
         ring = 2.0 * math.pi / increment_rad if increment_rad > 0.0 else 0.0
         self.ring = round(ring)
         # The fast path needs a whole number of sectors on the ring, a scan that does
-        # not wrap onto itself and sectors no wider than their spacing.
+        # not wrap onto itself, sectors no wider than their spacing and yaws that do
+        # step by the increment (it finds a sector from its index).
+        steps = np.diff(yaw)
         self.fast = (
             increment_rad > 0.0
             and abs(ring - self.ring) < 1e-6
             and 0 < self.n <= self.ring
             and 0.0 < half_width_rad <= increment_rad / 2.0 + 1e-12
+            and bool(np.all(np.abs(steps - increment_rad) <= 1e-9))
         )
 
     def sector_min(

@@ -39,6 +39,7 @@ class FoxgloveBridge:
         self._subscriber: Any = None
         self._alive: Any = None
         self._server: Any = None
+        self._closed = False  # replies to queries still in flight are dropped after it
 
     def start(self, session: Any) -> int:
         """Start the server, then subscribe on ``session`` (an open zenoh session, the
@@ -47,15 +48,21 @@ class FoxgloveBridge:
             name="smz-rover fleet", host=self.host, port=self.port, context=self._out.context
         )
         self.port = int(self._server.port)
-        self._subscriber = session.declare_subscriber(f"{keys.ROOT}/**", self._on_sample)
-        self._alive = session.liveliness().declare_subscriber(
-            ALIVE_KEY, lambda sample: self._on_alive(session, sample), history=True
-        )
-        query_latest(session, f"{keys.ROOT}/*", self._on_reply)
+        try:
+            self._subscriber = session.declare_subscriber(f"{keys.ROOT}/**", self._on_sample)
+            self._alive = session.liveliness().declare_subscriber(
+                ALIVE_KEY, lambda sample: self._on_alive(session, sample), history=True
+            )
+            query_latest(session, f"{keys.ROOT}/*", self._on_reply)
+        except BaseException:
+            self.close()
+            raise
         self.log.info("foxglove bridge: smz/** at ws://%s:%d", self.host, self.port)
         return self.port
 
     def close(self) -> None:
+        with self._lock:
+            self._closed = True
         for entity in (self._subscriber, self._alive):
             if entity is not None:
                 entity.undeclare()
@@ -65,6 +72,8 @@ class FoxgloveBridge:
             self._server = None
 
     def _on_alive(self, session: Any, sample: Any) -> None:
+        if self._closed:
+            return
         if sample.kind == zenoh.SampleKind.PUT:  # a rover appeared: its path, plan, map
             query_latest(session, str(sample.key_expr).rsplit("/", 1)[0], self._on_reply)
 
@@ -89,6 +98,8 @@ class FoxgloveBridge:
             self._handle(vehicle_id, leaf, report)
 
     def _handle(self, vehicle_id: str, leaf: str, report: dict[str, Any]) -> None:
+        if self._closed:
+            return
         view = self._views.get(vehicle_id)
         if view is None:
             if len(self._views) >= _MAX_ROVERS:

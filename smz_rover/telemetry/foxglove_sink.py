@@ -114,8 +114,7 @@ class RoverView:
         self.planner_map: dict[str, Any] | None = None
         self.stamp = -math.inf  # of the latest state
         self._trail_at = -math.inf
-        self._resent_at = -math.inf
-        self._plan_at = self._map_at = -math.inf  # when each was last logged
+        self._path_at = self._plan_at = self._map_at = -math.inf  # when each was logged
 
     def on_state(self, state: dict[str, Any]) -> fmap.Topics:
         out = fmap.state_messages(self.vehicle_id, state, self.ranges)
@@ -129,8 +128,9 @@ class RoverView:
         if stamp - self._trail_at >= TRAIL_EVERY_S and self.trail:
             self._trail_at = stamp
             out += fmap.trail_message(self.vehicle_id, stamp, list(self.trail))
-        if stamp - self._resent_at >= RESEND_EVERY_S:
-            out += self.replay(older_than_s=RESEND_EVERY_S)
+        if self.path is not None and stamp - self._path_at >= RESEND_EVERY_S:
+            out += self._path_now()
+        out += self._planner_now(RESEND_EVERY_S)
         return out
 
     def on_ranges(self, ranges: dict[str, Any], state: dict[str, Any]) -> fmap.Topics:
@@ -143,12 +143,22 @@ class RoverView:
 
     def _path_now(self) -> fmap.Topics:
         assert self.path is not None
-        return fmap.path_message(self.vehicle_id, self.path, self._resend_stamp())
-
-    def _resend_stamp(self) -> float:
         stamp = self.stamp if math.isfinite(self.stamp) else 0.0
-        self._resent_at = stamp
-        return stamp
+        self._path_at = stamp
+        return fmap.path_message(self.vehicle_id, self.path, stamp)
+
+    def _planner_now(self, older_than_s: float) -> fmap.Topics:
+        """The latest plan and map again, each when last logged ``older_than_s`` ago or
+        more (while the rover plans they come every second anyway)."""
+        out: fmap.Topics = []
+        stamp = self.stamp if math.isfinite(self.stamp) else 0.0
+        if self.plan is not None and stamp - self._plan_at >= older_than_s:
+            self._plan_at = stamp
+            out += fmap.plan_message(self.vehicle_id, self.plan, stamp)
+        if self.planner_map is not None and stamp - self._map_at >= older_than_s:
+            self._map_at = stamp
+            out += fmap.map_message(self.vehicle_id, self.planner_map, stamp)
+        return out
 
     def on_plan(self, plan: dict[str, Any]) -> fmap.Topics:
         self.plan = plan
@@ -170,19 +180,11 @@ class RoverView:
         wall = (event or {}).get("wall_time")
         return float(wall) if isinstance(wall, int | float) else 0.0
 
-    def replay(self, older_than_s: float = 0.0) -> fmap.Topics:
-        """What a new file or a late live subscriber needs that may not come again soon:
-        the path, and the latest plan and map when last logged ``older_than_s`` ago or
-        more (while the rover plans they come every second anyway; the trail within 1 s)."""
+    def replay(self) -> fmap.Topics:
+        """What a new file must start with: the path, the latest plan and map (the trail
+        comes within 1 s)."""
         out = self._path_now() if self.path is not None else []
-        stamp = self._resend_stamp()
-        if self.plan is not None and stamp - self._plan_at >= older_than_s:
-            self._plan_at = stamp
-            out += fmap.plan_message(self.vehicle_id, self.plan, stamp)
-        if self.planner_map is not None and stamp - self._map_at >= older_than_s:
-            self._map_at = stamp
-            out += fmap.map_message(self.vehicle_id, self.planner_map, stamp)
-        return out
+        return out + self._planner_now(0.0)
 
 
 class FoxgloveSink:

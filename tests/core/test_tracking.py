@@ -226,7 +226,7 @@ def test_a_pedestrian_seen_by_a_72_sector_lidar_is_moving() -> None:
 def _clusters_with_roll(
     points: np.ndarray, x: float, y: float, gap_m: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``clusters`` as first written (np.roll), the plain computation."""
+    """``clusters`` computed with np.roll: the plain computation."""
     m = points.shape[0]
     order = np.argsort(np.arctan2(points[:, 1] - y, points[:, 0] - x)).astype(np.int64)
     pts = points[order]
@@ -242,10 +242,9 @@ def _clusters_with_roll(
     return order, np.cumsum(starts).astype(np.int64)
 
 
-def test_clusters_and_the_neighbour_index_are_the_rolled_ones() -> None:
-    """The rolls taken out of the tracker's hot path give the same arrays: ``clusters``
-    against its first form, and the neighbour index of ``_isolated`` against np.roll.
-    Broken on purpose (``order[shift - 1:]``), this fails."""
+def test_clusters_are_the_rolled_computation() -> None:
+    """``clusters`` (slices and index arithmetic) gives the arrays of the same
+    computation with np.roll. Broken on purpose (``order[shift - 1:]``), this fails."""
     rng = np.random.default_rng(5)
     for _ in range(300):
         m = int(rng.integers(1, 80))
@@ -253,8 +252,6 @@ def test_clusters_and_the_neighbour_index_are_the_rolled_ones() -> None:
         gap = float(rng.uniform(0.05, 2.0))
         got, want = clusters(pts, 0.1, -0.2, gap), _clusters_with_roll(pts, 0.1, -0.2, gap)
         assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
-        for step in (1, -1):
-            assert np.array_equal((np.arange(m) + step) % m, np.roll(np.arange(m), -step))
 
 
 def test_readings_with_their_widths_skip_the_ray_spacing_bit_for_bit() -> None:

@@ -250,3 +250,24 @@ def test_an_ellipse_route_dearer_than_its_bound_is_not_taken() -> None:
     graph.ratio = 1.0
     fast = bounded._bounded(graph, node.ravel(), lower, start, target)
     assert _same_route(fast, ref, start, target)
+
+
+@pytest.mark.parametrize("shape", ["wall", "cup"])
+def test_astar_keeps_a_route_that_leads_away_from_the_target(shape: str) -> None:
+    # A* keeps the cells with d(start, v) + h(v) <= the optimum. On a route round a wall
+    # across the straight line, or out of a cup open away from the target, h rises along
+    # the way: a set that counted h twice lost those cells and A* gave up (the whole
+    # window was searched after it).
+    n = 240
+    node = np.ones((n, n))
+    node[40:201, 120] = np.inf  # a wall across the line start-target
+    if shape == "cup":  # and a cup round the start, open to the west
+        node[80, 20:61] = node[160, 20:61] = node[80:161, 60] = np.inf
+    graph = bounded._Graph(n)
+    start, target = 120 * n + 40, 120 * n + 220
+    ref = search._reference(node.ravel(), n, 0.05, start)
+    optimum = float(ref[0][target])
+    for slack in (1.0, 1.3, 2.5):
+        fast = bounded._astar(graph, node, 0.05, start, target, optimum * slack)
+        assert fast is not None, slack
+        assert _same_route(fast, ref, start, target), slack

@@ -77,11 +77,15 @@ def test_segments_discs_inside_and_empty() -> None:
 
 
 def test_layouts_the_fast_path_cannot_take_go_through_the_kernel() -> None:
-    """7 deg sectors do not tile the ring, 5 deg sectors 8 deg wide overlap: the kernel."""
+    """7 deg sectors do not tile the ring, 5 deg sectors 8 deg wide overlap, sectors
+    listed out of order do not step by the increment: the kernel."""
     world = World([Obstacle(circle={"center": [2.0, 0.5], "radius": 0.3})])
+    swapped = np.radians(5.0 * np.arange(72))
+    swapped[[1, 40]] = swapped[[40, 1]]
     for layout in (
         _layout(40, 7.0),
         SectorLayout(np.radians(5.0 * np.arange(72)), math.radians(5.0), math.radians(4.0)),
+        SectorLayout(swapped, math.radians(5.0), math.radians(2.5)),
     ):
         assert not layout.fast
         _same(layout, world, np.array([[0.0, 0.0, 0.2], [1.0, 1.0, -2.0]]), 6.0)

@@ -26,7 +26,8 @@ from websockets.typing import Subprotocol
 
 from smz_rover.config import TelemetryConfig
 from smz_rover.telemetry.dashboard import serve_dashboard
-from smz_rover.telemetry.publisher import TelemetryPublisher, plan_report
+from smz_rover.telemetry.foxglove_sink import RESEND_EVERY_S, RoverView
+from smz_rover.telemetry.publisher import TelemetryPublisher, map_report, plan_report
 
 SUBPROTOCOLS = [Subprotocol("foxglove.websocket.v1"), Subprotocol("foxglove.sdk.v1")]
 
@@ -192,3 +193,34 @@ def test_a_bridge_started_after_the_path_and_plan_were_put_shows_them(
     assert len(route) > 1
     expected = [c for p in plan_report(snap)["waypoints_ne"] for c in p]
     assert [c for p in route for c in p] == pytest.approx(expected, abs=1e-9)
+
+
+def test_a_rover_view_resends_a_plan_and_map_only_when_none_came_for_5_s(
+    wall_plans: Any,
+) -> None:
+    """For live clients that connect later (a Foxglove server keeps no history): the
+    latest plan and map again every RESEND_EVERY_S of the rover's time while no new one
+    came, each on its own clock; a new file (replay) starts with both."""
+    first, second = wall_plans([0.0, 0.2])
+    view = RoverView("r1")
+    plan_topic, map_topic = "smz/r1/planner/plan", "smz/r1/planner/map"
+
+    def resent(t: float) -> list[str]:
+        return [
+            name for name, _ in view.on_state(_state(1, t)) if name.startswith("smz/r1/planner")
+        ]
+
+    view.on_state(_state(1, 0.0))
+    view.on_plan(plan_report(first))
+    view.on_map(map_report(first))
+    ticks = [round(0.1 * k, 1) for k in range(1, 101)]  # 0.1 ... 10.0 s
+    seen: dict[float, list[str]] = {}
+    for t in ticks:
+        if t == 7.0:  # a new plan (no map with it): the plan's clock starts again
+            view.on_plan(plan_report(second))
+        names = resent(t)
+        if names:
+            seen[t] = names
+    assert RESEND_EVERY_S == 5.0
+    assert seen == {5.0: [plan_topic, map_topic], 10.0: [map_topic]}
+    assert [name for name, _ in view.replay()] == [plan_topic, map_topic]
