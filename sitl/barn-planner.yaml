@@ -18,9 +18,9 @@
 # Crawl 0.25 m/s (default 0.1): the governor's speed where no r_S fits. In a 0.75 m
 # gap none does (r_S at 0.1 m/s is 0.376 m, and the map reads the gap narrower
 # still), so the crawl is what crosses them, the safety filter certifying every
-# command; the SMZ, engaged in the gap, runs its circle at about half of it. On a
-# 24-world sample (docs/planner.md) 0.1 -> 0.25 m/s: mean score 0.177 -> 0.217,
-# barn-055 and barn-246 reached, none lost, lowest clearance 0.362 m.
+# command; the SMZ, engaged in the gap, runs its circle at about half of it. The 300
+# worlds, 0.1 -> 0.25 m/s: mean score 0.3258 -> 0.3576, success 0.973 -> 0.977, lowest
+# clearance 0.362 m both (docs/results/barn-planner.md; the sample: docs/planner.md).
 extends: barn.yaml
 guidance:
   safety_margin_m: 0.355
