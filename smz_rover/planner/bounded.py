@@ -327,7 +327,9 @@ def _box(n: int, si: int, sj: int, ti: int, tj: int, span: float) -> tuple[int, 
 def _octiles(n: int) -> FloatArray:
     """``_octile`` of every offset (a, b) in [0, n)^2, as a table."""
     i = np.arange(n)
-    return np.asarray(_octile(i[:, None], i[None, :]), dtype=np.float64)
+    table = np.asarray(_octile(i[:, None], i[None, :]), dtype=np.float64)
+    table.flags.writeable = False  # shared by every caller: index it, never write it
+    return table
 
 
 def _octile(a: Any, b: Any) -> Any:
