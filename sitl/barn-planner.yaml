@@ -21,11 +21,16 @@
 # command; the SMZ, engaged in the gap, runs its circle at about half of it. The 300
 # worlds, 0.1 -> 0.25 m/s: mean score 0.3258 -> 0.3576, success 0.973 -> 0.977, lowest
 # clearance 0.362 m both (docs/results/barn-planner.md; the sample: docs/planner.md).
+#
+# Re-planning at 4 Hz (default 5): the service's CPU at 20 Hz with the planner goes
+# from about 9.2 to 8.3 % of a core (BENCHMARKS.md); BARN's 300 are reached as often
+# (0.977) and score 0.3564 instead of 0.3576 (docs/results/barn-planner.md).
 extends: barn.yaml
 guidance:
   safety_margin_m: 0.355
 planner:
   enabled: true
+  replan_hz: 4.0
   crawl_speed_m_s: 0.25
   clearance_margin_m: 0.0
   search_resolution_m: 0.05

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from scipy import ndimage  # type: ignore[import-untyped]
 from scipy.sparse import csr_matrix  # type: ignore[import-untyped]
 from scipy.sparse.csgraph import dijkstra  # type: ignore[import-untyped]
 
@@ -32,6 +33,7 @@ _ELLIPSE_MAX = 1.6  # U over the lower bound beyond this: the ellipse of U at on
 # A* up to this many times the lower bound (BARN's routes cost up to 2.4 times).
 _ASTAR_RATIO = 2.5
 _LIMIT = float(np.finfo(np.float64).max)  # finite: scipy then never queues an inf edge
+_DEPTH_BLOCK = 4  # cells per side of the blocks the unknown depth is measured on
 
 
 class _Graph:
@@ -180,6 +182,7 @@ class _Lower:
         self.unknown_cost = unknown_cost if unseen is not None else 0.0
         self.seen = None if unseen is None else (np.asarray(unseen) < 0.5).reshape(n, n)
         self.any_seen = self.seen is not None and bool(self.seen.any())
+        self._depth: FloatArray | None = None  # per block, cells (``depth``)
 
     def to_seen(self, cell: int) -> float:
         """The octile distance (cells) from ``cell`` to the nearest seen cell: the
@@ -201,6 +204,48 @@ class _Lower:
                 r = math.ceil(near)  # every cell nearer than that is in this box
             else:
                 r *= 2
+
+    def depth(self, rows: IntArray, cols: IntArray) -> FloatArray | None:
+        """A lower bound of each cell's octile distance (cells) to the nearest seen cell,
+        less one, at least 0, over the box of ``rows`` x ``cols``; None without unknown
+        cost or seen cells. From blocks of ``_DEPTH_BLOCK`` cells (a block is seen if a
+        cell of it is): a cell whose block is d blocks from the nearest seen block in
+        chessboard distance is at least k d - (k - 1) cells from every seen cell in
+        chessboard distance, which the octile distance is at least."""
+        if self.seen is None or not self.any_seen or self.unknown_cost <= 0.0:
+            return None
+        k = _DEPTH_BLOCK
+        if self._depth is None:
+            n, m = self.n, -(-self.n // _DEPTH_BLOCK)
+            seen = self.seen
+            if m * k != n:  # blocks past the window's edge: no seen cell there
+                seen = np.zeros((m * k, m * k), dtype=bool)
+                seen[:n, :n] = self.seen
+            # A block is seen if a cell of it is: k strided slices or'ed, columns then
+            # rows (a reshape's any() over the block axes is seven times slower).
+            in_cols = functools.reduce(np.logical_or, (seen[:, c::k] for c in range(k)))
+            blocks = functools.reduce(np.logical_or, (in_cols[r::k] for r in range(k)))
+            d = ndimage.distance_transform_cdt(~blocks, metric="chessboard")
+            self._depth = np.maximum(k * d.astype(np.float64) - k, 0.0)
+        return np.asarray(self._depth.take(rows // k, axis=0).take(cols // k, axis=1))
+
+    def between_cells(self, a: IntArray, b: IntArray, seen_m: float, depth: FloatArray) -> Any:
+        """``between`` for a column ``a`` by a row ``b`` of offsets to cells of ``depth``
+        (``depth``'s box), counting the unknown length at the cell's end too: a route
+        from p to q runs at least the distance to the nearest seen cell on unknown cells
+        from each end, at (1 + unknown_cost) per length but for the half edge (at most a
+        cell) that leaves them, unless it runs on unknown cells all the way, every edge at
+        (1 + unknown_cost): octile x (1 + unknown_cost x min(1, ends' depths / octile))."""
+        a_f, b_f = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+        o = np.minimum(a_f, b_f)
+        o *= math.sqrt(2.0) - 1.0
+        o += np.maximum(a_f, b_f)
+        extra = depth + max(seen_m - 1.0, 0.0)
+        np.minimum(extra, o, out=extra)
+        extra *= self.unknown_cost
+        o += extra
+        o *= self.res
+        return o
 
     def between(self, a: Any, b: Any, seen_m: float) -> Any:
         """Lower bound, cells x res, of a route over offsets (a, b) (integers in [0, n))
@@ -302,9 +347,15 @@ def _ellipse(
     i0, i1, j0, j1 = _box(n, si, sj, ti, tj, limit / res)
     ii = np.arange(i0, i1 + 1)[:, None]
     jj = np.arange(j0, j1 + 1)[None, :]
-    sum_lb = lower.between(np.abs(ii - si), np.abs(jj - sj), seen_s) + lower.between(
-        np.abs(ii - ti), np.abs(jj - tj), seen_t
-    )
+    depth = lower.depth(ii[:, 0], jj[0])
+    if depth is None:
+        sum_lb = lower.between(np.abs(ii - si), np.abs(jj - sj), seen_s) + lower.between(
+            np.abs(ii - ti), np.abs(jj - tj), seen_t
+        )
+    else:  # the unknown cells' extra cost near each cell too: deep unknown space is out
+        sum_lb = lower.between_cells(
+            np.abs(ii - si), np.abs(jj - sj), seen_s, depth
+        ) + lower.between_cells(np.abs(ii - ti), np.abs(jj - tj), seen_t, depth)
     inside = sum_lb <= limit
     if not inside[si - i0, sj - j0]:  # the bound is below the start's own: no route in it
         return None

@@ -503,3 +503,78 @@ def test_a_seen_cell_just_outside_the_first_box_is_nearer_than_one_inside() -> N
     unseen[108, 103] = unseen[109, 100] = 0.0
     lower = bounded._Lower(n, 0.05, 2.0, unseen.ravel())
     assert lower.to_seen(100 * n + 100) == 9.0
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_the_ellipse_lower_bound_with_the_unknown_depth_never_exceeds_a_route(seed: int) -> None:
+    # The ellipse keeps the cells c with lower(start, c) + lower(c, target) <= the bound;
+    # counting the unknown cells round c (their depth) must keep that sum at most the
+    # cheapest route through c, d(start, c) + d(c, target), on every cell: maps seen
+    # near the rover, with scattered seen cells and walls, targets deep in unknown space.
+    rng = np.random.default_rng(seed)
+    n, res, u = (120 if seed < 4 else 118), 0.05, 2.0  # 118: blocks past the window's edge
+    unseen = np.ones((n, n))
+    unseen[: int(rng.integers(15, 50)), :] = 0.0
+    unseen[rng.random((n, n)) < 0.001] = 0.0
+    # Node costs at their least (1, and 1 + u unknown) but for a few dearer cells and
+    # walls: routes as cheap as the bound allows, so that a bound too high shows.
+    node = 1.0 + u * unseen
+    node[rng.random((n, n)) < 0.02] += 3.0
+    node[rng.random((n, n)) < 0.01] = np.inf
+    lower = bounded._Lower(n, res, u, unseen.ravel())
+    free = np.flatnonzero(np.isfinite(node.ravel()))
+    starts = [int(s) for s in free if s < 10 * n][:2]
+    targets = [int(t) for t in rng.permutation(free) if lower.to_seen(int(t)) > 8.0][:2]
+    assert len(starts) == 2 and len(targets) == 2
+    rows = np.arange(n)
+    depth = lower.depth(rows, rows)
+    assert depth is not None and depth.max() >= 12.0  # deep unknown space: the term counts
+    deeper = 0
+    for start in starts:
+        d_start = search._reference(node.ravel(), n, res, start)[0].reshape(n, n)
+        si, sj = divmod(start, n)
+        for target in targets:
+            d_target = search._reference(node.ravel(), n, res, target)[0].reshape(n, n)
+            ti, tj = divmod(target, n)
+            seen_s, seen_t = lower.to_seen(start), lower.to_seen(target)
+            a_s, b_s = np.abs(rows - si)[:, None], np.abs(rows - sj)[None, :]
+            a_t, b_t = np.abs(rows - ti)[:, None], np.abs(rows - tj)[None, :]
+            bound = lower.between_cells(a_s, b_s, seen_s, depth) + lower.between_cells(
+                a_t, b_t, seen_t, depth
+            )
+            exact = d_start + d_target
+            reach = np.isfinite(exact)
+            assert np.all(bound[reach] <= exact[reach] * (1.0 + 1e-12)), (start, target)
+            plain = lower.between(a_s, b_s, seen_s) + lower.between(a_t, b_t, seen_t)
+            assert np.all(bound >= plain - 1e-12)  # never below the plain bound
+            deeper += int(np.count_nonzero(bound[reach] > plain[reach] + res))
+    assert deeper > 1000  # the depth raises the bound on many reachable cells
+
+
+def test_the_unknown_depth_bound_is_met_by_a_straight_route_into_unknown_space() -> None:
+    # Seen rows above, unknown below, a straight column from the start into unknown
+    # space: the route along it costs the bound but for the half edge that enters the
+    # unknown cells (u / 2 x res), so a bound that drops the "less one" at either end
+    # exceeds it on the column's cells (the target's end on the seen ones, the cell's
+    # own deeper down).
+    n, res, u = 120, 0.05, 2.0
+    unseen = np.ones((n, n))
+    unseen[:50, :] = 0.0
+    node = 1.0 + u * unseen
+    lower = bounded._Lower(n, res, u, unseen.ravel())
+    start, target = 10 * n + 60, 100 * n + 60
+    d_start = search._reference(node.ravel(), n, res, start)[0].reshape(n, n)
+    d_target = search._reference(node.ravel(), n, res, target)[0].reshape(n, n)
+    rows = np.arange(n)
+    depth = lower.depth(rows, rows)
+    assert depth is not None
+    bound = lower.between_cells(
+        np.abs(rows - 10)[:, None], np.abs(rows - 60)[None, :], lower.to_seen(start), depth
+    ) + lower.between_cells(
+        np.abs(rows - 100)[:, None], np.abs(rows - 60)[None, :], lower.to_seen(target), depth
+    )
+    exact = d_start + d_target
+    assert np.all(bound <= exact * (1.0 + 1e-12))
+    # On the column's seen cells the bound is the route's cost less the half edge.
+    gap = exact[10:50, 60] - bound[10:50, 60]
+    assert np.all(gap <= 0.5 * u * res + 1e-9), gap
