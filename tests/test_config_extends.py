@@ -49,6 +49,7 @@ autopilot:
   loop_rate_hz: 100.0
 planner:
   enabled: true
+  replan_hz: 4.0
   crawl_speed_m_s: 0.25
   clearance_margin_m: 0.0
   search_resolution_m: 0.05
