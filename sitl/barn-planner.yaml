@@ -19,13 +19,13 @@
 # gap none does (r_S at 0.1 m/s is 0.376 m, and the map reads the gap narrower
 # still), so the crawl is what crosses them, the safety filter certifying every
 # command; the SMZ, engaged in the gap, runs its circle at about half of it. The 300
-# worlds, 0.1 -> 0.25 m/s: mean score 0.3258 -> 0.3576, success 0.973 -> 0.977, lowest
-# clearance 0.362 m both (docs/results/barn-planner.md; the sample: docs/planner.md).
+# worlds at 5 re-plans/s, 0.1 -> 0.25 m/s: mean score 0.3258 -> 0.3576, success 0.973 ->
+# 0.977, lowest clearance 0.362 m both (BENCHMARKS.md; the sample: docs/planner.md).
 #
 # Re-planning at 4 Hz (default 5): the service at 20 Hz with this planner takes 8.0-8.8 %
-# of a core instead of 8.7-9.6 % (BENCHMARKS.md, the planner's cost, third pass); BARN's
-# 300 are reached as often (0.977) and score 0.3564 instead of 0.3576
-# (docs/results/barn-planner.md).
+# of a core instead of 8.7-9.6 %, its planner process about a sixth less (BENCHMARKS.md,
+# the planner's cost, third pass); BARN's 300 are reached as often (0.977) and score
+# 0.3564 instead of 0.3576 (docs/results/barn-planner.md).
 extends: barn.yaml
 guidance:
   safety_margin_m: 0.355

@@ -559,7 +559,7 @@ def test_the_unknown_depth_bound_is_met_by_a_straight_route_into_unknown_space()
     # own deeper down).
     n, res, u = 120, 0.05, 2.0
     unseen = np.ones((n, n))
-    unseen[:50, :] = 0.0
+    unseen[:48, :] = 0.0  # ends on a block's edge: the depth is exact on the column
     node = 1.0 + u * unseen
     lower = bounded._Lower(n, res, u, unseen.ravel())
     start, target = 10 * n + 60, 100 * n + 60
@@ -576,5 +576,32 @@ def test_the_unknown_depth_bound_is_met_by_a_straight_route_into_unknown_space()
     exact = d_start + d_target
     assert np.all(bound <= exact * (1.0 + 1e-12))
     # On the column's seen cells the bound is the route's cost less the half edge.
-    gap = exact[10:50, 60] - bound[10:50, 60]
+    gap = exact[10:48, 60] - bound[10:48, 60]
     assert np.all(gap <= 0.5 * u * res + 1e-9), gap
+
+
+@pytest.mark.parametrize("n", [118, 120])
+def test_the_unknown_depth_is_at_most_the_distance_to_the_nearest_seen_cell_less_one(
+    n: int,
+) -> None:
+    # The depth against the exact octile distance to the nearest seen cell (Dijkstra
+    # from every seen cell over the 8-connected grid), on every cell: seen cells in a
+    # band, scattered, and alone in the last rows and columns, which a window of 118
+    # cells puts in blocks that run past its edge.
+    rng = np.random.default_rng(n)
+    unseen = np.ones((n, n))
+    unseen[:20, :] = 0.0
+    unseen[rng.random((n, n)) < 0.0005] = 0.0
+    unseen[n - 1, 30] = unseen[n - 2, 90] = unseen[70, n - 1] = 0.0
+    lower = bounded._Lower(n, 0.05, 2.0, unseen.ravel())
+    _, dst, length, indptr = search._structure(n)
+    graph = search.csr_matrix((length, dst, indptr), shape=(n * n, n * n))
+    exact = search.dijkstra(
+        graph, directed=True, indices=np.flatnonzero(unseen.ravel() < 0.5), min_only=True
+    ).reshape(n, n)
+    rows = np.arange(n)
+    depth = lower.depth(rows, rows)
+    assert depth is not None
+    assert np.all(depth <= np.maximum(exact - 1.0, 0.0) + 1e-9)
+    assert depth.max() >= 20.0  # and it counts: deep unknown space reads deep
+    assert depth[n - 1, 30] == depth[n - 1, 90] == depth[70, n - 1] == 0.0
