@@ -236,10 +236,7 @@ class _Lower:
         from each end, at (1 + unknown_cost) per length but for the half edge (at most a
         cell) that leaves them, unless it runs on unknown cells all the way, every edge at
         (1 + unknown_cost): octile x (1 + unknown_cost x min(1, ends' depths / octile))."""
-        a_f, b_f = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-        o = np.minimum(a_f, b_f)
-        o *= math.sqrt(2.0) - 1.0
-        o += np.maximum(a_f, b_f)
+        o = _octile_box(a, b)
         extra = depth + max(seen_m - 1.0, 0.0)
         np.minimum(extra, o, out=extra)
         extra *= self.unknown_cost
@@ -251,12 +248,7 @@ class _Lower:
         """Lower bound, cells x res, of a route over offsets (a, b) (integers in [0, n))
         to a cell whose nearest seen cell is ``seen_m`` cells away (an end of the route)."""
         if np.ndim(a) == 2 and np.shape(a)[1] == 1 and np.shape(b)[0] == 1:
-            # A column by a row: the octile formula broadcast, in place (the table's
-            # own values, bit for bit).
-            a_f, b_f = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-            o = np.minimum(a_f, b_f)
-            o *= math.sqrt(2.0) - 1.0
-            o += np.maximum(a_f, b_f)
+            o = _octile_box(a, b)  # a column by a row: in place, not from the table
             if self.unknown_cost > 0.0 and seen_m > 1.0:
                 extra = np.minimum(o, seen_m)
                 extra -= 1.0
@@ -446,6 +438,16 @@ def _octiles(n: int) -> FloatArray:
     table = np.asarray(_octile(i[:, None], i[None, :]), dtype=np.float64)
     table.flags.writeable = False  # shared by every caller: index it, never write it
     return table
+
+
+def _octile_box(a: Any, b: Any) -> FloatArray:
+    """``_octile`` of a column ``a`` by a row ``b`` of offsets, broadcast and computed
+    in place (the table's own values, bit for bit)."""
+    a_f, b_f = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    o = np.minimum(a_f, b_f)
+    o *= math.sqrt(2.0) - 1.0
+    o += np.maximum(a_f, b_f)
+    return o
 
 
 def _octile(a: Any, b: Any) -> Any:

@@ -175,7 +175,9 @@ async def _wait_for_peer(
             )
             for task in pending:
                 task.cancel()
-            if not done or ap.peer_seen:
+            if not done:  # the period: the re-send
                 flush([(ap.component_id, ap.messages.heartbeat())])
     finally:
         ap.on_peer = None
+    if ap.peer_seen:  # heard (also before the wait began): a HEARTBEAT to it now
+        flush([(ap.component_id, ap.messages.heartbeat())])

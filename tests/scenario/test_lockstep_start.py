@@ -63,3 +63,20 @@ def test_the_lockstep_starts_when_the_service_is_heard(monkeypatch: pytest.Monke
 
     asyncio.run(main())
     assert ap.peer_seen and sent == ["HEARTBEAT"]
+
+
+def test_a_peer_heard_before_the_wait_still_gets_a_heartbeat_first() -> None:
+    # The service's first message can arrive before the wait begins: no wait then, but
+    # the HEARTBEAT to the now known peer all the same, before time starts.
+    scenario = load_scenario(REPO / "sitl" / "scenarios" / "box.yaml")
+    ap = Autopilot(scenario)
+    gcs = mavlink.MAVLink(None, 255, 190)
+    hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+    ap.handle(mavlink.MAVLink(None).decode(bytearray(hb.pack(gcs))))
+    sent: list[str] = []
+
+    def flush(out: list[Any]) -> None:
+        sent.extend(m.get_type() for _, m in out)
+
+    asyncio.run(sim_clock._wait_for_peer(ap, flush, asyncio.Event(), 3600.0))
+    assert ap.peer_seen and sent == ["HEARTBEAT"]
